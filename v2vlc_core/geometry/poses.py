@@ -1,0 +1,45 @@
+"""Pose conventions of OPV2V / CARLA: `[x, y, z, roll, yaw, pitch]`, metres and degrees, in a
+left-handed world (x forward, y right, z up). All functions are pure numpy."""
+
+import numpy as np
+
+
+def pose_to_matrix(pose) -> np.ndarray:
+    """4x4 sensor->world matrix of a CARLA pose `[x, y, z, roll, yaw, pitch]` (degrees).
+
+    Uses CARLA's rotation formula (the one OpenCOOD's x_to_world implements), so our scenes and
+    real OPV2V scenes transform identically.
+    """
+    x, y, z, roll, yaw, pitch = (float(v) for v in pose)
+    r, yw, p = np.radians(roll), np.radians(yaw), np.radians(pitch)
+    cr, sr, cy, sy, cp, sp = np.cos(r), np.sin(r), np.cos(yw), np.sin(yw), np.cos(p), np.sin(p)
+    m = np.eye(4)
+    m[0, 0] = cp * cy
+    m[0, 1] = cy * sp * sr - sy * cr
+    m[0, 2] = -cy * sp * cr - sy * sr
+    m[1, 0] = sy * cp
+    m[1, 1] = sy * sp * sr + cy * cr
+    m[1, 2] = -sy * sp * cr + cy * sr
+    m[2, 0] = sp
+    m[2, 1] = -cp * sr
+    m[2, 2] = cp * cr
+    m[:3, 3] = (x, y, z)
+    return m
+
+
+def x1_to_x2(pose_a, pose_b) -> np.ndarray:
+    """Transformation from frame a to frame b: inv(T_b->world) @ T_a->world."""
+    return np.linalg.inv(pose_to_matrix(pose_b)) @ pose_to_matrix(pose_a)
+
+
+def transform_points(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to the xyz columns of `points` (N, >=3); extra columns are kept."""
+    out = np.array(points, copy=True)
+    xyz = np.asarray(points[:, :3], dtype=np.float64)
+    out[:, :3] = xyz @ matrix[:3, :3].T + matrix[:3, 3]
+    return out
+
+
+def planar_distance(pose_a, pose_b) -> float:
+    """2-D distance between two poses' positions (the OPV2V communication-range test)."""
+    return float(np.hypot(float(pose_a[0]) - float(pose_b[0]), float(pose_a[1]) - float(pose_b[1])))
