@@ -1,0 +1,193 @@
+"""Criss-cross attention (CCNet style), generic over query source and key/value source.
+
+For every position (y, x) a criss-cross attention pass attends over the H + W - 1 key
+positions that share its row or its column (the position itself counted once: the
+column branch excludes row y), with scaled dot-product logits and ONE softmax over the
+row and column keys together. Nothing of size (HW)^2 is ever built: the row logits are an
+(N, H, W, W) tensor and the column logits an (N, H, W, H) tensor.
+
+Design decisions (paper: LCRN + V2VAM, Eq. intra / inter attention):
+- No residual and no learnable gamma: the paper's A_intra and A_inter are plain attention
+  outputs, and V2VAM sums them before its pooling + conv head, so the module returns just
+  the attended value. (CCNet adds ``gamma * out + x``; the paper does not.)
+- ``logit_bias`` is a per-KEY-location additive bias (N, 1, H, W); V2VAM uses it to
+  subtract a learned multiple of the repair uncertainty from the inter-vehicle logits.
+- ``carry``: an optional per-key scalar map c (N, 1, H, W) in the LOG domain. The pass
+  also returns log(sum_j a_j exp(c_j)), the attention-weighted mean of exp(c) written back
+  in the log domain. With c = log b (Laplace scale of the LCRN repair, i.e. its expected
+  absolute error) this is an upper bound on the expected absolute error of the attended
+  value (triangle inequality), so a second pass can keep down-weighting uncertain mixes.
+
+Two passes give every output position a path to every input position. For SELF attention
+(query source = key/value source) pass 2 uses pass 1's output as query and key/value, as
+CCNet's recurrence does. For CROSS attention the query stays the ORIGINAL query feature
+(the ego) in both passes and pass 2's key/value is pass 1's output: pass 1 gathers each
+column/row of the other feature into the cross positions, pass 2 gathers those, so
+out2[y0, x0] depends on kv[y, x] for every (y, x). (Feeding pass 1's output back as the
+query while keeping kv fixed would NOT give full context: the values of pass 2 would still
+come only from the cross of (y0, x0).)
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from ..errors import V2VLCError
+
+
+class AttentionInputError(V2VLCError):
+    """Inputs of an attention module have inconsistent shapes."""
+
+
+def _check_maps(name: str, t: torch.Tensor | None, n: int, h: int, w: int) -> None:
+    if t is None:
+        return
+    if t.dim() != 4 or t.shape[0] != n or t.shape[1] != 1 or t.shape[2:] != (h, w):
+        raise AttentionInputError(
+            f"criss-cross attention: {name} must have shape ({n}, 1, {h}, {w}), got {tuple(t.shape)}"
+        )
+
+
+def criss_cross_logits(q: torch.Tensor, k: torch.Tensor, logit_bias: torch.Tensor | None = None) -> torch.Tensor:
+    """Joint criss-cross logits (N, H, W, W + H) for projected queries/keys (N, d, H, W).
+
+    Entry [..., :W] is the row key (y, x'), entry [..., W + y'] the column key (y', x); the
+    column entry of the query's own row is -inf (the position is counted once, in the row).
+    Logits are scaled by 1/sqrt(d) and ``logit_bias`` (N, 1, H, W) is added per key location.
+    """
+    n, d, h, w = q.shape
+    scale = 1.0 / math.sqrt(d)
+    row = torch.einsum("ndyx,ndyw->nyxw", q, k) * scale  # key (y, w)
+    col = torch.einsum("ndyx,ndzx->nyxz", q, k) * scale  # key (z, x)
+    if logit_bias is not None:
+        b = logit_bias[:, 0]  # (N, H, W) indexed [n, y, x] of the key
+        row = row + b[:, :, None, :]  # key (y, w): b[n, y, w]
+        col = col + b.transpose(1, 2)[:, None, :, :]  # key (z, x): b[n, z, x] -> [n, 1, x, z]
+    diag = torch.eye(h, dtype=torch.bool, device=q.device)[:, None, :]  # (H, 1, H): z == y
+    col = col.masked_fill(diag, float("-inf"))
+    return torch.cat([row, col], dim=-1)
+
+
+def criss_cross_aggregate(weights: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Apply joint criss-cross weights (N, H, W, W + H) to values (N, C, H, W) -> (N, C, H, W)."""
+    w = v.shape[-1]
+    a_row, a_col = weights[..., :w], weights[..., w:]
+    return torch.einsum("nyxw,ncyw->ncyx", a_row, v) + torch.einsum("nyxz,nczx->ncyx", a_col, v)
+
+
+def _carry_log_mean(logits: torch.Tensor, carry: torch.Tensor) -> torch.Tensor:
+    """log(sum_j softmax(logits)_j * exp(carry_j)) over the criss-cross keys -> (N, 1, H, W)."""
+    n, _, h, w = carry.shape
+    c = carry[:, 0]
+    c_row = c[:, :, None, :].expand(n, h, w, w)
+    c_col = c.transpose(1, 2)[:, None, :, :].expand(n, h, w, h)
+    joint = torch.cat([c_row, c_col], dim=-1)
+    out = torch.logsumexp(logits + joint, dim=-1) - torch.logsumexp(logits, dim=-1)
+    return out[:, None]
+
+
+class CrissCrossAttention(nn.Module):
+    """One criss-cross attention pass: Q from ``query_feat``, K and V from ``kv_feat``.
+
+    Args:
+        channels: C of both inputs and of the output (V keeps C channels, as in the paper).
+        qk_channels: d_k of the query/key projections (default C // 8, at least 1, as CCNet).
+    """
+
+    def __init__(self, channels: int, qk_channels: int | None = None):
+        super().__init__()
+        if channels < 1:
+            raise AttentionInputError(f"CrissCrossAttention: channels must be >= 1, got {channels}")
+        d = qk_channels if qk_channels is not None else max(1, channels // 8)
+        self.channels = channels
+        self.qk_channels = d
+        self.query = nn.Conv2d(channels, d, 1)
+        self.key = nn.Conv2d(channels, d, 1)
+        self.value = nn.Conv2d(channels, channels, 1)
+
+    def attention_logits(
+        self, query_feat: torch.Tensor, kv_feat: torch.Tensor, logit_bias: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Joint row+column logits (N, H, W, W + H) (see ``criss_cross_logits``)."""
+        return criss_cross_logits(self.query(query_feat), self.key(kv_feat), logit_bias)
+
+    def forward(
+        self,
+        query_feat: torch.Tensor,
+        kv_feat: torch.Tensor,
+        logit_bias: torch.Tensor | None = None,
+        carry: torch.Tensor | None = None,
+    ):
+        """Attend from ``query_feat`` (N, C, H, W) over the criss-cross of ``kv_feat`` (N, C, H, W).
+
+        Returns the attended value (N, C, H, W); when ``carry`` (N, 1, H, W, log domain) is
+        given, returns ``(attended, carried)`` with carried = log(sum_j a_j exp(carry_j)).
+        """
+        if query_feat.dim() != 4 or query_feat.shape != kv_feat.shape:
+            raise AttentionInputError(
+                "criss-cross attention: query_feat and kv_feat must both be (N, C, H, W) of the same "
+                f"shape, got {tuple(query_feat.shape)} and {tuple(kv_feat.shape)}"
+            )
+        n, c, h, w = kv_feat.shape
+        if c != self.channels:
+            raise AttentionInputError(f"criss-cross attention: expected {self.channels} channels, got {c}")
+        _check_maps("logit_bias", logit_bias, n, h, w)
+        _check_maps("carry", carry, n, h, w)
+        logits = self.attention_logits(query_feat, kv_feat, logit_bias)
+        weights = torch.softmax(logits, dim=-1)
+        out = criss_cross_aggregate(weights, self.value(kv_feat))
+        if carry is None:
+            return out
+        return out, _carry_log_mean(logits, carry)
+
+
+class RecurrentCrissCross(nn.Module):
+    """``passes`` consecutive criss-cross attention modules (own weights each, as the paper's
+    "two consecutive CC attention modules"); two passes give full-image context.
+
+    Self mode (``kv_feat`` None): pass p attends from its input over its input; the next
+    pass takes the output as both query and key/value (CCNet recurrence).
+    Cross mode: every pass takes its query from the ORIGINAL ``query_feat``; pass 1 takes
+    key/value from ``kv_feat``, later passes from the previous pass's output (see the module
+    docstring for why this keeps the full-context property).
+
+    Uncertainty: ``key_log_scale`` (N, 1, H, W) is a log-domain per-key uncertainty of the
+    key/value source; each pass gets the logit bias ``-uncertainty_weight * u_p`` with
+    u_1 = key_log_scale and u_{p+1} the attention-carried log-mean of exp(u_p).
+    """
+
+    def __init__(self, channels: int, qk_channels: int | None = None, passes: int = 2):
+        super().__init__()
+        if passes < 1:
+            raise AttentionInputError(f"RecurrentCrissCross: passes must be >= 1, got {passes}")
+        self.passes = passes
+        self.blocks = nn.ModuleList(CrissCrossAttention(channels, qk_channels) for _ in range(passes))
+
+    def forward(
+        self,
+        query_feat: torch.Tensor,
+        kv_feat: torch.Tensor | None = None,
+        key_log_scale: torch.Tensor | None = None,
+        uncertainty_weight: torch.Tensor | float = 1.0,
+    ) -> torch.Tensor:
+        """Run all passes; returns (N, C, H, W)."""
+        self_mode = kv_feat is None
+        x_q = query_feat
+        x_kv = query_feat if self_mode else kv_feat
+        u = key_log_scale
+        out = x_kv
+        for i, block in enumerate(self.blocks):
+            last = i == len(self.blocks) - 1
+            if u is None:
+                out = block(x_q, x_kv)
+            elif last:
+                out = block(x_q, x_kv, logit_bias=-uncertainty_weight * u)
+            else:
+                out, u = block(x_q, x_kv, logit_bias=-uncertainty_weight * u, carry=u)
+            x_kv = out
+            if self_mode:
+                x_q = out
+        return out

@@ -1,0 +1,213 @@
+"""LCRN: the LC-aware repair network (kernel-prediction encoder-decoder).
+
+A small U-Net with skip connections looks at the damaged shared feature S (N, C, H, W)
+and predicts, at every location, a k x k kernel K (N, k*k, H, W) SHARED across channels
+(the paper's "tensor-wise filter", K in R^{(k x k) x h x w}); the repaired feature is
+
+    S_hat[c, y, x] = sum_{i,j} K[(i, j), y, x] * S[c, y + i - r, x + j - r],  r = k // 2,
+
+with zero padding (``apply_kernels``). Optionally it also predicts a per-location
+log-scale (N, 1, H, W) of a Laplace distribution over the repair error; V2VAM uses it to
+down-weight uncertain repaired locations.
+
+Kernel normalisation (design decision, ``kernel_norm``): default "none" - the kernel is
+used as predicted, as in the paper's K = Conv(S). Reasons: (1) the lossy channel REPLACES
+elements by noise over the whole value range, so the repair often has to pull values
+down towards 0 (empty space) where all taps of the neighbourhood are too large; a
+convex combination (softmax over taps) can never leave the range of its taps, an
+unnormalised kernel can (sum < 1). (2) The identity is exactly representable, and the
+kernel head is initialised to it (zero weights, bias 1 on the centre tap), so an untrained
+LCRN passes features through unchanged: clean (p = 0) CAV features are not blurred and
+the detector trains from a sane start. The L1 / NLL repair loss against the clean
+feature anchors the output scale, so the missing normalisation does not drift.
+"softmax" (convex combination over the taps, as burst-denoising KPNs) is kept as an
+option for ablation; it is initialised with 0.9 of the weight on the centre tap.
+
+Works for any H, W (odd included): the decoder resizes each upsampled map to its skip's
+size before concatenation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..errors import ConfigError, V2VLCError
+
+
+class RepairInputError(V2VLCError):
+    """Inputs of the repair network or its losses have inconsistent shapes."""
+
+
+_KERNEL_NORMS = ("none", "softmax")
+
+
+def apply_kernels(features: torch.Tensor, kernels: torch.Tensor, k: int, method: str = "shift") -> torch.Tensor:
+    """Kernel-prediction filtering: out[n,c,y,x] = sum_{i,j} K[n, i*k+j, y, x] * S[n, c, y+i-r, x+j-r].
+
+    Args:
+        features: S (N, C, H, W).
+        kernels: K (N, k*k, H, W), tap (i, j) at index i*k + j (row offset i - r, column j - r),
+            shared across the C channels.
+        k: odd kernel size.
+        method: "shift" (sum over k*k shifted views of the zero-padded input; memory O(CHW))
+            or "unfold" (one (N, C, k*k, H, W) tensor; same result, more memory).
+    """
+    if k < 1 or k % 2 == 0:
+        raise RepairInputError(f"apply_kernels: kernel size must be a positive odd integer, got {k}")
+    if features.dim() != 4 or kernels.dim() != 4:
+        raise RepairInputError(
+            f"apply_kernels: expected features (N,C,H,W) and kernels (N,k*k,H,W), got "
+            f"{tuple(features.shape)} and {tuple(kernels.shape)}"
+        )
+    n, c, h, w = features.shape
+    if kernels.shape != (n, k * k, h, w):
+        raise RepairInputError(
+            f"apply_kernels: kernels must have shape {(n, k * k, h, w)} for features {tuple(features.shape)}, "
+            f"got {tuple(kernels.shape)}"
+        )
+    r = k // 2
+    if method == "unfold":
+        patches = F.unfold(features, k, padding=r).view(n, c, k * k, h, w)
+        return (patches * kernels[:, None]).sum(2)
+    if method != "shift":
+        raise RepairInputError(f"apply_kernels: method must be 'shift' or 'unfold', got {method!r}")
+    padded = F.pad(features, (r, r, r, r))
+    out = None
+    for i in range(k):
+        for j in range(k):
+            term = kernels[:, i * k + j : i * k + j + 1] * padded[:, :, i : i + h, j : j + w]
+            out = term if out is None else out + term
+    return out
+
+
+def repair_l1_loss(repaired: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:
+    """The paper's repair loss L_LC: mean absolute error between repaired and clean features."""
+    if repaired.shape != clean.shape:
+        raise RepairInputError(f"repair_l1_loss: shapes differ, {tuple(repaired.shape)} vs {tuple(clean.shape)}")
+    return (repaired - clean).abs().mean()
+
+
+def repair_laplace_nll(repaired: torch.Tensor, clean: torch.Tensor, log_scale: torch.Tensor) -> torch.Tensor:
+    """Heteroscedastic repair loss: mean of |r - c| / b + log b with b = exp(log_scale)
+    (the Laplace negative log-likelihood without its constant log 2). ``log_scale``
+    (N, 1, H, W) is broadcast over channels. Its minimiser over b is b = |r - c| per location
+    (mean over channels), so b learns the expected absolute repair error."""
+    if repaired.shape != clean.shape:
+        raise RepairInputError(
+            f"repair_laplace_nll: shapes differ, {tuple(repaired.shape)} vs {tuple(clean.shape)}"
+        )
+    n, _, h, w = repaired.shape
+    if log_scale is None or log_scale.shape != (n, 1, h, w):
+        got = None if log_scale is None else tuple(log_scale.shape)
+        raise RepairInputError(f"repair_laplace_nll: log_scale must be ({n}, 1, {h}, {w}), got {got}")
+    err = (repaired - clean).abs()
+    return (err * torch.exp(-log_scale) + log_scale).mean()
+
+
+def _norm(ch: int) -> nn.GroupNorm:
+    # GroupNorm: independent of the batch size and of how many agents a batch has
+    groups = math.gcd(ch, 8)
+    return nn.GroupNorm(groups, ch)
+
+
+class _ConvBlock(nn.Sequential):
+    def __init__(self, cin: int, cout: int):
+        super().__init__(
+            nn.Conv2d(cin, cout, 3, padding=1, bias=False),
+            _norm(cout),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(cout, cout, 3, padding=1, bias=False),
+            _norm(cout),
+            nn.ReLU(inplace=True),
+        )
+
+
+class LCRN(nn.Module):
+    """LC-aware repair network.
+
+    Args:
+        channels: C of the shared feature.
+        kernel_size: k of the predicted per-location kernels (paper: 5).
+        base_channels: width of the first U-Net level (doubles per level).
+        levels: U-Net levels (2 or 3; level l works at stride 2^l).
+        predict_uncertainty: also predict a per-location log-scale of the repair error.
+        kernel_norm: "none" (default, see module docstring) or "softmax".
+        max_log_scale: the log-scale is softly bounded to (-max, max) by max * tanh(raw / max).
+    """
+
+    def __init__(
+        self,
+        channels: int,
+        kernel_size: int = 5,
+        base_channels: int = 32,
+        levels: int = 3,
+        predict_uncertainty: bool = True,
+        kernel_norm: str = "none",
+        max_log_scale: float = 8.0,
+    ):
+        super().__init__()
+        if kernel_size < 1 or kernel_size % 2 == 0:
+            raise ConfigError(f"model.lcrn.kernel_size: must be a positive odd integer, got {kernel_size}")
+        if levels not in (1, 2, 3, 4):
+            raise ConfigError(f"model.lcrn.levels: must be 1..4, got {levels}")
+        if kernel_norm not in _KERNEL_NORMS:
+            raise ConfigError(f"model.lcrn.kernel_norm: {kernel_norm!r} is not one of {_KERNEL_NORMS}")
+        if base_channels < 1 or max_log_scale <= 0:
+            raise ConfigError("model.lcrn: base_channels must be >= 1 and max_log_scale > 0")
+        self.channels = channels
+        self.kernel_size = kernel_size
+        self.kernel_norm = kernel_norm
+        self.predict_uncertainty = predict_uncertainty
+        self.max_log_scale = float(max_log_scale)
+        widths = [base_channels * 2**i for i in range(levels)]
+        self.enc = nn.ModuleList([_ConvBlock(channels, widths[0])])
+        self.down = nn.ModuleList()
+        for i in range(1, levels):
+            self.down.append(nn.Conv2d(widths[i - 1], widths[i - 1], 3, stride=2, padding=1))
+            self.enc.append(_ConvBlock(widths[i - 1], widths[i]))
+        self.dec = nn.ModuleList(_ConvBlock(widths[i] + widths[i - 1], widths[i - 1]) for i in range(levels - 1, 0, -1))
+        kk = kernel_size * kernel_size
+        self.kernel_head = nn.Conv2d(widths[0], kk, 1)
+        nn.init.zeros_(self.kernel_head.weight)
+        with torch.no_grad():
+            bias = torch.zeros(kk)
+            if kernel_norm == "none":
+                bias[kk // 2] = 1.0  # exact identity at initialisation
+            elif kk > 1:
+                bias[kk // 2] = math.log(0.9 * (kk - 1) / 0.1)  # softmax weight 0.9 on the centre tap
+            self.kernel_head.bias.copy_(bias)
+        self.scale_head = nn.Conv2d(widths[0], 1, 1) if predict_uncertainty else None
+
+    def predict(self, x: torch.Tensor):
+        """Return (kernels (N, k*k, H, W) after normalisation, raw log-scale or None)."""
+        skips = []
+        h = self.enc[0](x)
+        for down, enc in zip(self.down, self.enc[1:]):
+            skips.append(h)
+            h = enc(down(h))
+        for dec in self.dec:
+            skip = skips.pop()
+            h = F.interpolate(h, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            h = dec(torch.cat([h, skip], 1))
+        kernels = self.kernel_head(h)
+        if self.kernel_norm == "softmax":
+            kernels = torch.softmax(kernels, dim=1)
+        log_scale = None
+        if self.scale_head is not None:
+            m = self.max_log_scale
+            log_scale = m * torch.tanh(self.scale_head(h) / m)
+        return kernels, log_scale
+
+    def forward(self, x: torch.Tensor):
+        """Repair damaged features x (N, C, H, W) -> (repaired (N, C, H, W), log_scale (N, 1, H, W) or None)."""
+        if x.dim() != 4 or x.shape[1] != self.channels:
+            raise RepairInputError(f"LCRN: expected input (N, {self.channels}, H, W), got {tuple(x.shape)}")
+        if x.shape[0] == 0:
+            empty = x.new_zeros((0, 1) + tuple(x.shape[2:])) if self.predict_uncertainty else None
+            return x, empty
+        kernels, log_scale = self.predict(x)
+        return apply_kernels(x, kernels, self.kernel_size), log_scale

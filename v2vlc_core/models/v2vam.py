@@ -1,0 +1,140 @@
+"""V2VAM: the paper's V2V attention module (intra-vehicle + uncertainty-aware inter-vehicle
+attention, each with two consecutive criss-cross attention passes, then F = max-pool +
+avg-pool + conv + ReLU).
+
+    A_intra = CC2(CC1(H_e, H_e))                        Q, K, V from the ego
+    A_inter = sum_i CC2'(H_e, CC1'(H_e, H_s_i))         Q from the ego, K, V from CAV i
+    A_out   = ReLU(conv([maxpool(A), avgpool(A)])),  A = A_intra + A_inter
+
+Uncertainty-aware inter-vehicle attention (the paper names it but does not define it; our
+design): the LCRN predicts a per-location Laplace scale b = exp(log_scale) of its repair
+(trained by a heteroscedastic NLL, ``lcrn.repair_laplace_nll``). The inter-vehicle logits
+of every key location of CAV i get the bias ``-s * log b_i(y, x)`` with a learned
+s = softplus(alpha) > 0 (initialised to 1). Because softmax(l - s log b) is proportional to
+exp(l) * b^(-s), this is precision weighting of the keys: s = 1 weights each repaired
+location by its inverse expected absolute error, s = 2 by inverse variance, and a location
+with huge uncertainty gets (near) zero weight. The second pass's keys are first-pass
+outputs (mixes of CAV locations); their uncertainty is carried as log(sum_j a_j b_j), an
+upper bound on the expected absolute error of the mix, so the second pass is uncertainty
+aware too. Switch: ``uncertainty=False``, or no uncertainty given (LCRN off), drops the bias.
+
+Ablations (paper Table: "V2VAM w/o Intra", "V2VAM w/o Inter"): removing a branch replaces
+its attention by the identity map (each location attends only to itself, raw features):
+- intra=False: A_intra := H_e. The ego feature still enters (as it must: an ego-only
+  frame would otherwise carry no information at all), without intra-vehicle context.
+  ``intra_off="zero"`` gives A_intra := 0 instead (ego only through the inter queries).
+- inter=False: A_inter := sum_i H_s_i (CAV features fused without attention or
+  uncertainty). ``inter_off="zero"`` gives A_inter := 0 (CAVs unused; close to No Fusion).
+A sample without CAVs gets A_inter = 0 in every mode.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..errors import ConfigError
+from .attention import RecurrentCrissCross
+from .fusion import cav_uncertainty, check_record_len, ego_indices, non_ego_mask, sample_index
+
+_OFF_MODES = ("identity", "zero")
+
+
+class V2VAM(nn.Module):
+    """V2V attention module; ``forward(features (A,C,H,W), record_len (B,), uncertainty=None)
+    -> (B, C, H, W)``. ``uncertainty``: LCRN log-scale maps, (A, 1, H, W) with ego rows
+    ignored, or (A - B, 1, H, W) for the non-ego agents in stacking order.
+
+    Args:
+        channels: C.
+        intra / inter / uncertainty: switches of the three parts (see module docstring).
+        passes: criss-cross passes per branch (2 = full context, the paper).
+        qk_channels: d_k of the query/key projections (default C // 8).
+        intra_off / inter_off: "identity" (default) or "zero", what replaces a removed branch.
+        pool_kernel: window of the stride-1 max and average pooling of F.
+        out_kernel: kernel of F's conv (2C -> C) followed by ReLU.
+        uncertainty_init: initial s of the uncertainty bias (> 0).
+    """
+
+    def __init__(
+        self,
+        channels: int,
+        intra: bool = True,
+        inter: bool = True,
+        uncertainty: bool = True,
+        passes: int = 2,
+        qk_channels: int | None = None,
+        intra_off: str = "identity",
+        inter_off: str = "identity",
+        pool_kernel: int = 3,
+        out_kernel: int = 3,
+        uncertainty_init: float = 1.0,
+    ):
+        super().__init__()
+        for key, val in (("intra_off", intra_off), ("inter_off", inter_off)):
+            if val not in _OFF_MODES:
+                raise ConfigError(f"model.fusion.{key}: {val!r} is not one of {_OFF_MODES}")
+        for key, val in (("pool_kernel", pool_kernel), ("out_kernel", out_kernel)):
+            if val < 1 or val % 2 == 0:
+                raise ConfigError(f"model.fusion.{key}: must be a positive odd integer, got {val}")
+        if uncertainty_init <= 0:
+            raise ConfigError(f"model.fusion.uncertainty_init: must be > 0, got {uncertainty_init}")
+        self.channels = channels
+        self.use_intra = bool(intra)
+        self.use_inter = bool(inter)
+        self.use_uncertainty = bool(uncertainty)
+        self.intra_off = intra_off
+        self.inter_off = inter_off
+        self.pool_kernel = pool_kernel
+        self.intra_att = RecurrentCrissCross(channels, qk_channels, passes) if self.use_intra else None
+        self.inter_att = RecurrentCrissCross(channels, qk_channels, passes) if self.use_inter else None
+        if self.use_inter and self.use_uncertainty:
+            # softplus^-1(init): s = softplus(alpha) stays positive while training
+            self.uncertainty_alpha = nn.Parameter(torch.tensor(math.log(math.expm1(uncertainty_init))))
+        else:
+            self.register_parameter("uncertainty_alpha", None)
+        self.out_conv = nn.Conv2d(2 * channels, channels, out_kernel, padding=out_kernel // 2)
+
+    def uncertainty_weight(self) -> torch.Tensor | None:
+        """The learned s > 0 multiplying log b in the inter-attention logit bias (None if off)."""
+        return None if self.uncertainty_alpha is None else F.softplus(self.uncertainty_alpha)
+
+    def forward(self, features, record_len, uncertainty=None):
+        rl = check_record_len(features, record_len)
+        b = rl.numel()
+        ego = features[ego_indices(rl)]
+
+        if self.use_intra:
+            a_intra = self.intra_att(ego)
+        elif self.intra_off == "identity":
+            a_intra = ego
+        else:
+            a_intra = torch.zeros_like(ego)
+
+        cav = non_ego_mask(rl)
+        cav_feat = features[cav]
+        cav_sid = sample_index(rl)[cav]
+        a_inter = torch.zeros_like(ego)
+        if cav_feat.shape[0] > 0:
+            if self.use_inter:
+                u = cav_uncertainty(uncertainty, rl, tuple(features.shape)) if self.use_uncertainty else None
+                s = self.uncertainty_weight() if u is not None else 1.0
+                per_cav = self.inter_att(ego[cav_sid], cav_feat, key_log_scale=u, uncertainty_weight=s)
+                a_inter = a_inter.index_add(0, cav_sid, per_cav)
+            elif self.inter_off == "identity":
+                a_inter = a_inter.index_add(0, cav_sid, cav_feat)
+        assert a_inter.shape[0] == b
+
+        fused = a_intra + a_inter
+        k, p = self.pool_kernel, self.pool_kernel // 2
+        pooled = torch.cat(
+            [
+                F.max_pool2d(fused, k, stride=1, padding=p),
+                F.avg_pool2d(fused, k, stride=1, padding=p, count_include_pad=False),
+            ],
+            dim=1,
+        )
+        return F.relu(self.out_conv(pooled))
