@@ -1,0 +1,35 @@
+"""`v2vlc train`: Scheme I / Scheme II training of one experiment config."""
+
+from __future__ import annotations
+
+
+def register(sub):
+    p = sub.add_parser("train", help="train a model (Scheme I: --scheme ideal, Scheme II: --scheme lossy)",
+                       description="Train one experiment config on a split folder. Writes RUN_DIR/last.pt "
+                       "(every epoch, resumable), RUN_DIR/best.pt (best validation AP@0.5) and "
+                       "RUN_DIR/history.json. Under torchrun it trains with torch DDP.")
+    p.add_argument("config", help="config file or packaged name (e.g. cpu_v2vam_lcrn, paper_v2vam_lcrn)")
+    p.add_argument("--scheme", required=True, choices=["ideal", "lossy"],
+                   help="ideal = Scheme I (clean features), lossy = Scheme II (p ~ U[0,1] per CAV per frame)")
+    p.add_argument("--data", required=True, help="training split folder (OPV2V layout)")
+    p.add_argument("--val", default=None, help="validation split folder (periodic validation AP)")
+    p.add_argument("--out", required=True, help="run folder for checkpoints and history")
+    p.add_argument("--epochs", type=int, default=None, help="override train.epochs of the config")
+    p.add_argument("--max-frames", type=int, default=0, help="use at most this many training frames")
+    p.add_argument("--no-resume", action="store_true", help="start over even if RUN_DIR/last.pt exists")
+    p.set_defaults(func=_run)
+
+
+def _run(args):
+    import json
+
+    from ..config import load_config
+    from ..train.trainer import train
+
+    cfg = load_config(args.config)
+    history = train(cfg, args.scheme, args.data, args.out, val_dir=args.val, resume=not args.no_resume,
+                    epochs=args.epochs, max_frames=args.max_frames)
+    last = history["epochs"][-1] if history.get("epochs") else {}
+    print(json.dumps({"run": args.out, "config": cfg.name, "scheme": args.scheme, "last_epoch": last,
+                      "best_val_ap_50": history.get("best_ap_50"), "train_seconds": history.get("train_seconds")}))
+    return 0

@@ -1,0 +1,93 @@
+"""Evaluation: run a model over a split under a channel and compute AP (the paper's protocol)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..config import ExperimentConfig
+from ..data.dataset import Collate, CoopDataset
+from .ap import evaluate as ap_evaluate
+from .ap import filter_to_range
+
+
+def make_loader(data_dir, cfg: ExperimentConfig, train: bool, batch_size: int, max_frames: int = 0,
+                shuffle: bool = False, generator=None, sampler=None, num_workers: int = 0):
+    """DataLoader over a split folder with the cooperative collate."""
+    ds = CoopDataset(data_dir, cfg, train=train, max_frames=max_frames)
+    return torch.utils.data.DataLoader(
+        ds, batch_size=batch_size, shuffle=shuffle and sampler is None, sampler=sampler,
+        generator=generator, num_workers=num_workers, collate_fn=Collate(cfg, train, cfg.train.seed),
+        persistent_workers=num_workers > 0)
+
+
+@torch.no_grad()
+def run_inference(model, loader, channel: str = "ideal", p: float | None = None, seed: int = 0,
+                  eval_range=None, progress: bool = True, desc: str = "eval") -> list[dict]:
+    """Per-frame predictions and ground truth: a list of dicts in the dump format.
+
+    `channel`/`p` corrupt every non-ego shared feature (p=None: p ~ U[0,1] per CAV per frame);
+    the corruption draws from one generator seeded by `seed`, so a run is reproducible.
+    """
+    model.eval()
+    gen = torch.Generator().manual_seed(seed)
+    frames = []
+    bar = tqdm(loader, desc=desc, unit="batch", disable=not progress, leave=False)
+    for batch in bar:
+        t0 = time.perf_counter()
+        out = model(batch, channel_mode=channel, p=p, generator=gen)
+        dets = model.decode(out)
+        dt = (time.perf_counter() - t0) / max(1, len(dets))
+        for b, (boxes, scores) in enumerate(dets):
+            meta = batch["meta"][b]
+            gt = batch["gt_boxes"][b][batch["gt_mask"][b]].cpu().numpy()
+            if eval_range is not None:
+                gt = filter_to_range(gt, eval_range)
+            frames.append({
+                "scenario": meta["scenario"], "timestamp": meta["timestamp"], "ego_id": meta["ego_id"],
+                "cav_ids": meta["cav_ids"], "pred_boxes": np.asarray(boxes, dtype=np.float64),
+                "pred_scores": np.asarray(scores, dtype=np.float64), "gt_boxes": gt.astype(np.float64),
+                "infer_ms": dt * 1000.0,
+            })
+    return frames
+
+
+def summarise(frames: list[dict], opencood_order: bool = False) -> dict:
+    """AP@0.3/0.5/0.7 of a list of frames."""
+    res = ap_evaluate(frames, iou_thresholds=(0.3, 0.5, 0.7), opencood_order=opencood_order)
+    return {k: v for k, v in res.items() if k != "precision_recall"} | {
+        "frames": len(frames), "ordering": "opencood" if opencood_order else "global"}
+
+
+def frames_to_json(frames: list[dict]) -> list[dict]:
+    """The detections dump: boxes [x, y, z, l, w, h, yaw] in the ego LiDAR frame of the scene files."""
+    return [{
+        "scenario": f["scenario"], "timestamp": f["timestamp"], "ego_id": f["ego_id"],
+        "cav_ids": list(f.get("cav_ids", [])),
+        "pred_boxes": np.round(f["pred_boxes"], 6).tolist(), "pred_scores": np.round(f["pred_scores"], 6).tolist(),
+        "gt_boxes": np.round(f["gt_boxes"], 6).tolist()} for f in frames]
+
+
+def evaluate_checkpoint(ckpt: str | Path, data_dir: str | Path, channel: str = "ideal", p: float | None = None,
+                        seed: int = 0, opencood_order: bool = False, max_frames: int = 0,
+                        batch_size: int = 1, progress: bool = True):
+    """Load a checkpoint, evaluate it on a split; returns (result dict, frames)."""
+    from ..checkpoint import load_model
+
+    model, cfg, state = load_model(ckpt)
+    loader = make_loader(data_dir, cfg, train=False, batch_size=batch_size, max_frames=max_frames)
+    t0 = time.perf_counter()
+    frames = run_inference(model, loader, channel=channel, p=p, seed=seed, progress=progress)
+    result = summarise(frames, opencood_order=opencood_order)
+    result.update({
+        "method": cfg.name, "scheme": state.get("scheme", "unknown"), "channel": channel,
+        "p": "U[0,1]" if (p is None and channel != "ideal") else (0.0 if channel == "ideal" else p),
+        "seed": seed, "checkpoint": str(ckpt), "data": str(data_dir),
+        "feature_range": state.get("feature_range"),
+        "infer_ms_mean": float(np.mean([f["infer_ms"] for f in frames])) if frames else 0.0,
+        "wall_s": round(time.perf_counter() - t0, 2)})
+    return result, frames

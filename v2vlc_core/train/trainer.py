@@ -1,0 +1,184 @@
+"""Training: Scheme I (ideal channel) and Scheme II (lossy channel) with the paper's optimiser.
+
+Single process by default; under `torchrun` (WORLD_SIZE > 1) it runs torch DDP (gloo on CPU,
+nccl on GPUs) with a DistributedSampler, and only rank 0 writes checkpoints and logs.
+Checkpoints carry their config; `resume=True` continues from RUN_DIR/last.pt.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from ..checkpoint import read_checkpoint, save_checkpoint
+from ..config import ExperimentConfig
+from ..errors import ConfigError
+from ..eval.evaluate import make_loader, run_inference, summarise
+from ..models.detector import CooperativeDetector
+
+SCHEMES = {"ideal": "Scheme I", "lossy": "Scheme II"}
+
+
+def _dist_info():
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    return world, rank
+
+
+def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str | Path,
+          val_dir: str | Path | None = None, resume: bool = True, epochs: int | None = None,
+          max_frames: int = 0, progress: bool = True, log=print) -> dict:
+    """Train `cfg` under `scheme` ("ideal" = Scheme I, "lossy" = Scheme II); returns the history.
+
+    Writes RUN_DIR/last.pt every epoch, RUN_DIR/best.pt at the best validation AP@0.5 and
+    RUN_DIR/history.json. The channel in Scheme II is `cfg.channel.train_mode` with p ~ U[0,1]
+    drawn per CAV per frame from a generator seeded by `cfg.train.seed`.
+    """
+    if scheme not in SCHEMES:
+        raise ConfigError(f"scheme must be one of {sorted(SCHEMES)}, got {scheme!r}")
+    world, rank = _dist_info()
+    distributed = world > 1
+    device = torch.device("cpu")
+    if distributed:
+        if torch.cuda.is_available():
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(device)
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    elif torch.cuda.is_available():
+        device = torch.device("cuda")
+    out_dir = Path(out_dir)
+    is_main = rank == 0
+    if is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    tc = cfg.train
+    n_epochs = epochs or tc.epochs
+
+    # Seeded model init: identical weights on every rank and for every rerun.
+    torch.manual_seed(tc.seed)
+    model = CooperativeDetector(cfg).to(device)
+    optim = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    sched = torch.optim.lr_scheduler.StepLR(optim, step_size=tc.lr_step_epochs, gamma=tc.lr_gamma)
+    channel_gen = torch.Generator().manual_seed(tc.seed * 1000 + 17 + rank)
+    shuffle_gen = torch.Generator().manual_seed(tc.seed)
+    history = {"config": cfg.name, "scheme": scheme, "epochs": [], "best_ap_50": -1.0}
+    start_epoch = 0
+    last = out_dir / "last.pt"
+    if resume and last.is_file():
+        state = read_checkpoint(last)
+        if state["config"] != cfg.to_dict() or state.get("scheme") != scheme:
+            raise ConfigError(f"{last}: existing run has a different config or scheme; use a new --out "
+                              "or pass --no-resume")
+        model.load_state_dict(state["model"])
+        optim.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        channel_gen.set_state(state["channel_rng"])
+        shuffle_gen.set_state(state["shuffle_rng"])
+        history = state["history"]
+        start_epoch = state["epoch"] + 1
+        if is_main:
+            log(f"resumed {last} at epoch {start_epoch}/{n_epochs}")
+
+    train_model = model
+    if distributed:
+        train_model = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
+    sampler = None
+    loader = make_loader(data_dir, cfg, train=True, batch_size=tc.batch_size, max_frames=max_frames,
+                         shuffle=True, generator=shuffle_gen, num_workers=tc.num_workers)
+    if distributed:
+        sampler = torch.utils.data.distributed.DistributedSampler(loader.dataset, num_replicas=world,
+                                                                  rank=rank, shuffle=True, seed=tc.seed)
+        loader = make_loader(data_dir, cfg, train=True, batch_size=tc.batch_size, max_frames=max_frames,
+                             sampler=sampler, num_workers=tc.num_workers)
+    val_loader = None
+    if val_dir is not None and is_main:
+        val_loader = make_loader(val_dir, cfg, train=False, batch_size=1, max_frames=tc.val_max_frames)
+
+    channel_mode = "ideal" if scheme == "ideal" else cfg.channel.train_mode
+    t_start = time.perf_counter()
+    for epoch in range(start_epoch, n_epochs):
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        model.train()
+        sums: dict[str, float] = {}
+        steps = 0
+        t_epoch = time.perf_counter()
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{n_epochs}", unit="step",
+                   disable=not (progress and is_main), leave=False)
+        for batch in bar:
+            batch = _to_device(batch, device)
+            out = train_model(batch, channel_mode=channel_mode, p=None, generator=channel_gen)
+            total, parts = model.loss(out, batch)
+            optim.zero_grad(set_to_none=True)
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+            optim.step()
+            steps += 1
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + float(v)
+            bar.set_postfix(loss=f"{float(total):.3f}")
+        sched.step()
+        epoch_log = {"epoch": epoch + 1, "steps": steps, "lr": optim.param_groups[0]["lr"],
+                     "seconds": round(time.perf_counter() - t_epoch, 1),
+                     **{f"loss_{k}": round(v / max(1, steps), 5) for k, v in sums.items()}}
+        if val_loader is not None and ((epoch + 1) % tc.val_every_epochs == 0 or epoch + 1 == n_epochs):
+            frames = run_inference(model, val_loader, channel=channel_mode, p=None, seed=tc.seed,
+                                   progress=False)
+            val = summarise(frames)
+            epoch_log.update({"val_ap_30": val["ap_30"], "val_ap_50": val["ap_50"], "val_ap_70": val["ap_70"]})
+        if is_main:
+            history["epochs"].append(epoch_log)
+            improved = epoch_log.get("val_ap_50", -1.0) > history["best_ap_50"]
+            if improved:
+                history["best_ap_50"] = epoch_log["val_ap_50"]
+            common = {"scheme": scheme, "history": history, "epoch": epoch}
+            save_checkpoint(last, model, cfg, optimizer=optim.state_dict(), scheduler=sched.state_dict(),
+                            channel_rng=channel_gen.get_state(), shuffle_rng=shuffle_gen.get_state(), **common)
+            if improved or val_loader is None:
+                save_checkpoint(out_dir / "best.pt", model, cfg, **common)
+            (out_dir / "history.json").write_text(json.dumps(history, indent=2))
+            log(" ".join(f"{k}={v}" for k, v in epoch_log.items()))
+    if is_main:
+        history["train_seconds"] = round(time.perf_counter() - t_start, 1)
+        range_ = measure_feature_range(model, loader, device, max_batches=8)
+        history["feature_range"] = range_
+        for name in ("last.pt", "best.pt"):
+            p = out_dir / name
+            if p.is_file():
+                state = read_checkpoint(p)
+                state.pop("config_obj")
+                state["feature_range"] = range_
+                torch.save(state, p)
+        (out_dir / "history.json").write_text(json.dumps(history, indent=2))
+    if distributed:
+        dist.barrier()
+        dist.destroy_process_group()
+    return history
+
+
+@torch.no_grad()
+def measure_feature_range(model, loader, device, max_batches: int = 8) -> list[float]:
+    """Value range of the clean shared feature (the paper measured [0, 29.5] on OPV2V)."""
+    model.eval()
+    lo, hi = math.inf, -math.inf
+    for i, batch in enumerate(loader):
+        if i >= max_batches:
+            break
+        batch = _to_device(batch, device)
+        feats = model.encode(batch["voxels"], batch["num_points"], batch["coords"],
+                             int(batch["record_len"].sum()))
+        lo, hi = min(lo, float(feats.min())), max(hi, float(feats.max()))
+    return [round(lo, 4), round(hi, 4)] if np.isfinite(lo) else [0.0, 0.0]
+
+
+def _to_device(batch: dict, device) -> dict:
+    if device.type == "cpu":
+        return batch
+    return {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
