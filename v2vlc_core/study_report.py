@@ -1,0 +1,145 @@
+"""docs/RESULTS.md from a study's results.json: the paper's four tables with our numbers next to
+the paper's, and the AP-versus-loss curves as a PNG. Nothing here is typed by hand except the
+paper's published numbers (PAPER below, from Tables I-IV of Li et al. 2023)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+NAMES = {"cpu_none": "No Fusion", "cpu_fcooper": "F-Cooper", "cpu_v2vnet": "V2VNet", "cpu_attfuse": "AttFuse (OPV2V)",
+         "cpu_v2vam": "V2VAM", "cpu_avefuse": "AveFuse", "cpu_v2vam_wo_intra": "V2VAM w/o Intra",
+         "cpu_v2vam_wo_inter": "V2VAM w/o Inter", "cpu_avefuse_lcrn": "AveFuse+LCRN", "cpu_v2vam_lcrn": "V2VAM+LCRN"}
+
+# Published AP@0.5 / AP@0.7: (CARLA towns, Culver City) per (table, method, channel).
+PAPER = {
+    "I": {"cpu_none": {"ideal": (.679, .602, .557, .471), "lossy": (.679, .602, .557, .471)},
+          "cpu_fcooper": {"ideal": (.844, .743, .874, .715), "lossy": (.036, .029, .196, .146)},
+          "cpu_v2vnet": {"ideal": (.874, .712, .855, .630), "lossy": (.024, .014, .102, .061)},
+          "cpu_attfuse": {"ideal": (.871, .793, .868, .745), "lossy": (.015, .011, .010, .006)},
+          "cpu_v2vam": {"ideal": (.926, .861, .885, .785), "lossy": (.085, .075, .095, .070)}},
+    "II": {"cpu_none": {"ideal": (.679, .602, .557, .471), "lossy": (.679, .602, .557, .471)},
+           "cpu_fcooper": {"ideal": (.677, .494, .758, .523), "lossy": (.677, .492, .656, .440)},
+           "cpu_v2vnet": {"ideal": (.713, .465, .702, .408), "lossy": (.714, .465, .702, .409)},
+           "cpu_attfuse": {"ideal": (.804, .645, .742, .576), "lossy": (.739, .603, .718, .561)},
+           "cpu_v2vam_lcrn": {"ideal": (.887, .783, .871, .709), "lossy": (.841, .705, .846, .663)}},
+    "IV": {"cpu_none": (.679, .602, .557, .471), "cpu_avefuse": (.632, .325, .697, .374),
+           "cpu_v2vam_wo_intra": (.613, .490, .637, .458), "cpu_v2vam_wo_inter": (.641, .494, .681, .504),
+           "cpu_v2vam": (.709, .583, .761, .541), "cpu_avefuse_lcrn": (.698, .472, .714, .558),
+           "cpu_v2vam_lcrn": (.841, .705, .846, .663)},
+}
+
+
+def _lookup(evals, config, scheme, split, channel):
+    for e in evals:
+        if (e["config"] == config and e["split"] == split and e["channel"] == channel and not e["sweep"]
+                and (e["scheme"] == scheme or config == "cpu_none")):
+            return e
+    return None
+
+
+def _fmt(v):
+    return "–" if v is None else f"{v:.3f}"
+
+
+def _row(evals, config, scheme, channel, paper):
+    ours = []
+    for split in ("test", "test_heldout"):
+        e = _lookup(evals, config, scheme, split, channel)
+        ours += [e["ap_50"] if e else None, e["ap_70"] if e else None]
+    cells = [f"{_fmt(o)} ({_fmt(p)})" for o, p in zip(ours, paper or (None,) * 4)]
+    return cells
+
+
+def _table(evals, rows, scheme, channels, paper_table, title):
+    lines = [f"### {title}", "",
+             "| Method | Channel | Twin test AP@0.5 | AP@0.7 | Held-out style AP@0.5 | AP@0.7 |",
+             "|---|---|---|---|---|---|"]
+    for config in rows:
+        for ch in channels:
+            paper = None
+            if paper_table is not None:
+                p = PAPER[paper_table].get(config)
+                paper = p.get(ch if ch != "ch_lossy" else "__") if isinstance(p, dict) else p
+            lines.append(f"| {NAMES[config]} | {ch} | " + " | ".join(_row(evals, config, scheme, ch, paper)) + " |")
+    return lines + [""]
+
+
+def plot_curves(results: dict, out_png: Path) -> None:
+    """AP@0.5 and AP@0.7 against a fixed Lossy p, with No Fusion as a line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    evals = [e for e in results["evals"] if e["sweep"]]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    series = {}
+    for e in evals:
+        key = (e["config"], e["scheme"])
+        series.setdefault(key, []).append(e)
+    for ax, metric in zip(axes, ("ap_50", "ap_70")):
+        for (config, scheme), es in sorted(series.items()):
+            es = sorted(es, key=lambda e: e["p"])
+            label = f"{NAMES[config]} ({'Scheme I' if scheme == 'ideal' else 'Scheme II'})"
+            if config == "cpu_none":
+                ax.axhline(es[0][metric], color="black", ls="--", label="No Fusion")
+                continue
+            ax.plot([e["p"] for e in es], [e[metric] for e in es], marker="o", ms=3, label=label,
+                    ls=":" if scheme == "ideal" else "-")
+        ax.set_xlabel("fixed loss probability p (Lossy)")
+        ax.set_ylabel(metric.replace("ap_", "AP@0."))
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=7, loc="lower left")
+    fig.suptitle("Digital-twin test split: AP versus feature loss probability")
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+
+
+def write_report(results_path: str | Path, out_md: str | Path, discussion: str | None = None) -> Path:
+    """Write the results page (tables + curves) from results.json; returns its path."""
+    results_path, out_md = Path(results_path), Path(out_md)
+    results = json.loads(results_path.read_text())
+    evals = results["evals"]
+    png = out_md.parent / "figures" / "ap_vs_loss.png"
+    plot_curves(results, png)
+    m = results["machine"]
+    lines = [
+        "# Results on the digital twin (generated)", "",
+        f"Generated by `v2vlc study report {results_path}` from the study's JSON; do not edit by hand. "
+        "Each cell is **ours (paper)**: our CPU-scale model on the digital twin, and in brackets the "
+        "paper's OPV2V number (CARLA towns / Culver City) for the same row. The twin's held-out town "
+        "style plays the role of Culver City. AP uses rotated-BEV IoU, VOC all-point interpolation, a "
+        "global sort by score. Lossy and Ch-Lossy draw p ~ U[0,1] per CAV per frame (seeded).", "",
+        f"Machine: {m['cpus']} CPU cores, {m['platform']}, Python {m['python']}. Splits (scenes, frames per "
+        f"scene): {results['sizes']}. Epochs per run: {results['epochs']}. Total training time "
+        f"{results['train_seconds_total'] / 60:.1f} min; this invocation took "
+        f"{results['wall_seconds_this_invocation'] / 60:.1f} min.", "",
+    ]
+    lines += _table(evals, ["cpu_none", "cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_v2vam"], "ideal",
+                    ("ideal", "lossy"), "I", "Table I - Scheme I (trained ideal)")
+    lines += _table(evals, ["cpu_none", "cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_v2vam_lcrn"], "lossy",
+                    ("ideal", "lossy"), "II", "Table II - Scheme II (trained lossy)")
+    lines += _table(evals, ["cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_v2vam_lcrn"], "lossy",
+                    ("lossy", "ch_lossy"), None, "Table III - Scheme II, Lossy vs Ch-Lossy (the paper gives no numbers here)")
+    abl = ["cpu_none", "cpu_avefuse", "cpu_v2vam_wo_intra", "cpu_v2vam_wo_inter", "cpu_v2vam", "cpu_avefuse_lcrn",
+           "cpu_v2vam_lcrn"]
+    lines += ["### Table IV - Ablation (Scheme II, tested Lossy)", "",
+              "| Method | Twin test AP@0.5 | AP@0.7 | Held-out style AP@0.5 | AP@0.7 |", "|---|---|---|---|---|"]
+    for config in abl:
+        lines.append(f"| {NAMES[config]} | " + " | ".join(_row(evals, config, "lossy", "lossy", PAPER["IV"][config])) + " |")
+    lines += ["", "## AP versus loss probability", "", f"![AP versus p]({png.relative_to(out_md.parent)})", "",
+              "Solid: Scheme II models; dotted: Scheme I; dashed: No Fusion. Fusion should never fall below "
+              "the dashed line.", "", "## Commands", "", "Training runs:", ""]
+    for rid, r in results["runs"].items():
+        lines.append(f"- `{r['command']}` ({(r['train_seconds'] or 0) / 60:.1f} min, best val AP@0.5 "
+                     f"{_fmt(r['best_val_ap_50'])}, feature range {r['feature_range']})")
+    lines += ["", "Every evaluation's own command is stored with it in results.json (`evals[].command`).", ""]
+    if discussion:
+        lines += ["## Discussion", "", discussion.strip(), ""]
+    out_md.parent.mkdir(parents=True, exist_ok=True)
+    out_md.write_text("\n".join(lines))
+    return out_md
