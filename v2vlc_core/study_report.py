@@ -134,7 +134,7 @@ def write_report(results_path: str | Path, out_md: str | Path, discussion: str |
     lines += ["", "## AP versus loss probability", "", f"![AP versus p]({png.relative_to(out_md.parent)})", "",
               "Solid: Scheme II models; dotted: Scheme I; dashed: No Fusion. Fusion should never fall below "
               "the dashed line.", "", "## Commands", "", "Training runs:", ""]
-    for rid, r in results["runs"].items():
+    for r in results["runs"].values():
         lines.append(f"- `{r['command']}` ({(r['train_seconds'] or 0) / 60:.1f} min, best val AP@0.5 "
                      f"{_fmt(r['best_val_ap_50'])}, feature range {r['feature_range']})")
     lines += ["", "Every evaluation's own command is stored with it in results.json (`evals[].command`).", ""]
