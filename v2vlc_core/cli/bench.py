@@ -1,0 +1,51 @@
+"""`v2vlc bench`: the benchmark commands behind every speed figure in README/docs.
+
+Each benchmark is a script in the repository's `bench/` folder; this command runs it with the
+venv's Python and passes the remaining arguments through (`v2vlc bench models -- --help`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+BENCHES = {
+    "models": ("bench_models.py", "every method at CPU scale, 3 CAVs: train steps/s, inference ms/frame, peak memory"),
+    "twin": ("bench_twin.py", "digital-twin generation speed (frames/s per CAV) at the default LiDAR"),
+    "pillarize": ("bench_pillarize.py", "pillarisation time of one 32-beam scan, and forward timings"),
+    "runtime": ("bench_runtime.py", "the ROS 2 graph: per-stage and end-to-end latency, bytes, overhead"),
+}
+
+
+def bench_dir() -> Path:
+    """The repository's bench/ folder (the package is installed in development mode from the repo)."""
+    return Path(__file__).resolve().parents[2] / "bench"
+
+
+def register(sub):
+    p = sub.add_parser("bench", help="run a benchmark (models, twin, pillarize, runtime)",
+                       description="Run one of the repository's benchmarks; extra arguments go to it.")
+    g = p.add_subparsers(dest="bench_name", metavar="BENCHMARK")
+    p.set_defaults(group_parser=p)
+    for name, (script, text) in BENCHES.items():
+        b = g.add_parser(name, help=text, description=text + f" (bench/{script}); arguments after the "
+                         "name are passed to the script.", add_help=False)
+        b.add_argument("args", nargs="...", help="arguments for the script (try --help)")
+        b.set_defaults(func=_run, script=script)
+
+
+def _run(args):
+    import os
+    import subprocess
+    import sys
+
+    from ..errors import V2VLCError
+
+    script = bench_dir() / args.script
+    if not script.is_file():
+        raise V2VLCError(f"{script} not found: `v2vlc bench` needs the repository checkout")
+    env = os.environ.copy()
+    if args.script == "bench_runtime.py":
+        from ..rosenv import ros_env
+
+        env = ros_env()
+    return subprocess.run([sys.executable, str(script), *args.args], env=env).returncode
