@@ -1,0 +1,173 @@
+"""CooperativeDetector: PointPillars encoder -> (lossy channel) -> LCRN -> fusion -> anchor head.
+
+Data flow of :meth:`CooperativeDetector.forward` (docs/ARCHITECTURE.md):
+
+1. ``encode``: PillarVFE -> scatter -> BEV backbone -> shrink header = the SHARED feature
+   (A, C, H, W) of every agent (all CAV points were projected into the ego frame before
+   pillarisation, so every map lies on the ego grid).
+2. The clean features are kept (the repair target), then the channel corrupts the non-ego
+   agents (``channel.corruption.corrupt_shared``; the ego is never touched).
+3. ``fuse``: LCRN repairs every non-ego feature when ``cfg.lcrn.enabled``; then the fusion
+   module (``models.fusion.build_fusion``) merges each sample's agents into the ego's (B, C, H, W).
+   With ``fusion.uncertainty`` the LCRN log-scale maps go to the fusion as ``uncertainty``.
+4. ``head``: 1x1 convs -> class logits (B, n_a, H, W), box codes (B, 7 n_a, H, W).
+
+Loss (:meth:`loss`): ``det_weight * (cls_weight * focal + reg_weight * smooth-L1)`` plus, when
+LCRN is on and the batch has CAVs, ``repair_weight * L_repair`` with
+``L_repair = L1(repaired, clean)`` (the paper's L_LC) and, when ``lcrn.uncertainty``, plus the
+Laplace NLL of the DETACHED residual ``|repaired.detach() - clean|`` w.r.t. the predicted
+log-scale. Detaching keeps the paper's L1 as the only repair objective for the repaired
+feature (the NLL's 1/b weighting would otherwise re-weight the repair towards easy locations);
+the NLL only trains the scale head to predict the expected absolute repair error. The clean
+feature is a target and is detached too: the encoder is trained by the detection loss only
+(the repair loss must not be able to shrink the features to make repair easier).
+
+A sample with ``record_len == 1`` is ego-only (No Fusion for that sample).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ..channel.corruption import corrupt_shared
+from ..config import CHANNEL_MODES, ExperimentConfig
+from ..errors import ConfigError
+from .backbone import BaseBEVBackbone, ShrinkHeader
+from .fusion import build_fusion, non_ego_mask
+from .head import (
+    AnchorHead,
+    assign_targets,
+    decode_predictions,
+    flatten_outputs,
+    make_anchors,
+    sigmoid_focal_loss,
+    smooth_l1_box_loss,
+)
+from .lcrn import LCRN, repair_l1_loss, repair_laplace_nll
+from .pillars import PillarVFE, PointPillarScatter
+
+
+class CooperativeDetector(nn.Module):
+    """The whole cooperative detector of one experiment config (see the module docstring)."""
+
+    def __init__(self, cfg: ExperimentConfig):
+        super().__init__()
+        self.cfg = cfg
+        pc, bc = cfg.pillars, cfg.backbone
+        self.vfe = PillarVFE(bc.vfe_filters, pc.lidar_range, pc.voxel_size)
+        self.scatter = PointPillarScatter(pc.grid_size)
+        self.backbone = BaseBEVBackbone(bc.vfe_filters, bc.layer_nums, bc.layer_strides, bc.num_filters,
+                                        bc.upsample_strides, bc.num_upsample_filters)
+        self.shrink = ShrinkHeader(self.backbone.out_channels, bc.shrink_channels, bc.shrink_stride)
+        c, h, w = cfg.feature_shape
+        self.channels = c
+        self.lcrn = (LCRN(c, kernel_size=cfg.lcrn.kernel_size, base_channels=cfg.lcrn.base_channels,
+                          predict_uncertainty=cfg.lcrn.uncertainty) if cfg.lcrn.enabled else None)
+        self.fusion = build_fusion(cfg.fusion.method, c, **_fusion_options(cfg))
+        n_a = len(cfg.head.anchor_yaws_deg)
+        self.anchor_head = AnchorHead(c, n_a)
+        anchors = make_anchors((h, w), pc.lidar_range, pc.voxel_size, bc.feature_stride,
+                               cfg.head.anchor_size, cfg.head.anchor_yaws_deg, cfg.head.anchor_z)
+        self.register_buffer("anchors", anchors.reshape(-1, 7), persistent=False)
+        vr = cfg.channel.value_range
+        self.value_range = vr if vr == "auto" else tuple(vr)
+
+    # ------------------------------------------------------------------ stages
+    def encode(self, voxels, num_points, coords, num_agents: int) -> torch.Tensor:
+        """Pillars of all agents -> shared features (A, C, H, W); coords (P, 3) [agent, iy, ix]."""
+        pf = self.vfe(voxels, num_points, coords)
+        bev = self.scatter(pf, coords, int(num_agents))
+        return self.shrink(self.backbone(bev))
+
+    def fuse(self, features: torch.Tensor, record_len: torch.Tensor):
+        """(A, C, H, W) received features -> (fused (B, C, H, W), aux).
+
+        aux: ``repaired`` (N_cav, C, H, W) and ``log_scale`` (N_cav, 1, H, W) or None when LCRN
+        is on (``uncertainty`` is the same log-scale, the contract's name), else empty.
+        """
+        record_len = torch.as_tensor(record_len, dtype=torch.long, device=features.device).reshape(-1)
+        aux: dict = {}
+        uncertainty = None
+        if self.lcrn is not None:
+            cav = torch.nonzero(non_ego_mask(record_len)).reshape(-1)
+            repaired, log_scale = self.lcrn(features[cav])
+            features = features.index_copy(0, cav, repaired)
+            aux = {"repaired": repaired, "log_scale": log_scale, "uncertainty": log_scale}
+            if self.cfg.fusion.uncertainty:
+                uncertainty = log_scale
+        fused = self.fusion(features, record_len, uncertainty=uncertainty)
+        return fused, aux
+
+    def head(self, fused: torch.Tensor):
+        """(B, C, H, W) -> (cls (B, n_a, H, W), reg (B, 7 n_a, H, W))."""
+        return self.anchor_head(fused)
+
+    def forward(self, batch: dict, channel: str | None = None, p: float | None = None,
+                generator: torch.Generator | None = None, channel_mode: str | None = None) -> dict:
+        """Run the detector on a batch (data.batch / data.dataset layout).
+
+        Args:
+            channel: "ideal" (default), "lossy" or "ch_lossy" (``channel_mode`` is an alias).
+            p: loss probability; None draws p ~ U[0, 1] per CAV (training).
+            generator: torch.Generator for the channel (required unless ideal).
+        Returns:
+            dict with ``cls``, ``reg``, ``record_len``, ``clean`` (A, C, H, W) shared features
+            before the channel, ``received`` (after it), ``p_used`` (A,), ``cav_index`` and the
+            fusion aux (``repaired``, ``log_scale`` with LCRN).
+        """
+        mode = channel_mode or channel or "ideal"
+        if mode not in CHANNEL_MODES:
+            raise ConfigError(f"detector.forward: channel must be one of {CHANNEL_MODES}, got {mode!r}")
+        dev = self.anchors.device
+        record_len = torch.as_tensor(batch["record_len"], dtype=torch.long).reshape(-1)
+        num_agents = int(record_len.sum())
+        clean = self.encode(torch.as_tensor(batch["voxels"], device=dev),
+                            torch.as_tensor(batch["num_points"], device=dev),
+                            torch.as_tensor(batch["coords"], device=dev), num_agents)
+        received, p_used, _ = corrupt_shared(clean, record_len, mode, p=p, value_range=self.value_range,
+                                             generator=generator)
+        rl_dev = record_len.to(dev)
+        fused, aux = self.fuse(received, rl_dev)
+        cls, reg = self.head(fused)
+        out = {"cls": cls, "reg": reg, "record_len": rl_dev, "clean": clean, "received": received,
+               "p_used": p_used, "cav_index": torch.nonzero(non_ego_mask(rl_dev)).reshape(-1)}
+        out.update(aux)
+        return out
+
+    # ------------------------------------------------------------------ training / inference
+    def loss(self, out: dict, batch: dict):
+        """(total, parts) with parts ``cls``, ``reg``, ``det``, ``repair``, ``total`` (tensors)."""
+        lc = self.cfg.loss
+        dev = out["cls"].device
+        gt = torch.as_tensor(batch["gt_boxes"], dtype=torch.float32, device=dev)
+        mask = torch.as_tensor(batch["gt_mask"], dtype=torch.bool, device=dev)
+        labels, targets = assign_targets(self.anchors, gt, mask, self.cfg.head.pos_iou, self.cfg.head.neg_iou)
+        logits, codes = flatten_outputs(out["cls"], out["reg"])
+        cls = sigmoid_focal_loss(logits, labels, lc.focal_alpha, lc.focal_gamma)
+        reg = smooth_l1_box_loss(codes, targets, labels, lc.smooth_l1_beta)
+        det = lc.cls_weight * cls + lc.reg_weight * reg
+        repair = det.new_zeros(())
+        if self.lcrn is not None and out.get("repaired") is not None and out["repaired"].shape[0] > 0:
+            clean_cav = out["clean"][out["cav_index"]].detach()
+            repair = repair_l1_loss(out["repaired"], clean_cav)
+            if out.get("log_scale") is not None:
+                repair = repair + repair_laplace_nll(out["repaired"].detach(), clean_cav, out["log_scale"])
+        total = lc.det_weight * det + lc.repair_weight * repair
+        return total, {"cls": cls, "reg": reg, "det": det, "repair": repair, "total": total}
+
+    @torch.no_grad()
+    def decode(self, out: dict):
+        """Per sample (boxes (K, 7) np.float32 in the ego frame, scores (K,) np.float32)."""
+        pp = self.cfg.postprocess
+        return decode_predictions(out["cls"], out["reg"], self.anchors, pp.score_threshold, pp.nms_iou,
+                                  pp.max_boxes)
+
+
+def _fusion_options(cfg: ExperimentConfig) -> dict:
+    """Constructor options of the fusion module: V2VAM takes the branch / uncertainty / passes
+    switches; the baselines take none (build_fusion rejects unknown options)."""
+    if cfg.fusion.method != "v2vam":
+        return {}
+    return {"intra": cfg.fusion.intra, "inter": cfg.fusion.inter,
+            "uncertainty": cfg.fusion.uncertainty, "passes": cfg.fusion.passes}
