@@ -12,11 +12,15 @@ Design decisions (paper: LCRN + V2VAM, Eq. intra / inter attention):
   the attended value. (CCNet adds ``gamma * out + x``; the paper does not.)
 - ``logit_bias`` is a per-KEY-location additive bias (N, 1, H, W); V2VAM uses it to
   subtract a learned multiple of the repair uncertainty from the inter-vehicle logits.
-- ``carry``: an optional per-key scalar map c (N, 1, H, W) in the LOG domain. The pass
-  also returns log(sum_j a_j exp(c_j)), the attention-weighted mean of exp(c) written back
-  in the log domain. With c = log b (Laplace scale of the LCRN repair, i.e. its expected
-  absolute error) this is an upper bound on the expected absolute error of the attended
-  value (triangle inequality), so a second pass can keep down-weighting uncertain mixes.
+- ``carry``: an optional per-key scalar map c (N, 1, H, W). The pass also returns
+  sum_j a_j c_j, the attention-weighted mean of c over the same keys. V2VAM carries the
+  LCRN log-scale u = log b this way: the carried value is the log of the attention-weighted
+  geometric mean of the repair scales that went into each attended value, which the second
+  pass uses as the uncertainty of its keys. (We tried log sum_j a_j b_j, the bound on the
+  mixed absolute error, first: with precision weighting a_j ~ 1/b_j the product a_j b_j no
+  longer vanishes for an ignored location, so the CONTENT of a hugely uncertain location
+  leaked into pass 2 through its logit. The linear carry gives a location with ~0 weight
+  ~0 influence, whatever it holds.)
 
 Two passes give every output position a path to every input position. For SELF attention
 (query source = key/value source) pass 2 uses pass 1's output as query and key/value, as
@@ -51,7 +55,9 @@ def _check_maps(name: str, t: torch.Tensor | None, n: int, h: int, w: int) -> No
         )
 
 
-def criss_cross_logits(q: torch.Tensor, k: torch.Tensor, logit_bias: torch.Tensor | None = None) -> torch.Tensor:
+def criss_cross_logits(
+    q: torch.Tensor, k: torch.Tensor, logit_bias: torch.Tensor | None = None
+) -> torch.Tensor:
     """Joint criss-cross logits (N, H, W, W + H) for projected queries/keys (N, d, H, W).
 
     Entry [..., :W] is the row key (y, x'), entry [..., W + y'] the column key (y', x); the
@@ -76,17 +82,6 @@ def criss_cross_aggregate(weights: torch.Tensor, v: torch.Tensor) -> torch.Tenso
     w = v.shape[-1]
     a_row, a_col = weights[..., :w], weights[..., w:]
     return torch.einsum("nyxw,ncyw->ncyx", a_row, v) + torch.einsum("nyxz,nczx->ncyx", a_col, v)
-
-
-def _carry_log_mean(logits: torch.Tensor, carry: torch.Tensor) -> torch.Tensor:
-    """log(sum_j softmax(logits)_j * exp(carry_j)) over the criss-cross keys -> (N, 1, H, W)."""
-    n, _, h, w = carry.shape
-    c = carry[:, 0]
-    c_row = c[:, :, None, :].expand(n, h, w, w)
-    c_col = c.transpose(1, 2)[:, None, :, :].expand(n, h, w, h)
-    joint = torch.cat([c_row, c_col], dim=-1)
-    out = torch.logsumexp(logits + joint, dim=-1) - torch.logsumexp(logits, dim=-1)
-    return out[:, None]
 
 
 class CrissCrossAttention(nn.Module):
@@ -123,8 +118,8 @@ class CrissCrossAttention(nn.Module):
     ):
         """Attend from ``query_feat`` (N, C, H, W) over the criss-cross of ``kv_feat`` (N, C, H, W).
 
-        Returns the attended value (N, C, H, W); when ``carry`` (N, 1, H, W, log domain) is
-        given, returns ``(attended, carried)`` with carried = log(sum_j a_j exp(carry_j)).
+        Returns the attended value (N, C, H, W); when ``carry`` (N, 1, H, W) is
+        given, returns ``(attended, carried)`` with carried = sum_j a_j carry_j (N, 1, H, W).
         """
         if query_feat.dim() != 4 or query_feat.shape != kv_feat.shape:
             raise AttentionInputError(
@@ -136,12 +131,11 @@ class CrissCrossAttention(nn.Module):
             raise AttentionInputError(f"criss-cross attention: expected {self.channels} channels, got {c}")
         _check_maps("logit_bias", logit_bias, n, h, w)
         _check_maps("carry", carry, n, h, w)
-        logits = self.attention_logits(query_feat, kv_feat, logit_bias)
-        weights = torch.softmax(logits, dim=-1)
+        weights = torch.softmax(self.attention_logits(query_feat, kv_feat, logit_bias), dim=-1)
         out = criss_cross_aggregate(weights, self.value(kv_feat))
         if carry is None:
             return out
-        return out, _carry_log_mean(logits, carry)
+        return out, criss_cross_aggregate(weights, carry)
 
 
 class RecurrentCrissCross(nn.Module):
@@ -156,7 +150,11 @@ class RecurrentCrissCross(nn.Module):
 
     Uncertainty: ``key_log_scale`` (N, 1, H, W) is a log-domain per-key uncertainty of the
     key/value source; each pass gets the logit bias ``-uncertainty_weight * u_p`` with
-    u_1 = key_log_scale and u_{p+1} the attention-carried log-mean of exp(u_p).
+    u_1 = key_log_scale and u_{p+1} the attention-weighted mean of u_p (``carry``).
+
+    Receptive field: self mode, every output sees every input after two passes. Cross
+    mode, every output sees every ``kv_feat`` location after two passes, and the query
+    feature at its own criss-cross (V2VAM's intra branch supplies the full ego context).
     """
 
     def __init__(self, channels: int, qk_channels: int | None = None, passes: int = 2):

@@ -97,7 +97,9 @@ def cav_uncertainty(
     a, _, h, w = shape
     n_cav = a - record_len.numel()
     if uncertainty.dim() != 4 or uncertainty.shape[1] != 1 or uncertainty.shape[2:] != (h, w):
-        raise FusionInputError(f"fusion: uncertainty must be (N, 1, {h}, {w}), got {tuple(uncertainty.shape)}")
+        raise FusionInputError(
+            f"fusion: uncertainty must be (N, 1, {h}, {w}), got {tuple(uncertainty.shape)}"
+        )
     if uncertainty.shape[0] == a and a != n_cav:
         return uncertainty[non_ego_mask(record_len)]
     if uncertainty.shape[0] == n_cav:

@@ -45,7 +45,9 @@ class RepairInputError(V2VLCError):
 _KERNEL_NORMS = ("none", "softmax")
 
 
-def apply_kernels(features: torch.Tensor, kernels: torch.Tensor, k: int, method: str = "shift") -> torch.Tensor:
+def apply_kernels(
+    features: torch.Tensor, kernels: torch.Tensor, k: int, method: str = "shift"
+) -> torch.Tensor:
     """Kernel-prediction filtering: out[n,c,y,x] = sum_{i,j} K[n, i*k+j, y, x] * S[n, c, y+i-r, x+j-r].
 
     Args:
@@ -87,7 +89,9 @@ def apply_kernels(features: torch.Tensor, kernels: torch.Tensor, k: int, method:
 def repair_l1_loss(repaired: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:
     """The paper's repair loss L_LC: mean absolute error between repaired and clean features."""
     if repaired.shape != clean.shape:
-        raise RepairInputError(f"repair_l1_loss: shapes differ, {tuple(repaired.shape)} vs {tuple(clean.shape)}")
+        raise RepairInputError(
+            f"repair_l1_loss: shapes differ, {tuple(repaired.shape)} vs {tuple(clean.shape)}"
+        )
     return (repaired - clean).abs().mean()
 
 
@@ -169,7 +173,9 @@ class LCRN(nn.Module):
         for i in range(1, levels):
             self.down.append(nn.Conv2d(widths[i - 1], widths[i - 1], 3, stride=2, padding=1))
             self.enc.append(_ConvBlock(widths[i - 1], widths[i]))
-        self.dec = nn.ModuleList(_ConvBlock(widths[i] + widths[i - 1], widths[i - 1]) for i in range(levels - 1, 0, -1))
+        self.dec = nn.ModuleList(
+            _ConvBlock(widths[i] + widths[i - 1], widths[i - 1]) for i in range(levels - 1, 0, -1)
+        )
         kk = kernel_size * kernel_size
         self.kernel_head = nn.Conv2d(widths[0], kk, 1)
         nn.init.zeros_(self.kernel_head.weight)

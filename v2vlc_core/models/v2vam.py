@@ -14,9 +14,9 @@ s = softplus(alpha) > 0 (initialised to 1). Because softmax(l - s log b) is prop
 exp(l) * b^(-s), this is precision weighting of the keys: s = 1 weights each repaired
 location by its inverse expected absolute error, s = 2 by inverse variance, and a location
 with huge uncertainty gets (near) zero weight. The second pass's keys are first-pass
-outputs (mixes of CAV locations); their uncertainty is carried as log(sum_j a_j b_j), an
-upper bound on the expected absolute error of the mix, so the second pass is uncertainty
-aware too. Switch: ``uncertainty=False``, or no uncertainty given (LCRN off), drops the bias.
+outputs (mixes of CAV locations); their uncertainty is carried as sum_j a_j log b_j (the
+log of the attention-weighted geometric mean of the mixed scales), so the second pass is
+uncertainty aware too and a location pass 1 ignored has no influence on pass 2. Switch: ``uncertainty=False``, or no uncertainty given (LCRN off), drops the bias.
 
 Ablations (paper Table: "V2VAM w/o Intra", "V2VAM w/o Inter"): removing a branch replaces
 its attention by the identity map (each location attends only to itself, raw features):
@@ -104,7 +104,6 @@ class V2VAM(nn.Module):
 
     def forward(self, features, record_len, uncertainty=None):
         rl = check_record_len(features, record_len)
-        b = rl.numel()
         ego = features[ego_indices(rl)]
 
         if self.use_intra:
@@ -126,7 +125,6 @@ class V2VAM(nn.Module):
                 a_inter = a_inter.index_add(0, cav_sid, per_cav)
             elif self.inter_off == "identity":
                 a_inter = a_inter.index_add(0, cav_sid, cav_feat)
-        assert a_inter.shape[0] == b
 
         fused = a_intra + a_inter
         k, p = self.pool_kernel, self.pool_kernel // 2

@@ -1,0 +1,149 @@
+"""Criss-cross attention: equality with explicitly masked full attention, carried uncertainty,
+and the one-pass / two-pass receptive field (gradient check)."""
+
+import math
+
+import pytest
+import torch
+
+from v2vlc_core.models.attention import AttentionInputError, CrissCrossAttention, RecurrentCrissCross
+
+
+def _seeded(module, seed):
+    """Re-draw every parameter from an explicit generator (no global seed), float64."""
+    g = torch.Generator().manual_seed(seed)
+    module = module.double()
+    with torch.no_grad():
+        for prm in module.parameters():
+            prm.copy_(torch.randn(prm.shape, generator=g, dtype=prm.dtype) * 0.5)
+    return module
+
+
+def _rand(*shape, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(*shape, generator=g, dtype=torch.float64)
+
+
+def _masked_full_attention(block, query_feat, kv_feat, logit_bias=None):
+    """Reference: (HW x HW) scaled dot-product attention masked to the query's row and column."""
+    n, c, h, w = kv_feat.shape
+    q = block.query(query_feat).flatten(2)  # (N, d, HW)
+    k = block.key(kv_feat).flatten(2)
+    v = block.value(kv_feat).flatten(2)  # (N, C, HW)
+    logits = torch.einsum("ndi,ndj->nij", q, k) / math.sqrt(q.shape[1])
+    ys = torch.arange(h).repeat_interleave(w)
+    xs = torch.arange(w).repeat(h)
+    same = (ys[:, None] == ys[None, :]) | (xs[:, None] == xs[None, :])
+    assert int(same[0].sum()) == h + w - 1
+    if logit_bias is not None:
+        logits = logits + logit_bias.flatten(2)  # (N, 1, HW): bias of key j
+    logits = logits.masked_fill(~same, float("-inf"))
+    a = torch.softmax(logits, -1)
+    out = torch.einsum("nij,ncj->nci", a, v).view(n, c, h, w)
+    return out, a, logits
+
+
+@pytest.mark.parametrize("hw", [(3, 5), (4, 4), (1, 6), (5, 1)])
+def test_equals_masked_full_attention(hw):
+    h, w = hw
+    block = _seeded(CrissCrossAttention(6, qk_channels=3), 20)
+    qf, kvf = _rand(2, 6, h, w, seed=1), _rand(2, 6, h, w, seed=2)
+    bias = _rand(2, 1, h, w, seed=3) * 3
+    for query, kv, b in [(kvf, kvf, None), (qf, kvf, None), (qf, kvf, bias)]:
+        got = block(query, kv, logit_bias=b)
+        ref, _, _ = _masked_full_attention(block, query, kv, b)
+        torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-10)
+
+
+def test_carry_is_attention_weighted_mean():
+    h, w = 4, 3
+    block = _seeded(CrissCrossAttention(5, qk_channels=2), 21)
+    qf, kvf = _rand(2, 5, h, w, seed=4), _rand(2, 5, h, w, seed=5)
+    bias, carry = _rand(2, 1, h, w, seed=6), _rand(2, 1, h, w, seed=7)
+    out, carried = block(qf, kvf, logit_bias=bias, carry=carry)
+    _, a, _ = _masked_full_attention(block, qf, kvf, bias)
+    ref = torch.einsum("nij,nj->ni", a, carry.flatten(1)).view(2, 1, h, w)
+    torch.testing.assert_close(carried, ref, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(out, block(qf, kvf, logit_bias=bias))
+
+
+def test_huge_key_bias_gives_zero_weight():
+    h, w = 4, 5
+    block = _seeded(CrissCrossAttention(4), 22)
+    x = _rand(1, 4, h, w, seed=8)
+    bias = torch.zeros(1, 1, h, w, dtype=torch.float64)
+    bias[0, 0, 2, 3] = -1e4
+    _, a, _ = _masked_full_attention(block, x, x, bias)
+    assert float(a[0, :, 2 * w + 3].max().detach()) == 0.0
+    # hence the value at that key no longer matters
+    x2 = x.clone()
+    x2[0, :, 2, 3] += 100.0
+    q = _rand(1, 4, h, w, seed=9)
+    torch.testing.assert_close(block(q, x, bias), block(q, x2, bias), rtol=0, atol=1e-12)
+
+
+def _dependence(fn, inp, y0, x0):
+    inp = inp.clone().requires_grad_(True)
+    out = fn(inp)
+    out[:, :, y0, x0].sum().backward()
+    return inp.grad.abs().sum(dim=(0, 1)) > 0  # (H, W) bool
+
+
+def _cross_mask(h, w, y0, x0):
+    m = torch.zeros(h, w, dtype=torch.bool)
+    m[y0, :] = True
+    m[:, x0] = True
+    return m
+
+
+@pytest.mark.parametrize("mode", ["self", "cross_kv", "cross_query"])
+def test_one_pass_sees_cross_two_passes_see_everything(mode):
+    h, w, y0, x0 = 5, 6, 1, 4
+    one = _seeded(RecurrentCrissCross(4, qk_channels=2, passes=1), 23)
+    two = _seeded(RecurrentCrissCross(4, qk_channels=2, passes=2), 24)
+    ego, cav = _rand(1, 4, h, w, seed=10), _rand(1, 4, h, w, seed=11)
+
+    def runner(mod):
+        if mode == "self":
+            return lambda t: mod(t)
+        if mode == "cross_kv":
+            return lambda t: mod(ego, t)
+        return lambda t: mod(t, cav)
+
+    inp = ego if mode != "cross_kv" else cav
+    dep1 = _dependence(runner(one), inp, y0, x0)
+    dep2 = _dependence(runner(two), inp, y0, x0)
+    cross = _cross_mask(h, w, y0, x0)
+    if mode == "cross_query":
+        # the query feature enters at the position itself in pass 1, at its cross after 2
+        point = torch.zeros(h, w, dtype=torch.bool)
+        point[y0, x0] = True
+        assert torch.equal(dep1, point)
+        assert torch.equal(dep2, cross)
+    else:
+        assert torch.equal(dep1, cross)
+        assert bool(dep2.all())
+
+
+def test_two_pass_uncertainty_makes_location_irrelevant():
+    h, w = 4, 5
+    rcc = _seeded(RecurrentCrissCross(4, qk_channels=2, passes=2), 24)
+    ego, cav = _rand(1, 4, h, w, seed=12), _rand(1, 4, h, w, seed=13)
+    u = torch.zeros(1, 1, h, w, dtype=torch.float64)
+    u[0, 0, 1, 2] = 1e4
+    cav2 = cav.clone()
+    cav2[0, :, 1, 2] += 50.0
+    a = rcc(ego, cav, key_log_scale=u)
+    b = rcc(ego, cav2, key_log_scale=u)
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+    assert not torch.allclose(rcc(ego, cav), rcc(ego, cav2))
+
+
+def test_shape_errors():
+    block = CrissCrossAttention(4)
+    with pytest.raises(AttentionInputError):
+        block(torch.zeros(1, 4, 3, 3), torch.zeros(1, 4, 3, 4))
+    with pytest.raises(AttentionInputError):
+        block(torch.zeros(1, 4, 3, 3), torch.zeros(1, 4, 3, 3), logit_bias=torch.zeros(1, 2, 3, 3))
+    with pytest.raises(AttentionInputError):
+        block(torch.zeros(1, 3, 3, 3), torch.zeros(1, 3, 3, 3))
