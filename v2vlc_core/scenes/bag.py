@@ -1,0 +1,396 @@
+"""Scene <-> ROS 2 MCAP bag, without ROS: `mcap` writes the file, `mcap-ros2-support` the CDR.
+
+Layout of a scene bag (profile `ros2`, schemas `ros2msg` with their dependencies appended after a
+line of 80 `=` and `MSG: pkg/msg/Name`, messages `cdr`), per CAV `<id>`:
+- `/cav_<id>/lidar/points` sensor_msgs/msg/PointCloud2: the raw sensor-frame points exactly as in
+  the PCD (fields x, y, z, intensity float32, little endian), frame_id `cav_<id>_lidar`.
+- `/cav_<id>/pose` v2vlc_msgs/msg/VehicleMeta: `lidar_pose` the exact OPV2V 6-tuple (CARLA,
+  left-handed, degrees) and `pose` the same pose in ROS convention (right-handed): the world is
+  mirrored in y, so position (x, -y, z) and rotation S R S with S = diag(1, -1, 1).
+- `/cav_<id>/ground_truth` v2vlc_msgs/msg/Detection3DArray: that CAV's labelled vehicles as boxes
+  in its LiDAR frame (CARLA coordinates, like the points), `object_id` the actor id, score 1.
+Stamps: `t0 + 0.1 s * index` on the scene timeline (10 Hz); the original 6-digit timestamps, the
+scenario name, the CAV ids and the ego id are in the metadata record `v2vlc_scene`. Channels carry
+`offered_qos_profiles` (rosbag2's YAML) and `topic_type_hash` (RIHS01, computed with the `rosbags`
+type store; omitted when `rosbags` is not installed); a `rosbag2` metadata record holds
+`serialized_metadata`. The mcap writer adds statistics, summary and indexes.
+"""
+
+import json
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..errors import BagFormatError
+from ..geometry.poses import pose_to_matrix
+from .cooperative import labels_to_boxes
+
+T0_NS = 1_600_000_000 * 10**9  # fixed epoch of the scene timeline (2020-09-13T12:26:40Z)
+PERIOD_NS = 100_000_000  # 10 Hz
+SEPARATOR = "=" * 80
+POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
+VEHICLE_META = "v2vlc_msgs/msg/VehicleMeta"
+DETECTIONS = "v2vlc_msgs/msg/Detection3DArray"
+_PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
+               "int32", "uint32", "int64", "uint64", "string", "wstring"}
+_FLOAT32 = 7  # sensor_msgs/PointField FLOAT32
+
+# rosbag2 (Jazzy) QoS YAML: keep_last 10, reliable, volatile, default (0) durations.
+QOS_YAML = """- history: keep_last
+  depth: 10
+  reliability: reliable
+  durability: volatile
+  deadline:
+    sec: 0
+    nsec: 0
+  lifespan:
+    sec: 0
+    nsec: 0
+  liveliness: automatic
+  liveliness_lease_duration:
+    sec: 0
+    nsec: 0
+  avoid_ros_namespace_conventions: false
+"""
+
+
+def msg_search_paths() -> list:
+    """Folders `<root>/<pkg>/msg/*.msg` are looked up in: this repo's msgs/ (as v2vlc_msgs), then
+    the share/ folders of the Python prefix and of AMENT_PREFIX_PATH."""
+    import os
+
+    roots = [Path(sys.prefix) / "share"]
+    roots += [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
+              if p]
+    return roots
+
+
+def _msg_file(typename: str) -> Path:
+    pkg, _, name = typename.split("/")
+    if pkg == "v2vlc_msgs":
+        p = Path(__file__).resolve().parents[2] / "msgs" / "msg" / f"{name}.msg"
+        if p.exists():
+            return p
+    for root in msg_search_paths():
+        p = root / pkg / "msg" / f"{name}.msg"
+        if p.exists():
+            return p
+    raise BagFormatError(f"message definition {typename} not found (looked in msgs/msg and "
+                         f"{[str(r) for r in msg_search_paths()]})")
+
+
+def _deps(text: str, pkg: str) -> list:
+    """Full names of the non-primitive field types of a .msg text."""
+    out = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        typ, rest = (line.split(None, 1) + [""])[:2]
+        if re.match(r"^[A-Za-z][A-Za-z0-9_]*\s*=", rest):
+            continue  # constant
+        base = typ.split("[", 1)[0].split("<=", 1)[0]
+        if base in _PRIMITIVES:
+            continue
+        if "/" in base:
+            p, n = base.split("/", 1)
+            n = n.split("/")[-1]
+        else:
+            p, n = pkg, base
+        out.append(f"{p}/msg/{n}")
+    return out
+
+
+def msg_definition(typename: str) -> str:
+    """The ros2msg schema text of `pkg/msg/Name`: its .msg text, then every dependency (depth
+    first, each once) after a line of 80 '=' and `MSG: pkg/msg/Name`."""
+    main = _msg_file(typename).read_text()
+    parts, seen = [main.rstrip("\n")], {typename}
+    stack = list(reversed(_deps(main, typename.split("/")[0])))
+    while stack:
+        dep = stack.pop()
+        if dep in seen:
+            continue
+        seen.add(dep)
+        text = _msg_file(dep).read_text()
+        parts.append(f"{SEPARATOR}\nMSG: {dep}\n{text.rstrip(chr(10))}")
+        stack.extend(reversed(_deps(text, dep.split("/")[0])))
+    return "\n".join(parts) + "\n"
+
+
+def split_definition(typename: str, text: str) -> list:
+    """A ros2msg schema text -> [(type name, .msg text)] (main type first)."""
+    chunks = text.split(SEPARATOR + "\n")
+    out = [(typename, chunks[0])]
+    for c in chunks[1:]:
+        head, _, body = c.partition("\n")
+        out.append((head.removeprefix("MSG: ").strip(), body))
+    return out
+
+
+def type_hash(typename: str, definitions: dict):
+    """RIHS01 type hash via the `rosbags` type store (None when rosbags is unavailable)."""
+    try:
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    except ImportError:
+        return None
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for name, text in definitions.items():
+        for sub, body in split_definition(name, text):
+            if sub.startswith("v2vlc_msgs/"):  # standard types are in the Jazzy store already
+                types.update(get_types_from_msg(body, sub))
+    store.register(types)
+    return store.hash_rihs01(typename)
+
+
+def ros_pose_from_carla(pose6) -> dict:
+    """OPV2V/CARLA pose (left-handed) -> ROS geometry_msgs/Pose dict (right-handed, y mirrored)."""
+    m = pose_to_matrix(pose6)
+    s = np.diag([1.0, -1.0, 1.0])
+    r = s @ m[:3, :3] @ s
+    q = _quat_from_matrix(r)
+    return {"position": {"x": float(m[0, 3]), "y": float(-m[1, 3]), "z": float(m[2, 3])},
+            "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}
+
+
+def _quat_from_matrix(r) -> list:
+    """(x, y, z, w) unit quaternion of a rotation matrix, w >= 0."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4]
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
+        q = [s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s]
+    elif r[1, 1] > r[2, 2]:
+        s = np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
+        q = [(r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s]
+    else:
+        s = np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
+        q = [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4, (r[1, 0] - r[0, 1]) / s]
+    q = np.asarray(q) / np.linalg.norm(q)
+    if q[3] < 0:
+        q = -q
+    return [float(v) for v in q]
+
+
+def matrix_from_ros_pose(pose: dict) -> np.ndarray:
+    """ROS Pose dict -> 4x4 right-handed matrix (for checks and viewers)."""
+    o = pose["orientation"]
+    x, y, z, w = o["x"], o["y"], o["z"], o["w"]
+    m = np.eye(4)
+    m[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    p = pose["position"]
+    m[:3, 3] = (p["x"], p["y"], p["z"])
+    return m
+
+
+def _stamp(ns: int) -> dict:
+    return {"sec": ns // 10**9, "nanosec": ns % 10**9}
+
+
+def _cloud_msg(points: np.ndarray, stamp_ns: int, frame_id: str) -> dict:
+    pts = np.ascontiguousarray(points[:, :4], dtype="<f4")
+    n = len(pts)
+    return {"header": {"stamp": _stamp(stamp_ns), "frame_id": frame_id}, "height": 1, "width": n,
+            "fields": [{"name": nm, "offset": 4 * i, "datatype": _FLOAT32, "count": 1}
+                       for i, nm in enumerate(("x", "y", "z", "intensity"))],
+            "is_bigendian": False, "point_step": 16, "row_step": 16 * n,
+            "data": pts.tobytes(), "is_dense": True}
+
+
+def _gt_msg(vehicles: dict, lidar_pose, stamp_ns: int, cav_id: int) -> dict:
+    boxes, ids = labels_to_boxes(vehicles, np.linalg.inv(pose_to_matrix(lidar_pose)))
+    dets = [{"center": {"x": float(b[0]), "y": float(b[1]), "z": float(b[2])},
+             "size": {"x": float(b[3]), "y": float(b[4]), "z": float(b[5])},
+             "yaw": float(b[6]), "score": 1.0, "class_name": "vehicle", "object_id": int(i)}
+            for b, i in zip(boxes, ids)]
+    return {"header": {"stamp": _stamp(stamp_ns), "frame_id": f"cav_{cav_id}_lidar"},
+            "detections": dets, "ego_id": str(cav_id), "fused_vehicle_ids": [],
+            "missing_vehicle_ids": []}
+
+
+def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd") -> dict:
+    """Write one OPV2V scenario as a ROS 2 MCAP bag (see module doc); returns a summary dict
+    (`path`, `messages`, `topics`, `frames`, `bytes`, `type_hashes`)."""
+    from mcap.writer import CompressionType, Writer
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from .opv2v import Scenario
+
+    sc = Scenario(scenario_dir)
+    ego = sc.cav_ids[0] if ego_id is None else int(ego_id)
+    types = (POINTCLOUD2, VEHICLE_META, DETECTIONS)
+    defs = {t: msg_definition(t) for t in types}
+    hashes = {t: type_hash(t, defs) for t in types}
+    encoders = {t: serialize_dynamic(t, defs[t])[t] for t in types}
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE}[compression]
+    counts, topics = {}, {}
+    with open(out_path, "wb") as f:
+        w = Writer(f, compression=comp)
+        w.start(profile="ros2", library="v2vlc scenes.bag")
+        schema_ids = {t: w.register_schema(t, "ros2msg", defs[t].encode()) for t in types}
+        channels = {}
+        for cav in sc.cav_ids:
+            for suffix, t in (("lidar/points", POINTCLOUD2), ("pose", VEHICLE_META),
+                              ("ground_truth", DETECTIONS)):
+                topic = f"/cav_{cav}/{suffix}"
+                meta = {"offered_qos_profiles": QOS_YAML}
+                if hashes[t]:
+                    meta["topic_type_hash"] = hashes[t]
+                channels[(cav, suffix)] = w.register_channel(topic, "cdr", schema_ids[t], meta)
+                topics[topic] = t
+                counts[topic] = 0
+        for i, ts in enumerate(sc.timestamps):
+            stamp = T0_NS + i * PERIOD_NS
+            for cav in sc.cav_ids:
+                fr = sc.read(cav, ts)
+                msgs = (("lidar/points", POINTCLOUD2, _cloud_msg(fr.points, stamp,
+                                                                 f"cav_{cav}_lidar")),
+                        ("pose", VEHICLE_META,
+                         {"header": {"stamp": _stamp(stamp), "frame_id": "world"},
+                          "vehicle_id": str(cav), "is_ego": cav == ego,
+                          "lidar_pose": [float(v) for v in fr.lidar_pose],
+                          "pose": ros_pose_from_carla(fr.lidar_pose)}),
+                        ("ground_truth", DETECTIONS, _gt_msg(fr.vehicles, fr.lidar_pose, stamp,
+                                                             cav)))
+                for suffix, t, msg in msgs:
+                    topic = f"/cav_{cav}/{suffix}"
+                    w.add_message(channels[(cav, suffix)], log_time=stamp, publish_time=stamp,
+                                  sequence=i, data=encoders[t](msg))
+                    counts[topic] += 1
+        n_msgs = sum(counts.values())
+        start = T0_NS
+        dur = (len(sc.timestamps) - 1) * PERIOD_NS
+        w.add_metadata("v2vlc_scene", {
+            "scenario": sc.name, "ego_id": str(ego), "cav_ids": json.dumps(sc.cav_ids),
+            "timestamps": json.dumps(sc.timestamps), "t0_ns": str(T0_NS),
+            "period_ns": str(PERIOD_NS),
+            "data_protocol": yaml.safe_dump(sc.protocol, sort_keys=False) if sc.protocol else ""})
+        w.add_metadata("rosbag2", {"serialized_metadata": _rosbag2_metadata(
+            out_path.name, topics, counts, hashes, start, dur, n_msgs)})
+        w.finish()
+    return {"path": str(out_path), "messages": n_msgs, "topics": len(topics),
+            "frames": len(sc.timestamps), "cavs": len(sc.cav_ids),
+            "bytes": out_path.stat().st_size, "type_hashes": hashes}
+
+
+def _rosbag2_metadata(fname, topics, counts, hashes, start, dur, n_msgs) -> str:
+    info = {"rosbag2_bagfile_information": {
+        "version": 9, "storage_identifier": "mcap",
+        "duration": {"nanoseconds": int(dur)},
+        "starting_time": {"nanoseconds_since_epoch": int(start)},
+        "message_count": int(n_msgs),
+        "topics_with_message_count": [
+            {"topic_metadata": {"name": tp, "type": t, "serialization_format": "cdr",
+                                "offered_qos_profiles": QOS_YAML,
+                                "type_description_hash": hashes[t] or ""},
+             "message_count": counts[tp]} for tp, t in topics.items()],
+        "compression_format": "", "compression_mode": "",
+        "relative_file_paths": [fname],
+        "files": [{"path": fname, "starting_time": {"nanoseconds_since_epoch": int(start)},
+                   "duration": {"nanoseconds": int(dur)}, "message_count": int(n_msgs)}],
+        "custom_data": {}, "ros_distro": "jazzy"}}
+    return yaml.safe_dump(info, sort_keys=False)
+
+
+@dataclass
+class BagFrame:
+    """One CAV at one timestamp as read back from a scene bag."""
+
+    cav_id: int
+    timestamp: str
+    stamp_ns: int
+    points: np.ndarray = None
+    lidar_pose: np.ndarray = None
+    ros_pose: dict = None
+    is_ego: bool = False
+    gt_boxes: np.ndarray = None
+    gt_ids: np.ndarray = None
+
+
+@dataclass
+class SceneBag:
+    """A scene bag read back: `frames[(cav_id, timestamp)] -> BagFrame`."""
+
+    name: str
+    ego_id: int
+    cav_ids: list
+    timestamps: list
+    frames: dict = field(default_factory=dict)
+    metadata: dict = field(default_factory=dict)
+
+
+def decode_cloud(msg, where="") -> np.ndarray:
+    """PointCloud2 (x, y, z, intensity float32) -> (N, 4) float32."""
+    names = [fl.name for fl in msg.fields]
+    if names[:4] != ["x", "y", "z", "intensity"] or msg.point_step != 16 or msg.is_bigendian:
+        raise BagFormatError(f"{where}: PointCloud2 layout {names} step {msg.point_step} is not "
+                             "x,y,z,intensity float32 little endian")
+    n = msg.width * msg.height
+    return np.frombuffer(bytes(msg.data), dtype="<f4", count=4 * n).reshape(n, 4).astype(
+        np.float32)
+
+
+def read_scene_bag(path) -> SceneBag:
+    """Read a bag written by `scene_to_bag` with mcap + mcap-ros2-support's decoder."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    path = Path(path)
+    try:
+        f = open(path, "rb")
+    except OSError as err:
+        raise BagFormatError(f"{path}: cannot open bag ({err.strerror})") from None
+    with f:
+        try:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            if "v2vlc_scene" not in meta:
+                raise BagFormatError(f"{path}: no 'v2vlc_scene' metadata record; not a scene bag")
+            info = meta["v2vlc_scene"]
+            stamps = json.loads(info["timestamps"])
+            t0, period = int(info["t0_ns"]), int(info["period_ns"])
+            bag = SceneBag(name=info["scenario"], ego_id=int(info["ego_id"]),
+                           cav_ids=json.loads(info["cav_ids"]), timestamps=stamps, metadata=meta)
+            for _schema, channel, message, msg in reader.iter_decoded_messages():
+                parts = channel.topic.split("/")
+                if len(parts) < 3 or not parts[1].startswith("cav_"):
+                    continue
+                cav = int(parts[1][4:])
+                idx = (message.log_time - t0) // period
+                if not 0 <= idx < len(stamps):
+                    raise BagFormatError(f"{path}: {channel.topic} message at {message.log_time}"
+                                         " ns is outside the scene timeline")
+                ts = stamps[idx]
+                fr = bag.frames.setdefault((cav, ts), BagFrame(cav, ts, message.log_time))
+                kind = "/".join(parts[2:])
+                if kind == "lidar/points":
+                    fr.points = decode_cloud(msg, f"{path}:{channel.topic}")
+                elif kind == "pose":
+                    fr.lidar_pose = np.array(msg.lidar_pose, dtype=np.float64)
+                    fr.is_ego = bool(msg.is_ego)
+                    p, o = msg.pose.position, msg.pose.orientation
+                    fr.ros_pose = {"position": {"x": p.x, "y": p.y, "z": p.z},
+                                   "orientation": {"x": o.x, "y": o.y, "z": o.z, "w": o.w}}
+                elif kind == "ground_truth":
+                    fr.gt_boxes = np.array([[d.center.x, d.center.y, d.center.z, d.size.x,
+                                             d.size.y, d.size.z, d.yaw] for d in msg.detections],
+                                           dtype=np.float64).reshape(-1, 7)
+                    fr.gt_ids = np.array([d.object_id for d in msg.detections], dtype=np.int64)
+        except BagFormatError:
+            raise
+        except Exception as err:  # mcap raises many types for a corrupt file
+            raise BagFormatError(f"{path}: cannot read MCAP bag ({type(err).__name__}: {err})") \
+                from None
+    return bag

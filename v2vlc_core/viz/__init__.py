@@ -1,0 +1,1 @@
+"""Pictures: bird's-eye views of scenes and detections (matplotlib, Agg backend)."""
