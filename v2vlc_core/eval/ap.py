@@ -1,0 +1,183 @@
+"""Average precision of BEV vehicle detection, as OPV2V/OpenCOOD report it (numpy).
+
+Protocol (see shared/notes/opv2v-format.md, "Evaluation"):
+
+* IoU: exact rotated BEV polygon IoU (:func:`v2vlc_core.geometry.iou.rotated_iou_bev`).
+* Matching, per frame: detections in descending score order (stable: equal scores keep input
+  order); each takes the still-unmatched GT with the highest IoU (first on ties) and is a true
+  positive when that IoU is ``>= threshold`` - the same rule as OpenCOOD, which counts a
+  detection as FP only when ``max IoU < threshold`` - otherwise a false positive. Each GT is
+  matched at most once.
+* Ranking: by default all detections of all frames are sorted by score (stable, ties keep frame
+  order, then in-frame order), the standard definition. ``opencood_order=True`` instead
+  concatenates the per-frame lists in frame order with no global sort, which is what OpenCOOD
+  does by default; the two can differ by many AP points. Results say which one was used.
+* AP: VOC all-point interpolation - precision made monotone (running max from the right),
+  summed over the recall steps.
+* No detections: AP 0. No ground truth at all: AP 0.0 (not NaN) and ``no_gt = True`` in the
+  result, so a caller can tell "nothing to find" from "found nothing".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from v2vlc_core.errors import V2VLCError
+from v2vlc_core.geometry.boxes import box_corners_bev
+from v2vlc_core.geometry.iou import rotated_iou_bev
+
+
+class EvalError(V2VLCError):
+    """Evaluation input (a frame's boxes/scores or the evaluation range) is malformed."""
+
+
+def _boxes(x, what: str) -> np.ndarray:
+    a = np.asarray(x if x is not None else np.zeros((0, 7)), dtype=np.float64)
+    if a.size == 0:
+        return a.reshape(0, 7)
+    if a.ndim != 2 or a.shape[1] != 7:
+        raise EvalError(f"ap: {what} must be (N, 7) [x, y, z, l, w, h, yaw], got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise EvalError(f"ap: {what} holds NaN or Inf")
+    return a
+
+
+def _xy_range(eval_range) -> tuple[float, float, float, float]:
+    r = [float(v) for v in eval_range]
+    if len(r) == 6:  # lidar_range layout [x_min, y_min, z_min, x_max, y_max, z_max]
+        r = [r[0], r[1], r[3], r[4]]
+    if len(r) != 4 or not (r[0] < r[2] and r[1] < r[3]):
+        raise EvalError(f"ap: eval_range must be [x_min, y_min, x_max, y_max] (or a 6-value lidar range) "
+                        f"with min < max, got {list(eval_range)}")
+    return r[0], r[1], r[2], r[3]
+
+
+def in_range_mask(boxes, eval_range) -> np.ndarray:
+    """(N,) bool: all four BEV corners of the box inside the range (bounds inclusive)."""
+    b = _boxes(boxes, "boxes")
+    x0, y0, x1, y1 = _xy_range(eval_range)
+    if b.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    c = box_corners_bev(b)
+    return ((c[..., 0] >= x0) & (c[..., 0] <= x1) & (c[..., 1] >= y0) & (c[..., 1] <= y1)).all(axis=1)
+
+
+def filter_to_range(boxes, eval_range) -> np.ndarray:
+    """Boxes whose BEV corners are all inside ``eval_range`` ([x_min, y_min, x_max, y_max],
+    or a 6-value lidar range whose z is ignored), e.g. OPV2V's [-140, -40, 140, 40]."""
+    b = _boxes(boxes, "boxes")
+    return b[in_range_mask(b, eval_range)]
+
+
+def match_frame(pred_boxes, pred_scores, gt_boxes, iou_thresholds: Sequence[float]):
+    """Greedy per-frame matching. Returns ``(sorted_scores (K,), tp (T, K) bool)`` with the
+    detections in descending score order and one row per IoU threshold."""
+    pb = _boxes(pred_boxes, "pred_boxes")
+    gb = _boxes(gt_boxes, "gt_boxes")
+    ps = np.asarray(pred_scores if pred_scores is not None else np.zeros(0), dtype=np.float64).reshape(-1)
+    if ps.shape[0] != pb.shape[0]:
+        raise EvalError(f"ap: {pb.shape[0]} pred_boxes but {ps.shape[0]} pred_scores")
+    if not np.isfinite(ps).all():
+        raise EvalError("ap: pred_scores hold NaN or Inf")
+    order = np.argsort(-ps, kind="stable")
+    pb, ps = pb[order], ps[order]
+    tp = np.zeros((len(iou_thresholds), pb.shape[0]), dtype=bool)
+    if pb.shape[0] == 0 or gb.shape[0] == 0:
+        return ps, tp
+    iou = rotated_iou_bev(pb, gb)
+    for t, thr in enumerate(iou_thresholds):
+        free = np.ones(gb.shape[0], dtype=bool)
+        for i in range(pb.shape[0]):
+            if not free.any():
+                break
+            cand = np.where(free, iou[i], -1.0)
+            j = int(np.argmax(cand))
+            if cand[j] >= thr:
+                tp[t, i] = True
+                free[j] = False
+    return ps, tp
+
+
+def voc_ap(recall: np.ndarray, precision: np.ndarray) -> float:
+    """VOC all-point interpolated AP from the cumulative recall/precision curve."""
+    mrec = np.concatenate([[0.0], np.asarray(recall, dtype=np.float64), [1.0]])
+    mpre = np.concatenate([[0.0], np.asarray(precision, dtype=np.float64), [0.0]])
+    mpre = np.maximum.accumulate(mpre[::-1])[::-1]  # monotone envelope
+    step = np.nonzero(mrec[1:] != mrec[:-1])[0] + 1
+    return float(np.sum((mrec[step] - mrec[step - 1]) * mpre[step]))
+
+
+def _key(thr: float) -> str:
+    return f"ap_{int(round(thr * 100)):02d}"
+
+
+def evaluate(frames: Iterable[dict], iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7),
+             opencood_order: bool = False, eval_range=None) -> dict:
+    """AP over frames, each ``{"pred_boxes" (K,7), "pred_scores" (K,), "gt_boxes" (M,7)}``.
+
+    Args:
+        iou_thresholds: thresholds; the keys are ``ap_<100*thr>`` (``ap_30``, ``ap_50``, ``ap_70``).
+        opencood_order: rank by per-frame concatenation (OpenCOOD default) instead of a
+            global score sort.
+        eval_range: if given, predictions and GT are both restricted to boxes fully inside it
+            (:func:`filter_to_range`); by default the caller has already filtered.
+
+    Returns:
+        ``{"ap_30", "ap_50", "ap_70", "n_gt", "n_pred", "n_frames", "no_gt", "order",
+        "iou_thresholds", "precision_recall": {"ap_50": {"precision", "recall", "scores"}, ...}}``.
+    """
+    thrs = [float(t) for t in iou_thresholds]
+    if not thrs or any(not (0.0 < t <= 1.0) for t in thrs):
+        raise EvalError(f"ap: iou_thresholds must be in (0, 1], got {list(iou_thresholds)}")
+    all_scores, all_tp = [], []
+    n_gt = n_frames = 0
+    for fi, fr in enumerate(frames):
+        try:
+            pb, ps, gb = fr["pred_boxes"], fr["pred_scores"], fr["gt_boxes"]
+        except (KeyError, TypeError) as exc:
+            raise EvalError(f"ap: frame {fi} needs keys pred_boxes, pred_scores, gt_boxes ({exc})") from exc
+        pb = _boxes(pb, f"frame {fi} pred_boxes")
+        gb = _boxes(gb, f"frame {fi} gt_boxes")
+        ps = np.asarray(ps if ps is not None else np.zeros(0), dtype=np.float64).reshape(-1)
+        if eval_range is not None:
+            if ps.shape[0] != pb.shape[0]:
+                raise EvalError(f"ap: frame {fi}: {pb.shape[0]} pred_boxes but {ps.shape[0]} pred_scores")
+            keep = in_range_mask(pb, eval_range)
+            pb, ps = pb[keep], ps[keep]
+            gb = filter_to_range(gb, eval_range)
+        try:
+            s, tp = match_frame(pb, ps, gb, thrs)
+        except EvalError as exc:
+            raise EvalError(f"frame {fi}: {exc}") from exc
+        all_scores.append(s)
+        all_tp.append(tp)
+        n_gt += gb.shape[0]
+        n_frames += 1
+    scores = np.concatenate(all_scores) if all_scores else np.zeros(0)
+    tp = np.concatenate(all_tp, axis=1) if all_tp else np.zeros((len(thrs), 0), dtype=bool)
+    if not opencood_order:
+        order = np.argsort(-scores, kind="stable")  # stable: ties keep frame, then in-frame order
+        scores, tp = scores[order], tp[:, order]
+    result: dict = {
+        "n_gt": int(n_gt), "n_pred": int(scores.shape[0]), "n_frames": int(n_frames),
+        "no_gt": n_gt == 0, "order": "opencood" if opencood_order else "global",
+        "iou_thresholds": thrs, "precision_recall": {},
+    }
+    for t, thr in enumerate(thrs):
+        ctp = np.cumsum(tp[t]).astype(np.float64)
+        cfp = np.cumsum(~tp[t]).astype(np.float64)
+        if n_gt == 0 or scores.shape[0] == 0:
+            rec = ctp * 0.0
+            prec = np.where(ctp + cfp > 0, ctp / np.maximum(ctp + cfp, 1), 0.0)
+            ap = 0.0
+        else:
+            rec = ctp / n_gt
+            prec = ctp / (ctp + cfp)
+            ap = voc_ap(rec, prec)
+        key = _key(thr)
+        result[key] = ap
+        result["precision_recall"][key] = {"precision": prec.tolist(), "recall": rec.tolist(),
+                                           "scores": scores.tolist()}
+    return result
