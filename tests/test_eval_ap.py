@@ -119,3 +119,17 @@ def test_bad_frames_raise():
         evaluate([{"pred_boxes": np.zeros((2, 6)), "pred_scores": np.zeros(2), "gt_boxes": np.zeros((0, 7))}])
     with pytest.raises(V2VLCError, match="iou_thresholds"):
         evaluate([], iou_thresholds=(0.0,))
+
+
+def test_single_frame_orders_agree_and_ap_bounded():
+    rng = np.random.default_rng(0)
+    gts = np.column_stack([rng.uniform(-30, 30, (20, 2)), np.zeros(20), np.full(20, 4.0), np.full(20, 2.0),
+                           np.ones(20), rng.uniform(-np.pi, np.pi, 20)])
+    preds = gts[rng.permutation(20)[:15]].copy()
+    preds[:, :2] += rng.normal(0, 0.4, (15, 2))
+    preds = np.vstack([preds, gts[:5] + [8, 8, 0, 0, 0, 0, 0]])
+    f = {"pred_boxes": preds, "pred_scores": rng.random(20), "gt_boxes": gts}
+    a, b = evaluate([f]), evaluate([f], opencood_order=True)
+    for k in ("ap_30", "ap_50", "ap_70"):
+        assert a[k] == b[k] and 0.0 <= a[k] <= 1.0
+    assert a["ap_30"] >= a["ap_50"] >= a["ap_70"]

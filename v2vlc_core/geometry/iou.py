@@ -217,10 +217,10 @@ def nearest_bev_iou(a, b):
     tb = tb.to(device=ta.device, dtype=ta.dtype)
     ta, tb = ta.reshape(-1, 7), tb.reshape(-1, 7)
     ba, bb = _nearest_aabb(ta), _nearest_aabb(tb)
-    lt = torch.maximum(ba[:, None, :2], bb[None, :, :2])
-    rb = torch.minimum(ba[:, None, 2:], bb[None, :, 2:])
-    wh = (rb - lt).clamp(min=0)
-    inter = wh[..., 0] * wh[..., 1]
+    # x and y overlaps as separate (N, M) tensors: fewer temporaries than an (N, M, 2) stack
+    iw = (torch.minimum(ba[:, 2:3], bb[None, :, 2]) - torch.maximum(ba[:, 0:1], bb[None, :, 0])).clamp_(min=0)
+    ih = (torch.minimum(ba[:, 3:4], bb[None, :, 3]) - torch.maximum(ba[:, 1:2], bb[None, :, 1])).clamp_(min=0)
+    inter = iw.mul_(ih)
     area_a = (ba[:, 2] - ba[:, 0]) * (ba[:, 3] - ba[:, 1])
     area_b = (bb[:, 2] - bb[:, 0]) * (bb[:, 3] - bb[:, 1])
     union = area_a[:, None] + area_b[None, :] - inter
