@@ -1,0 +1,368 @@
+"""Ego side of the runtime: gather CAV features per scan, fuse, detect.
+
+:class:`FrameGatherer` is pure bookkeeping (no threads, no clock: every call passes ``now_s``,
+any monotonic seconds). :class:`EgoProcessor` is the model part: own feature, then
+``model.fuse -> model.head -> model.decode`` exactly as offline evaluation runs it.
+
+Typical ego node loop::
+
+    gather = FrameGatherer(expected_cavs=["2", "5"], deadline_s=0.08, strict=False)
+    ego = EgoProcessor(model, cfg, cav_order=["2", "5"])
+    # own scan at stamp S (integer ns):
+    gather.add_ego(S, now_s=clock(), item=ego.own_feature(points, ego_pose6))
+    # validated CAV feature (validate.FeatureValidator) for stamp S:
+    gather.add_cav(S, sender, feature, mask, now_s=clock())
+    # on every callback and on a timer:
+    for fr in gather.pop_ready(now_s=clock()):
+        det = ego.detect(fr.ego, fr.cavs)   # publish det.boxes / det.scores, fr.missing_ids
+
+Agent order (bit-identity with offline): ``build_cooperative_frame`` stacks the ego first, then
+the in-range CAVs in the scenario's CAV order (vehicles by ascending id, road-side units last);
+:func:`sort_cav_ids` reproduces it for id strings and is the default of both classes.
+
+Erasures: elements whose bytes were lost (``valid_mask`` False) are set to 0 before LCRN. This
+goes beyond the paper (whose channel replaces values, the receiver not knowing where); an
+erasure-aware LCRN taking the mask may come later.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..scenes.opv2v import _cav_sort_key  # the scene reader's CAV order, reused on purpose
+from .cav import RuntimeInputError, encode_pillars, pillarize_test, points_to_ego_frame
+
+
+def sort_cav_ids(ids) -> list[str]:
+    """CAV ids (strings or ints) in the offline stacking order -> list of strings.
+
+    Numeric ids follow ``Scenario.cav_ids`` (vehicles ascending, negative road-side units last);
+    non-numeric ids come after them, sorted as strings.
+    """
+    def key(i):
+        s = str(i)
+        try:
+            return (0, _cav_sort_key(int(s)), "")
+        except ValueError:
+            return (1, (False, 0), s)
+    return [str(i) for i in sorted(ids, key=key)]
+
+
+# ---------------------------------------------------------------------------------- gathering
+@dataclass
+class ReadyFrame:
+    """A frame handed to fusion.
+
+    stamp_ns: scan stamp; ego: the item given to :meth:`FrameGatherer.add_ego` (e.g. the ego
+    feature); cavs: ``[(id, feature, valid_mask)]`` of the present CAVs in the expected order;
+    fused_ids / missing_ids: present / absent expected CAV ids; reason: ``"complete"``,
+    ``"deadline"`` (non-strict), ``"give_up"`` (strict) or ``"evicted"`` (memory bound);
+    wait_s: ``now - ego arrival`` when it became ready.
+    """
+
+    stamp_ns: int
+    ego: object
+    cavs: list
+    fused_ids: list
+    missing_ids: list
+    reason: str
+    wait_s: float
+
+
+@dataclass
+class _Pending:
+    ego_arrival: float | None = None
+    first_arrival: float = 0.0
+    ego: object = None
+    expected: list | None = None
+    cavs: dict = field(default_factory=dict)
+
+
+class FrameGatherer:
+    """Collect accepted CAV features keyed by the scan stamp (integer ns, exact match).
+
+    Args:
+        expected_cavs: CAV ids the ego waits for (their order is the fusion order; default
+            order :func:`sort_cav_ids` is applied when ``sort=True``).
+        deadline_s: non-strict mode: a frame is ready when all expected CAVs are present or
+            ``deadline_s`` has passed since the ego's own scan arrived.
+        strict: wait for all expected CAVs; give up only after ``give_up_s`` (None: never,
+            except the memory bound below).
+        give_up_s: strict mode's timeout since the ego's scan arrived.
+        max_pending: most frames held. Beyond it the oldest is evicted: emitted as ``"evicted"``
+            if its ego scan is there (a result for every scan), else dropped.
+        orphan_s: a frame whose ego scan never arrives is dropped this long after its first CAV
+            feature arrived.
+        sort: order ``expected_cavs`` with :func:`sort_cav_ids` (offline order).
+
+    Frames are independent: :meth:`pop_ready` returns every ready frame, oldest stamp first.
+    A feature for a stamp already emitted or dropped is refused (``"late"``). Counters are in
+    :attr:`stats`.
+    """
+
+    def __init__(self, expected_cavs, deadline_s: float, strict: bool = False, give_up_s: float | None = None,
+                 max_pending: int = 16, orphan_s: float = 2.0, sort: bool = True, closed_memory: int = 256):
+        ids = [str(i) for i in expected_cavs]
+        if len(set(ids)) != len(ids):
+            raise RuntimeInputError(f"FrameGatherer: expected_cavs has duplicates: {ids}")
+        if deadline_s < 0 or (give_up_s is not None and give_up_s < 0) or max_pending < 1:
+            raise RuntimeInputError("FrameGatherer: deadline_s / give_up_s must be >= 0 and max_pending >= 1")
+        self.expected = sort_cav_ids(ids) if sort else ids
+        self.sort = sort
+        self.deadline_s = float(deadline_s)
+        self.strict = bool(strict)
+        self.give_up_s = None if give_up_s is None else float(give_up_s)
+        self.max_pending = int(max_pending)
+        self.orphan_s = float(orphan_s)
+        self._pending: dict[int, _Pending] = {}
+        self._closed: dict[int, None] = {}  # insertion-ordered set of emitted/dropped stamps
+        self._closed_memory = int(closed_memory)
+        self._floor: int | None = None  # every stamp <= floor counts as closed
+        self._evicted: list[ReadyFrame] = []
+        self.stats = {"frames_ready": 0, "complete": 0, "deadline": 0, "give_up": 0, "evicted": 0,
+                      "dropped_no_ego": 0, "late": 0, "duplicate": 0, "unexpected": 0}
+
+    # -- bookkeeping ---------------------------------------------------------------------
+    def _is_closed(self, stamp: int) -> bool:
+        return stamp in self._closed or (self._floor is not None and stamp <= self._floor)
+
+    def _close(self, stamp: int) -> None:
+        self._pending.pop(stamp, None)
+        self._closed[stamp] = None
+        while len(self._closed) > self._closed_memory:
+            old = next(iter(self._closed))
+            del self._closed[old]
+            self._floor = old if self._floor is None else max(self._floor, old)
+
+    def _frame(self, stamp: int, now_s: float) -> _Pending:
+        fr = self._pending.get(stamp)
+        if fr is None:
+            fr = self._pending[stamp] = _Pending(first_arrival=float(now_s))
+            while len(self._pending) > self.max_pending:
+                self._evict_oldest(now_s)
+        return fr
+
+    def _evict_oldest(self, now_s: float) -> None:
+        stamp = min(self._pending)
+        fr = self._pending[stamp]
+        if fr.ego_arrival is not None:
+            self._evicted.append(self._make_ready(stamp, fr, "evicted", now_s))
+        else:
+            self.stats["dropped_no_ego"] += 1
+        self._close(stamp)
+
+    def _expected_of(self, fr: _Pending) -> list:
+        return fr.expected if fr.expected is not None else self.expected
+
+    def _make_ready(self, stamp: int, fr: _Pending, reason: str, now_s: float) -> ReadyFrame:
+        exp = self._expected_of(fr)
+        present = [c for c in exp if c in fr.cavs]
+        self.stats["frames_ready"] += 1
+        self.stats[reason] += 1
+        return ReadyFrame(stamp_ns=stamp, ego=fr.ego, cavs=[(c, *fr.cavs[c]) for c in present],
+                          fused_ids=present, missing_ids=[c for c in exp if c not in fr.cavs],
+                          reason=reason, wait_s=float(now_s) - (fr.ego_arrival or float(now_s)))
+
+    # -- public API ----------------------------------------------------------------------
+    def add_ego(self, stamp_ns: int, now_s: float, item=None, expected=None) -> bool:
+        """The ego's own scan for ``stamp_ns`` arrived at ``now_s``; ``item`` is carried to the
+        :class:`ReadyFrame` (e.g. the ego feature). ``expected`` overrides the expected CAVs for
+        this frame only (a subset of ``expected_cavs``, e.g. the CAVs in range now). False if the stamp was
+        already emitted or dropped, or the ego scan was already added."""
+        stamp = int(stamp_ns)
+        if self._is_closed(stamp):
+            self.stats["late"] += 1
+            return False
+        fr = self._frame(stamp, now_s)
+        if fr.ego_arrival is not None:
+            self.stats["duplicate"] += 1
+            return False
+        fr.ego_arrival, fr.ego = float(now_s), item
+        if expected is not None:
+            ids = [str(i) for i in expected]
+            extra = sorted(set(ids) - set(self.expected))
+            if extra:
+                raise RuntimeInputError(f"FrameGatherer.add_ego: per-frame expected {extra} not in "
+                                        f"expected_cavs {self.expected}")
+            fr.expected = sort_cav_ids(ids) if self.sort else ids
+        return True
+
+    def add_cav(self, stamp_ns: int, cav_id, feature, valid_mask=None, now_s: float = 0.0) -> str:
+        """A validated CAV feature for ``stamp_ns``. Returns ``"ok"``, ``"late"`` (frame already
+        emitted or dropped), ``"duplicate"`` (this CAV already delivered this stamp; the first
+        copy is kept) or ``"unexpected"`` (not an expected CAV of the frame)."""
+        stamp, cid = int(stamp_ns), str(cav_id)
+        if self._is_closed(stamp):
+            self.stats["late"] += 1
+            return "late"
+        fr = self._pending.get(stamp)
+        if cid not in (self._expected_of(fr) if fr is not None else self.expected):
+            self.stats["unexpected"] += 1
+            return "unexpected"
+        fr = self._frame(stamp, now_s)
+        if cid in fr.cavs:
+            self.stats["duplicate"] += 1
+            return "duplicate"
+        fr.cavs[cid] = (feature, valid_mask)
+        return "ok"
+
+    def is_ready(self, stamp_ns: int, now_s: float) -> str | None:
+        """The reason the frame would be emitted now (see :class:`ReadyFrame`), or None."""
+        fr = self._pending.get(int(stamp_ns))
+        if fr is None or fr.ego_arrival is None:
+            return None
+        if all(c in fr.cavs for c in self._expected_of(fr)):
+            return "complete"
+        waited = float(now_s) - fr.ego_arrival
+        if self.strict:
+            return "give_up" if self.give_up_s is not None and waited >= self.give_up_s else None
+        return "deadline" if waited >= self.deadline_s else None
+
+    def pop_ready(self, now_s: float) -> list[ReadyFrame]:
+        """Every frame ready at ``now_s`` (plus frames evicted since the last call), oldest
+        stamp first; they leave the gatherer. Also drops ego-less frames older than ``orphan_s``."""
+        out, self._evicted = self._evicted, []
+        for stamp in sorted(self._pending):
+            fr = self._pending[stamp]
+            reason = self.is_ready(stamp, now_s)
+            if reason is not None:
+                out.append(self._make_ready(stamp, fr, reason, now_s))
+                self._close(stamp)
+            elif fr.ego_arrival is None and float(now_s) - fr.first_arrival >= self.orphan_s:
+                self.stats["dropped_no_ego"] += 1
+                self._close(stamp)
+        out.sort(key=lambda r: r.stamp_ns)
+        return out
+
+    def next_deadline(self) -> float | None:
+        """Earliest ``now_s`` at which a waiting frame times out (for the node's timer), or None."""
+        limit = self.give_up_s if self.strict else self.deadline_s
+        times = [fr.ego_arrival + limit for fr in self._pending.values()
+                 if fr.ego_arrival is not None and limit is not None]
+        times += [fr.first_arrival + self.orphan_s for fr in self._pending.values() if fr.ego_arrival is None]
+        return min(times) if times else None
+
+    @property
+    def pending(self) -> list[int]:
+        """Stamps currently held (sorted)."""
+        return sorted(self._pending)
+
+
+# ---------------------------------------------------------------------------------- detection
+@dataclass
+class Detections:
+    """One frame's result: boxes (K, 7) float32 in the ego LiDAR frame, scores (K,) float32
+    (best first), fused_ids (CAV ids fused, in stacking order), timings in ms (``fuse_ms``,
+    ``head_ms``, ``decode_ms``)."""
+
+    boxes: np.ndarray
+    scores: np.ndarray
+    fused_ids: list
+    timings: dict
+
+
+class EgoProcessor:
+    """The ego node's computation (model in eval mode).
+
+    Args:
+        model: ``CooperativeDetector`` (switched to eval mode).
+        cfg: its ``ExperimentConfig``.
+        cav_order: ids fixing the stacking order of the CAVs in :meth:`detect` (pass the
+            gatherer's ``expected`` list); None uses :func:`sort_cav_ids`. Ids not in it go last
+            in :func:`sort_cav_ids` order.
+    """
+
+    def __init__(self, model, cfg, cav_order=None):
+        self.model = model.eval()
+        self.cfg = cfg
+        self.shape = tuple(int(s) for s in cfg.feature_shape)
+        self.cav_order = None if cav_order is None else [str(i) for i in cav_order]
+
+    @torch.no_grad()
+    def own_feature(self, points_sensor, ego_pose6=None, timings: dict | None = None) -> torch.Tensor:
+        """The ego's own feature (1, C, H, W): own-car points removed, own frame, never corrupted.
+
+        With ``ego_pose6`` the points go through the ego->ego transform that offline evaluation
+        applies (``x1_to_x2(pose, pose)``, identity up to float64 round-off), which makes the
+        feature bit-identical to offline; without it the points are used as they are.
+        """
+        t0 = time.perf_counter()
+        if ego_pose6 is None:
+            from ..scenes.cooperative import remove_own_points
+            pts = np.asarray(points_sensor)
+            if pts.ndim != 2 or pts.shape[1] < 4:
+                raise RuntimeInputError(f"own_feature: points must be (N, 4), got shape {pts.shape}")
+            pts = remove_own_points(pts.astype(np.float32, copy=False))
+        else:
+            pts = points_to_ego_frame(points_sensor, ego_pose6, ego_pose6)
+        t1 = time.perf_counter()
+        pil = pillarize_test(pts, self.cfg)
+        t2 = time.perf_counter()
+        feat = encode_pillars(self.model, pil)
+        if timings is not None:
+            timings.update(project_ms=(t1 - t0) * 1e3, pillarize_ms=(t2 - t1) * 1e3,
+                           encode_ms=(time.perf_counter() - t2) * 1e3)
+        return feat
+
+    def _order(self, ids: list[str]) -> list[str]:
+        if self.cav_order is None:
+            return sort_cav_ids(ids)
+        known = [i for i in self.cav_order if i in ids]
+        return known + sort_cav_ids([i for i in ids if i not in self.cav_order])
+
+    def _check(self, t, what: str, ndim: int) -> torch.Tensor:
+        if not isinstance(t, torch.Tensor):
+            t = torch.as_tensor(np.asarray(t))
+        want = ((1,) + self.shape) if ndim == 4 else self.shape
+        if tuple(t.shape) != want:
+            raise RuntimeInputError(f"EgoProcessor.detect: {what} has shape {tuple(t.shape)}, expected {want}")
+        return t.to(dtype=torch.float32)
+
+    @torch.no_grad()
+    def detect(self, ego_feature, cav_features) -> Detections:
+        """Fuse and detect one frame.
+
+        Args:
+            ego_feature: (1, C, H, W) (or (C, H, W)) from :meth:`own_feature`.
+            cav_features: ``[(id, feature (C, H, W), valid_mask (C, H, W) bool or None)]`` in any
+                order (stacked in the deterministic order, see the class); may be empty
+                (ego-only, ``record_len [1]``, the model's No Fusion output for this ego).
+        Returns:
+            :class:`Detections`.
+        """
+        dev = self.model.anchors.device
+        ego = ego_feature if (isinstance(ego_feature, torch.Tensor) and ego_feature.dim() == 4) \
+            else torch.as_tensor(ego_feature).unsqueeze(0)
+        ego = self._check(ego, "ego_feature", 4).to(dev)
+        by_id = {}
+        for entry in cav_features:
+            if len(entry) != 3:
+                raise RuntimeInputError("EgoProcessor.detect: cav_features entries are (id, feature, valid_mask)")
+            cid, feat, mask = str(entry[0]), entry[1], entry[2]
+            if cid in by_id:
+                raise RuntimeInputError(f"EgoProcessor.detect: CAV {cid!r} given twice")
+            feat = self._check(feat, f"feature of CAV {cid!r}", 3).to(dev)
+            if mask is not None:
+                mask = torch.as_tensor(mask, dtype=torch.bool, device=dev)
+                if tuple(mask.shape) != self.shape:
+                    raise RuntimeInputError(f"EgoProcessor.detect: mask of CAV {cid!r} has shape "
+                                            f"{tuple(mask.shape)}, expected {self.shape}")
+                feat = torch.where(mask, feat, torch.zeros((), dtype=feat.dtype, device=dev))  # erasures -> 0
+            by_id[cid] = feat
+        order = self._order(list(by_id))
+        stacked = torch.cat([ego] + [by_id[c].unsqueeze(0) for c in order], dim=0)
+        record_len = torch.tensor([stacked.shape[0]], dtype=torch.long, device=dev)
+        t0 = time.perf_counter()
+        fused, _ = self.model.fuse(stacked, record_len)
+        t1 = time.perf_counter()
+        cls, reg = self.model.head(fused)
+        t2 = time.perf_counter()
+        boxes, scores = self.model.decode({"cls": cls, "reg": reg})[0]
+        t3 = time.perf_counter()
+        return Detections(boxes=boxes, scores=scores, fused_ids=order,
+                          timings={"fuse_ms": (t1 - t0) * 1e3, "head_ms": (t2 - t1) * 1e3,
+                                   "decode_ms": (t3 - t2) * 1e3})
