@@ -113,9 +113,10 @@ def test_nms_threshold_is_strict_and_ties_stable():
     assert nms_bev(a, [1.0, 1.0], 0.3).tolist() == [0]
 
 
-def test_nms_matches_bruteforce():
+@pytest.mark.parametrize("spread", [8.0, 80.0])  # dense clusters / sparse scene: both code paths
+def test_nms_matches_bruteforce(spread):
     rng = np.random.default_rng(3)
-    boxes = random_boxes(rng, 150, 8)
+    boxes = random_boxes(rng, 150, spread)
     scores = rng.random(150)
     keep = nms_bev(boxes, scores, 0.2)
     iou = rotated_iou_bev(boxes, boxes)

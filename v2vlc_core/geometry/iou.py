@@ -19,7 +19,7 @@ from v2vlc_core.errors import V2VLCError
 from .boxes import box_corners_bev
 
 _CHUNK = 20000  # pairs per vectorised batch (~24*2*8 B each -> a few MB)
-_SPARSE_PAIRS_PER_BOX = 32  # NMS: precompute all candidate IoUs below this pair density
+_SPARSE_PAIRS_PER_BOX = 8  # NMS: precompute all candidate IoUs below this pair density
 _EPS = 1e-9  # metres: a point this close to an edge counts as on it
 
 
