@@ -1,0 +1,322 @@
+"""Scene generation: town + traffic + CAVs + LiDAR scans -> OPV2V folders; the cooperation share."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from v2vlc_core.errors import ConfigError, SceneFormatError
+from v2vlc_core.twin.lidar import BoxSet, LidarConfig, scan, sensor_pose
+from v2vlc_core.twin.town import MATERIAL, STYLES, build_town, sample_vehicle
+from v2vlc_core.twin.traffic import DIRS, Traffic, plan_route
+
+SPLITS = ("train", "validate", "test", "test_heldout")
+DEFAULT_STYLE = {"train": "grid", "validate": "grid", "test": "grid", "test_heldout": "suburb"}
+EVAL_RANGES = {"paper": (-140.0, 140.0, -40.0, 40.0), "cpu": (-48.0, 48.0, -24.0, 24.0)}
+DT = 0.1          # 10 Hz
+TS_STEP = 2       # CARLA frame ids of saved frames advance by 2 (20 Hz world, every 2nd saved)
+GPS_NOISE = (0.2, 0.2)  # predicted_ego_pos noise: metres, degrees
+
+
+def _scene_seed(seed: int, split: str, index: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence([int(seed), zlib.crc32(split.encode()), int(index)])
+
+
+def _vehicle_label(x, y, yaw, length, w, h, speed_ms) -> dict:
+    """OPV2V vehicle entry: location on the ground, centre offset (0,0,h/2), HALF extents, degrees."""
+    return {"location": [float(x), float(y), 0.0], "center": [0.0, 0.0, float(h / 2)],
+            "extent": [float(length / 2), float(w / 2), float(h / 2)],
+            "angle": [0.0, float(np.rad2deg(yaw)), 0.0], "speed": float(speed_ms * 3.6)}
+
+
+def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_cavs: int,
+                      lidar: LidarConfig, town_style: str, binary_pcd: bool = False,
+                      info: dict | None = None) -> dict:
+    """Generate one scenario folder; returns its stats (frames, cav ids, boxes, points)."""
+    from v2vlc_core.scenes.opv2v import write_cav_frame, write_data_protocol
+
+    style = STYLES[town_style]
+    town = build_town(style, rng)
+    nxs, nys = len(town.xs), len(town.ys)
+
+    # focus intersection (interior, so every approach exists); CAVs approach it from different roads
+    fi = int(rng.integers(1, nxs - 1))
+    fj = int(rng.integers(1, nys - 1))
+    focus = np.array([town.xs[fi], town.ys[fj]])
+    # parked vehicles: only those near the focus matter (the rest are out of every LiDAR's range)
+    parked = [p for p in town.parked if np.hypot(p["x"] - focus[0], p["y"] - focus[1]) < 230.0]
+    parked_boxes = np.array([[p["x"], p["y"], p["l"], p["w"], p["yaw"]] for p in parked]).reshape(-1, 5)
+    lights = {(i, j): float(rng.uniform(0, 16.0)) for i in range(nxs) for j in range(nys)}
+    traffic = Traffic(parked_boxes, light_period=16.0, light_offsets=lights)
+    specs = []   # per moving vehicle: size dict
+    is_cav = []
+    route_len = n_frames * DT * style.speed[1] + 40.0
+
+    # approach headings: the first two CAVs come from perpendicular streets (each sees the cross street
+    # the other cannot see around the corner buildings), the rest from the remaining directions
+    h0 = int(rng.integers(4))
+    h1 = (h0 + (1 if rng.random() < 0.5 else 3)) % 4
+    approaches = [h0, h1] + [int(h) for h in rng.permutation([h for h in range(4) if h not in (h0, h1)])]
+    k = 0
+    tries = 0
+    while sum(is_cav) < n_cavs and tries < 200:
+        tries += 1
+        h = approaches[k % 4] if k < 4 else approaches[int(rng.integers(4))]
+        # the node the CAV comes from is the one behind the focus along heading h
+        lane = int(rng.integers(len(town.lane_offsets)))
+        prev = (fi - DIRS[h][0], fj - DIRS[h][1])
+        seg = abs(town.xs[fi] - town.xs[prev[0]]) + abs(town.ys[fj] - town.ys[prev[1]]) - 2 * town.half_width
+        back = float(min(rng.uniform(6.0, 40.0) + 12.0 * (k // 4), seg - 3.0))
+        spec = sample_vehicle(rng, style.type_mix, "car")
+        route = plan_route(town, (fi, fj), h, lane, back, route_len, rng)
+        speed = float(rng.uniform(4.0, 9.0))
+        if traffic.try_add(route, 0.0, speed, spec["l"], spec["w"]):
+            specs.append(spec)
+            is_cav.append(True)
+            k += 1
+    if sum(is_cav) < n_cavs:
+        raise ConfigError(f"could not place {n_cavs} CAVs in scenario {scenario_dir}")
+
+    # background traffic on random lanes around the focus
+    n_moving = int(rng.integers(style.n_moving[0], style.n_moving[1] + 1))
+    tries = 0
+    while len(is_cav) - n_cavs < n_moving and tries < 20 * n_moving:
+        tries += 1
+        # most traffic on the streets around the focus intersection (queues at its lights)
+        reach = 1 if rng.random() < 0.7 else 2
+        i = int(np.clip(fi + rng.integers(-reach, reach + 1), 0, nxs - 1))
+        j = int(np.clip(fj + rng.integers(-reach, reach + 1), 0, nys - 1))
+        h = int(rng.integers(4))
+        prev = (i - DIRS[h][0], j - DIRS[h][1])
+        if not (0 <= prev[0] < nxs and 0 <= prev[1] < nys):
+            continue
+        seg = abs(town.xs[i] - town.xs[prev[0]]) + abs(town.ys[j] - town.ys[prev[1]]) - 2 * town.half_width
+        back = float(rng.uniform(0.0, max(seg - 6.0, 1.0)))
+        spec = sample_vehicle(rng, style.type_mix)
+        lane = int(rng.integers(len(town.lane_offsets)))
+        route = plan_route(town, (i, j), h, lane, back, route_len, rng)
+        if traffic.try_add(route, 0.0, float(rng.uniform(*style.speed)), spec["l"], spec["w"]):
+            specs.append(spec)
+            is_cav.append(False)
+
+    # actor ids: 4-digit, unique; CAV ids drawn from the same pool, like CARLA actor ids
+    n_actors = len(specs) + len(parked)
+    ids = rng.choice(np.arange(1000, 9999), size=n_actors, replace=False)
+    moving_ids = [int(v) for v in ids[:len(specs)]]
+    parked_ids = [int(v) for v in ids[len(specs):]]
+    cav_idx = [m for m in range(len(specs)) if is_cav[m]]
+    cav_ids = [moving_ids[m] for m in cav_idx]
+
+    static = town.static
+    s_far = np.hypot(static.center[:, 0] - focus[0], static.center[:, 1] - focus[1]) - \
+        np.hypot(static.half[:, 0], static.half[:, 1])
+    static = BoxSet(*(getattr(static, f)[s_far < 240.0] for f in
+                      ("center", "half", "yaw", "reflectivity", "vehicle")))
+    # parked part of the scene: constant over the scenario
+    p_arr = np.array([[p["x"], p["y"], p["l"], p["w"], p["h"], p["yaw"], p["reflectivity"]]
+                      for p in parked]).reshape(-1, 7)
+    p_labels = {pid: _vehicle_label(r[0], r[1], r[5], r[2], r[3], r[4], 0.0)
+                for pid, r in zip(parked_ids, p_arr)}
+    m_h = np.array([s["h"] for s in specs])
+    m_refl = np.array([s["reflectivity"] for s in specs])
+
+    t0 = int(rng.integers(30, 400)) * 2
+    scenario_dir = Path(scenario_dir)
+    write_data_protocol(scenario_dir, {
+        "generator": "v2vlc_core.twin", "town_style": town_style, "fixed_delta_seconds": DT,
+        "cav_ids": cav_ids, "lidar": lidar.to_dict(), **(info or {})})
+
+    stats = {"frames": 0, "cav_frames": 0, "boxes": 0, "points": 0, "cav_ids": sorted(cav_ids)}
+    for f in range(n_frames):
+        ts = t0 + TS_STEP * f
+        mb = traffic.boxes()   # [x, y, l, w, yaw]
+        n_m = len(mb)
+        veh = BoxSet(
+            center=np.concatenate([np.c_[mb[:, 0], mb[:, 1], m_h / 2], np.c_[p_arr[:, 0], p_arr[:, 1], p_arr[:, 4] / 2]]),
+            half=np.concatenate([np.c_[mb[:, 2] / 2, mb[:, 3] / 2, m_h / 2],
+                                 np.c_[p_arr[:, 2] / 2, p_arr[:, 3] / 2, p_arr[:, 4] / 2]]),
+            yaw=np.concatenate([mb[:, 4], p_arr[:, 5]]),
+            reflectivity=np.concatenate([m_refl, p_arr[:, 6]]),
+            vehicle=np.ones(n_m + len(p_arr), bool))
+        all_ids = moving_ids + parked_ids
+        m_labels = {moving_ids[m]: _vehicle_label(mb[m, 0], mb[m, 1], mb[m, 4], mb[m, 2], mb[m, 3], m_h[m],
+                                                  traffic.speed_now[m]) for m in range(n_m)}
+        world = BoxSet.concat([veh, static])
+        n_veh = len(veh)
+        for m in cav_idx:
+            cid = moving_ids[m]
+            x, y, yaw = mb[m, 0], mb[m, 1], mb[m, 4]
+            pose = sensor_pose(np.array([x, y, 0.0]), yaw, lidar)
+            # own body is not in the scene for its own scan (no own-car points; see package docs)
+            sel = np.ones(len(world), bool)
+            sel[m] = False
+            sub = BoxSet(*(getattr(world, fld)[sel] for fld in ("center", "half", "yaw", "reflectivity", "vehicle")))
+            pts, obj = scan(pose[:3], yaw, sub, lidar, rng)
+            orig = np.nonzero(sel)[0]
+            hit = obj[obj >= 0]
+            hit = orig[hit]
+            seen = np.unique(hit[hit < n_veh])
+            vehicles = {}
+            for vi in seen:
+                vid = all_ids[vi]
+                vehicles[vid] = m_labels[vid] if vi < n_m else p_labels[vid]
+            route = traffic.routes[m]
+            s_now = traffic.s[m]
+            plan = [[*route.pose(s_now + traffic.v[m] * 0.5 * q)[:2], traffic.v[m] * 3.6] for q in range(1, 6)]
+            noisy = pose.copy()
+            noisy[:2] += rng.normal(0, GPS_NOISE[0], 2)
+            noisy[4] += rng.normal(0, GPS_NOISE[1])
+            true_ego = [float(x), float(y), 0.0, 0.0, float(np.rad2deg(yaw)), 0.0]
+            pred_ego = [float(noisy[0] - pose[0] + x), float(noisy[1] - pose[1] + y), 0.0, 0.0,
+                        float(noisy[4]), 0.0]
+            meta = {"lidar_pose": [float(v) for v in pose], "true_ego_pos": true_ego,
+                    "predicted_ego_pos": pred_ego, "ego_speed": float(traffic.speed_now[m] * 3.6),
+                    "plan_trajectory": [[float(a) for a in p] for p in plan],
+                    "vehicles": dict(sorted(vehicles.items()))}
+            write_cav_frame(scenario_dir, cid, ts, pts, meta, binary=binary_pcd)
+            stats["cav_frames"] += 1
+            stats["boxes"] += len(vehicles)
+            stats["points"] += len(pts)
+        stats["frames"] += 1
+        traffic.step(DT, rng)
+    return stats
+
+
+def generate_split(out_dir, split: str, n_scenes: int, n_frames: int, seed: int,
+                   n_cavs: tuple[int, int] | int = (2, 5), lidar: LidarConfig | None = None,
+                   town_style: str | None = None, binary_pcd: bool = False, progress=None) -> dict:
+    """Generate ``n_scenes`` scenarios of ``n_frames`` frames into ``<out_dir>/<split>/`` (OPV2V layout).
+
+    ``n_cavs`` is a fixed count or an inclusive ``(min, max)`` range drawn per scene; ``town_style``
+    ``None`` picks by split (``DEFAULT_STYLE``: style ``grid`` for train/validate/test with per-scene
+    variations, ``suburb`` for ``test_heldout``). ``progress`` is an optional callable
+    ``(scene_index, n_scenes, scenario_name)``. Returns a summary dict: split_dir, scenarios, frames,
+    cav_frames, boxes, points_per_scan, seconds, cav_frames_per_s, town_style and the cooperation share.
+    """
+    if split not in SPLITS:
+        raise ConfigError(f"split must be one of {SPLITS}, got {split!r}")
+    style = town_style or DEFAULT_STYLE[split]
+    if style not in STYLES:
+        raise ConfigError(f"town_style must be one of {sorted(STYLES)}, got {style!r}")
+    if isinstance(n_cavs, (int, np.integer)):
+        lo = hi = int(n_cavs)
+    else:
+        lo, hi = (int(v) for v in n_cavs)
+    if not (1 <= lo <= hi <= 8):
+        raise ConfigError(f"n_cavs must be within 1..8 (min <= max), got {n_cavs!r}")
+    if int(n_scenes) < 1 or int(n_frames) < 1:
+        raise ConfigError(f"n_scenes and n_frames must be >= 1, got {n_scenes}, {n_frames}")
+    lidar = lidar or LidarConfig()
+    split_dir = Path(out_dir) / split
+    split_dir.mkdir(parents=True, exist_ok=True)
+    base = _dt.datetime(2021, 8, 16, 8, 0, 0)
+    summary = {"split": split, "split_dir": str(split_dir), "town_style": style, "scenarios": [],
+               "frames": 0, "cav_frames": 0, "boxes": 0, "points": 0}
+    start = time.perf_counter()
+    for i in range(int(n_scenes)):
+        rng = np.random.default_rng(_scene_seed(seed, split, i))
+        n = int(rng.integers(lo, hi + 1))
+        stamp = base + _dt.timedelta(hours=3 * i, seconds=int(rng.integers(0, 3 * 3600 - 60)))
+        name = stamp.strftime("%Y_%m_%d_%H_%M_%S")
+        if progress:
+            progress(i, n_scenes, name)
+        st = generate_scenario(split_dir / name, int(n_frames), rng, n, lidar, style, binary_pcd,
+                               info={"seed": int(seed), "scene_index": i, "split": split})
+        summary["scenarios"].append(name)
+        for key in ("frames", "cav_frames", "boxes", "points"):
+            summary[key] += st[key]
+    summary["seconds"] = time.perf_counter() - start
+    summary["cav_frames_per_s"] = summary["cav_frames"] / max(summary["seconds"], 1e-9)
+    summary["points_per_scan"] = summary["points"] / max(summary["cav_frames"], 1)
+    summary["cooperation_share"] = cooperation_share(split_dir)
+    return summary
+
+
+# ---------------------------------------------------------------- cooperation share
+_Loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def _in_range_all_corners(loc, ext, yaw_deg, ego_pose, rng_box) -> bool:
+    """True if all four BEV corners of the vehicle box lie in ``rng_box`` of the ego LiDAR frame."""
+    a = np.deg2rad(yaw_deg)
+    c, s = np.cos(a), np.sin(a)
+    sx = np.array([1, 1, -1, -1]) * ext[0]
+    sy = np.array([1, -1, 1, -1]) * ext[1]
+    wx = loc[0] + c * sx - s * sy - ego_pose[0]
+    wy = loc[1] + s * sx + c * sy - ego_pose[1]
+    e = np.deg2rad(ego_pose[4])
+    ce, se = np.cos(e), np.sin(e)
+    ex = ce * wx + se * wy
+    ey = -se * wx + ce * wy
+    x0, x1, y0, y1 = rng_box
+    return bool(np.all((ex >= x0) & (ex <= x1) & (ey >= y0) & (ey <= y1)))
+
+
+def cooperation_share_from_frames(frames, ranges=None, comm_range: float = 70.0) -> dict:
+    """Share of ground-truth vehicles in the ego's evaluation range that the ego does not see but a
+    CAV within ``comm_range`` does.
+
+    ``frames`` yields one dict per (scenario, timestamp): ``{cav_id: (lidar_pose (6,), vehicles)}`` with
+    ``vehicles`` the OPV2V yaml mapping (id -> location/extent/angle). The ego is the smallest CAV id
+    (the OpenCOOD rule); ground truth is the union of the labels of the ego and the CAVs in range,
+    de-duplicated by id, boxes fully inside the range (all BEV corners); the ego itself is not counted.
+    Returns per range name ``{"share", "coop_only", "total"}`` (``ranges`` defaults to ``EVAL_RANGES``).
+    """
+    ranges = ranges or EVAL_RANGES
+    acc = {k: [0, 0] for k in ranges}
+    for fr in frames:
+        ego = min(fr)
+        ego_pose, ego_veh = fr[ego]
+        others = [c for c in fr if c != ego and
+                  np.hypot(fr[c][0][0] - ego_pose[0], fr[c][0][1] - ego_pose[1]) <= comm_range]
+        union = dict(ego_veh)
+        coop = set()
+        for c in others:
+            for vid, v in fr[c][1].items():
+                union.setdefault(vid, v)
+                coop.add(vid)
+        union.pop(ego, None)
+        for vid, v in union.items():
+            for name, box in ranges.items():
+                if _in_range_all_corners(v["location"], v["extent"], v["angle"][1], ego_pose, box):
+                    acc[name][1] += 1
+                    if vid not in ego_veh and vid in coop:
+                        acc[name][0] += 1
+    return {k: {"share": (a / t if t else 0.0), "coop_only": a, "total": t} for k, (a, t) in acc.items()}
+
+
+def _frames_from_split(split_dir):
+    split_dir = Path(split_dir)
+    if not split_dir.is_dir():
+        raise SceneFormatError(f"{split_dir}: not a folder")
+    for scen in sorted(p for p in split_dir.iterdir() if p.is_dir()):
+        cavs = sorted(int(p.name) for p in scen.iterdir() if p.is_dir() and p.name.lstrip("-").isdigit())
+        if not cavs:
+            continue
+        stamps = sorted(p.stem for p in (scen / str(cavs[0])).glob("*.yaml") if "additional" not in p.name)
+        for ts in stamps:
+            fr = {}
+            for c in cavs:
+                path = scen / str(c) / f"{ts}.yaml"
+                try:
+                    with open(path) as f:
+                        d = yaml.load(f, Loader=_Loader)
+                    fr[c] = (np.asarray(d["lidar_pose"], float), d.get("vehicles") or {})
+                except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
+                    raise SceneFormatError(f"{path}: cannot read lidar_pose/vehicles ({exc})") from exc
+            yield fr
+
+
+def cooperation_share(split_dir, ranges=None, comm_range: float = 70.0) -> dict:
+    """``cooperation_share_from_frames`` over every scenario and timestamp of an OPV2V split folder
+    (reads only the yaml files)."""
+    return cooperation_share_from_frames(_frames_from_split(split_dir), ranges, comm_range)
+
+
+__all__ = ["generate_split", "generate_scenario", "cooperation_share", "cooperation_share_from_frames",
+           "SPLITS", "DEFAULT_STYLE", "EVAL_RANGES", "MATERIAL"]

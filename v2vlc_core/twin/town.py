@@ -1,0 +1,254 @@
+"""Procedural towns: a road grid with lanes and intersections, buildings, walls, trees, parked vehicles.
+
+Two styles (``STYLES``):
+- ``grid`` (style A, the "CARLA towns" role): Manhattan-like dense blocks of 45-75 m, narrow streets
+  (one lane per direction plus parking on both sides), tall buildings close to the sidewalk, dense
+  curb-side parking with vans and trucks.
+- ``suburb`` (style B, the held-out "Culver City" role): long 85-130 m blocks, wide roads (two lanes per
+  direction plus parking), low detached houses set back behind lawns, garden walls / fences, trees and
+  sparser parking.
+
+Roads run along x (at ``ys``) and along y (at ``xs``); intersections are their crossings. Traffic is
+right-hand in CARLA's frame (x forward, y right): a car heading ``h`` keeps its lane on the side of
+``right(h) = (-sin h, cos h)``. The ground is the plane z = 0 and vehicle locations sit on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from v2vlc_core.errors import ConfigError
+from v2vlc_core.twin.lidar import BoxSet
+
+# vehicle classes: (name, length range, width range, height range, share)
+VEHICLE_TYPES = {
+    "car": ((4.2, 4.9), (1.8, 2.0), (1.4, 1.6)),
+    "suv": ((4.6, 5.0), (1.9, 2.0), (1.7, 1.85)),
+    "van": ((5.0, 5.5), (2.0, 2.2), (2.0, 2.4)),
+    "truck": ((7.5, 10.0), (2.4, 2.55), (3.0, 3.5)),
+    "bus": ((11.0, 12.0), (2.5, 2.55), (3.1, 3.3)),
+}
+
+
+@dataclass(frozen=True)
+class TownStyle:
+    """Numbers that define a town style; every range is sampled per scene (the style's variations)."""
+
+    name: str
+    n_roads: tuple[int, int]          # roads per axis (inclusive range)
+    block_pitch: tuple[float, float]  # distance between neighbouring road centre lines
+    lanes_per_dir: int
+    lane_width: float
+    parking_width: float
+    sidewalk: float
+    lot_size: tuple[float, float]     # lot subdivision size range
+    building_setback: tuple[float, float]
+    building_height: tuple[float, float]
+    building_fill: tuple[float, float]  # footprint share of a lot (per axis)
+    empty_lot: float                  # probability that a lot has no building
+    wall_prob: float                  # probability of a front wall / fence on a lot
+    wall_height: tuple[float, float]
+    tree_prob: float
+    parked_prob: tuple[float, float]  # occupancy of a curb parking slot
+    type_mix: dict = field(default_factory=dict)  # vehicle class -> share
+    n_moving: tuple[int, int] = (20, 30)
+    speed: tuple[float, float] = (5.0, 11.0)
+
+
+STYLES: dict[str, TownStyle] = {
+    "grid": TownStyle(
+        name="grid", n_roads=(6, 7), block_pitch=(38.0, 65.0), lanes_per_dir=1, lane_width=3.5,
+        parking_width=2.6, sidewalk=3.0, lot_size=(14.0, 28.0), building_setback=(0.0, 1.5),
+        building_height=(9.0, 45.0), building_fill=(0.85, 1.0), empty_lot=0.08, wall_prob=0.25,
+        wall_height=(2.0, 3.0), tree_prob=0.05, parked_prob=(0.4, 0.65),
+        type_mix={"car": 0.45, "suv": 0.2, "van": 0.18, "truck": 0.11, "bus": 0.06}, n_moving=(55, 70),
+        speed=(5.0, 10.0)),
+    "suburb": TownStyle(
+        name="suburb", n_roads=(4, 5), block_pitch=(85.0, 130.0), lanes_per_dir=2, lane_width=3.5,
+        parking_width=2.6, sidewalk=3.5, lot_size=(20.0, 34.0), building_setback=(4.0, 9.0),
+        building_height=(3.5, 9.0), building_fill=(0.4, 0.7), empty_lot=0.2, wall_prob=0.45,
+        wall_height=(1.2, 2.2), tree_prob=0.45, parked_prob=(0.25, 0.45),
+        type_mix={"car": 0.5, "suv": 0.22, "van": 0.15, "truck": 0.08, "bus": 0.05}, n_moving=(24, 34),
+        speed=(6.0, 13.0)),
+}
+
+MATERIAL = {"building": (0.45, 0.75), "wall": (0.35, 0.6), "tree": (0.15, 0.3), "vehicle": (0.55, 0.95)}
+
+
+@dataclass
+class Town:
+    """A generated town: road geometry, static obstacles and parked vehicles."""
+
+    style: TownStyle
+    xs: np.ndarray   # x of the roads running along y
+    ys: np.ndarray   # y of the roads running along x
+    half_width: float   # carriageway half width (lanes + parking)
+    lane_offsets: np.ndarray  # lateral offsets of the travel lanes (right of the centre line)
+    static: BoxSet   # buildings, walls, trees
+    parked: list[dict]  # parked vehicles: dict(type, l, w, h, x, y, yaw)
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        return float(self.xs[0]), float(self.ys[0]), float(self.xs[-1]), float(self.ys[-1])
+
+
+def sample_vehicle(rng: np.random.Generator, mix: dict, kind: str | None = None) -> dict:
+    """Draw a vehicle class from ``mix`` (or use ``kind``) and its length/width/height."""
+    if kind is None:
+        names = list(mix)
+        p = np.array([mix[n] for n in names], float)
+        kind = names[int(rng.choice(len(names), p=p / p.sum()))]
+    (l0, l1), (w0, w1), (h0, h1) = VEHICLE_TYPES[kind]
+    return {"type": kind, "l": float(rng.uniform(l0, l1)), "w": float(rng.uniform(w0, w1)),
+            "h": float(rng.uniform(h0, h1)),
+            "reflectivity": float(rng.uniform(*MATERIAL["vehicle"]))}
+
+
+def build_town(style: TownStyle | str, rng: np.random.Generator) -> Town:
+    """Generate a town of ``style`` (a ``TownStyle`` or a key of ``STYLES``) from ``rng``."""
+    if isinstance(style, str):
+        if style not in STYLES:
+            raise ConfigError(f"town_style must be one of {sorted(STYLES)}, got {style!r}")
+        style = STYLES[style]
+    nx = int(rng.integers(style.n_roads[0], style.n_roads[1] + 1))
+    ny = int(rng.integers(style.n_roads[0], style.n_roads[1] + 1))
+    xs = np.concatenate([[0.0], np.cumsum(rng.uniform(*style.block_pitch, nx - 1))])
+    ys = np.concatenate([[0.0], np.cumsum(rng.uniform(*style.block_pitch, ny - 1))])
+    xs -= xs.mean()
+    ys -= ys.mean()
+    lanes = style.lanes_per_dir
+    hw = lanes * style.lane_width + style.parking_width
+    lane_offsets = (np.arange(lanes) + 0.5) * style.lane_width
+
+    centers, halves, yaws, refl = [], [], [], []
+
+    def add(cx, cy, cz, hx, hy, hz, yaw, material):
+        centers.append((cx, cy, cz))
+        halves.append((hx, hy, hz))
+        yaws.append(yaw)
+        refl.append(rng.uniform(*MATERIAL[material]))
+
+    # blocks between neighbouring roads (the outer ring is built up too, so the town has no open edge)
+    bx = np.concatenate([[xs[0] - style.block_pitch[0]], xs, [xs[-1] + style.block_pitch[0]]])
+    by = np.concatenate([[ys[0] - style.block_pitch[0]], ys, [ys[-1] + style.block_pitch[0]]])
+    m = hw + style.sidewalk
+    for i in range(len(bx) - 1):
+        for j in range(len(by) - 1):
+            x0, x1 = bx[i] + m, bx[i + 1] - m
+            y0, y1 = by[j] + m, by[j + 1] - m
+            if x1 - x0 < 6 or y1 - y0 < 6:
+                continue
+            for lot in _split_lots((x0, y0, x1, y1), style.lot_size, rng):
+                _fill_lot(lot, (x0, y0, x1, y1), style, rng, add)
+    static = BoxSet(np.array(centers, float).reshape(-1, 3), np.array(halves, float).reshape(-1, 3),
+                    np.array(yaws, float), np.array(refl, float), np.zeros(len(yaws), bool))
+    town = Town(style, xs, ys, hw, lane_offsets, static, [])
+    town.parked = _park(town, rng)
+    return town
+
+
+def _split_lots(rect, size, rng):
+    """Recursive random split of a block into lots whose sides are within ``size`` (roughly)."""
+    x0, y0, x1, y1 = rect
+    w, h = x1 - x0, y1 - y0
+    if w <= size[1] and h <= size[1]:
+        return [rect]
+    if w >= h:
+        n = max(2, int(round(w / rng.uniform(*size))))
+        cuts = np.sort(rng.uniform(0.15, 0.85, n - 1)) if n > 2 else np.array([rng.uniform(0.35, 0.65)])
+        xs = np.concatenate([[x0], x0 + cuts * w, [x1]])
+        parts = [(xs[k], y0, xs[k + 1], y1) for k in range(len(xs) - 1)]
+    else:
+        n = max(2, int(round(h / rng.uniform(*size))))
+        cuts = np.sort(rng.uniform(0.15, 0.85, n - 1)) if n > 2 else np.array([rng.uniform(0.35, 0.65)])
+        ys = np.concatenate([[y0], y0 + cuts * h, [y1]])
+        parts = [(x0, ys[k], x1, ys[k + 1]) for k in range(len(ys) - 1)]
+    out = []
+    for p in parts:
+        if p[2] - p[0] > 2 * size[1] or p[3] - p[1] > 2 * size[1]:
+            out.extend(_split_lots(p, size, rng))
+        elif (p[2] - p[0]) > size[1] * 1.4 and (p[3] - p[1]) > size[1] * 1.4:
+            out.extend(_split_lots(p, size, rng))
+        else:
+            out.append(p)
+    return out
+
+
+def _fill_lot(lot, block, style, rng, add):
+    """A building (set back from the street side of the lot), maybe a front wall, maybe a tree."""
+    x0, y0, x1, y1 = lot
+    bx0, by0, bx1, by1 = block
+    # street sides of this lot (sides that touch the block boundary)
+    sides = [s for s, on in (("x0", abs(x0 - bx0) < 1e-6), ("x1", abs(x1 - bx1) < 1e-6),
+                             ("y0", abs(y0 - by0) < 1e-6), ("y1", abs(y1 - by1) < 1e-6)) if on]
+    sb = rng.uniform(*style.building_setback)
+    ix0 = x0 + (sb if "x0" in sides else 1.0)
+    ix1 = x1 - (sb if "x1" in sides else 1.0)
+    iy0 = y0 + (sb if "y0" in sides else 1.0)
+    iy1 = y1 - (sb if "y1" in sides else 1.0)
+    if ix1 - ix0 > 3 and iy1 - iy0 > 3 and rng.random() >= style.empty_lot:
+        fx, fy = rng.uniform(*style.building_fill, 2)
+        w, h = (ix1 - ix0) * fx, (iy1 - iy0) * fy
+        # keep the building against the street side so it occludes the corner
+        cx = ix0 + w / 2 if "x0" in sides else (ix1 - w / 2 if "x1" in sides else (ix0 + ix1) / 2)
+        cy = iy0 + h / 2 if "y0" in sides else (iy1 - h / 2 if "y1" in sides else (iy0 + iy1) / 2)
+        hz = rng.uniform(*style.building_height) / 2
+        add(cx, cy, hz, w / 2, h / 2, hz, 0.0, "building")
+    if sides and rng.random() < style.wall_prob:
+        s = sides[int(rng.integers(len(sides)))]
+        wh = rng.uniform(*style.wall_height) / 2
+        th = 0.15
+        if s in ("x0", "x1"):
+            x = x0 + 0.3 if s == "x0" else x1 - 0.3
+            add(x, (y0 + y1) / 2, wh, th, (y1 - y0) / 2 - 0.5, wh, 0.0, "wall")
+        else:
+            y = y0 + 0.3 if s == "y0" else y1 - 0.3
+            add((x0 + x1) / 2, y, wh, (x1 - x0) / 2 - 0.5, th, wh, 0.0, "wall")
+    if sides and rng.random() < style.tree_prob:
+        # tree on the sidewalk edge of the lot: trunk + canopy
+        s = sides[0]
+        u = rng.uniform(0.2, 0.8)
+        if s in ("x0", "x1"):
+            x = (x0 - style.sidewalk * 0.5) if s == "x0" else (x1 + style.sidewalk * 0.5)
+            y = y0 + u * (y1 - y0)
+        else:
+            y = (y0 - style.sidewalk * 0.5) if s == "y0" else (y1 + style.sidewalk * 0.5)
+            x = x0 + u * (x1 - x0)
+        top = rng.uniform(4.0, 7.0)
+        add(x, y, 1.5, 0.2, 0.2, 1.5, 0.0, "tree")
+        cr = rng.uniform(1.2, 2.2)
+        add(x, y, (3.0 + top) / 2, cr, cr, (top - 3.0) / 2, float(rng.uniform(0, np.pi / 2)), "tree")
+
+
+def _park(town: Town, rng: np.random.Generator) -> list[dict]:
+    """Parked vehicles in the curb lanes of every road segment, clear of the intersections."""
+    st = town.style
+    occ = rng.uniform(*st.parked_prob)
+    off = town.half_width - st.parking_width / 2
+    clear = town.half_width + 5.0
+    out = []
+    for axis, lines, cross in (("x", town.ys, town.xs), ("y", town.xs, town.ys)):
+        for c in lines:
+            for a, b in zip(cross[:-1], cross[1:]):
+                for side in (1.0, -1.0):
+                    s = a + clear + rng.uniform(0, 3)
+                    while True:
+                        v = sample_vehicle(rng, st.type_mix)
+                        gap = rng.uniform(0.8, 2.5)
+                        if s + v["l"] > b - clear:
+                            break
+                        if rng.random() < occ:
+                            along = s + v["l"] / 2
+                            lat = c + side * (off + (st.parking_width / 2 - v["w"] / 2 - 0.1) * 0.5)
+                            # face the traffic of that side (right-hand traffic)
+                            if axis == "x":
+                                yaw = 0.0 if side > 0 else np.pi
+                                v.update(x=along, y=lat, yaw=yaw)
+                            else:
+                                yaw = -np.pi / 2 if side > 0 else np.pi / 2
+                                v.update(x=lat, y=along, yaw=yaw)
+                            out.append(v)
+                        s += v["l"] + gap
+    return out
