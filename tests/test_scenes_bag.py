@@ -1,0 +1,176 @@
+"""MCAP scene bags: written by to-bag, read back by our reader, by the independent `rosbags`
+package and by mcap-ros2-support's decoder; plus stats/show on a synthetic scene."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from v2vlc_core.cli.main import main as cli_main
+from v2vlc_core.errors import BagFormatError
+from v2vlc_core.geometry.poses import pose_to_matrix
+from v2vlc_core.scenes.bag import (
+    DETECTIONS,
+    POINTCLOUD2,
+    VEHICLE_META,
+    matrix_from_ros_pose,
+    msg_definition,
+    read_scene_bag,
+    ros_pose_from_carla,
+    type_hash,
+)
+from v2vlc_core.scenes.cooperative import labels_to_boxes
+from v2vlc_core.scenes.opv2v import Scenario, write_cav_frame, write_data_protocol
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bag") / "2021_01_01_00_00_00"
+    rng = np.random.default_rng(3)
+    poses = {7: [10.0, 2.0, 1.9, 1.0, 15.0, -2.0], 9: [30.0, -8.0, 1.95, -0.5, 200.0, 1.0],
+             -1: [20.0, 20.0, 4.0, 0.0, -90.0, 0.0]}
+    for k, ts in enumerate((68, 70, 72)):
+        for j, (cav, pose) in enumerate(poses.items()):
+            pts = (rng.normal(size=(300 + 10 * j, 4)) * 20).astype(np.float32)
+            pts[:, 3] = rng.integers(0, 256, len(pts)) / 255
+            veh = {100 + m: {"location": [m * 4.0 + k, 3.0 * j, 0.1], "center": [0, 0, 0.8],
+                             "extent": [2.2, 0.95, 0.8], "angle": [0.5, 33.0 * m, -1.0],
+                             "speed": 5.0} for m in range(3)}
+            write_cav_frame(d, cav, ts, pts, {"lidar_pose": [v + 0.1 * k for v in pose],
+                                              "vehicles": veh})
+    write_data_protocol(d, {"town": "unit"})
+    out = d.parent / "scene.mcap"
+    assert cli_main(["scenes", "to-bag", str(d), "--out", str(out)]) == 0
+    return Scenario(d), out
+
+
+def test_own_reader_gives_back_the_scene(scene):
+    sc, bag_path = scene
+    bag = read_scene_bag(bag_path)
+    assert bag.name == sc.name and bag.cav_ids == sc.cav_ids and bag.timestamps == sc.timestamps
+    assert bag.ego_id == 7 and len(bag.frames) == len(sc.cav_ids) * len(sc.timestamps)
+    for (cav, ts), fr in bag.frames.items():
+        ref = sc.read(cav, ts)
+        assert fr.points.dtype == np.float32 and np.array_equal(fr.points, ref.points)
+        assert np.array_equal(fr.lidar_pose, ref.lidar_pose)
+        boxes, ids = labels_to_boxes(ref.vehicles, np.linalg.inv(pose_to_matrix(ref.lidar_pose)))
+        assert np.array_equal(fr.gt_ids, ids) and np.allclose(fr.gt_boxes, boxes, atol=1e-12)
+        assert fr.is_ego == (cav == 7)
+        assert fr.stamp_ns == 1_600_000_000 * 10**9 + sc.timestamps.index(ts) * 100_000_000
+
+
+def test_ros_pose_is_y_mirrored_carla_pose():
+    pose = [3.0, -4.0, 1.9, 5.0, 40.0, -7.0]
+    s = np.diag([1.0, -1.0, 1.0, 1.0])
+    m_ros = matrix_from_ros_pose(ros_pose_from_carla(pose))
+    assert np.allclose(m_ros, s @ pose_to_matrix(pose) @ s, atol=1e-12)
+    assert np.isclose(np.linalg.det(m_ros[:3, :3]), 1.0)
+    # yaw 90 (CARLA: x to +y = right) is -90 in ROS (x to -y = right).
+    q = ros_pose_from_carla([0, 0, 0, 0, 90, 0])["orientation"]
+    assert np.allclose([q["z"], q["w"]], [-np.sqrt(0.5), np.sqrt(0.5)])
+
+
+def test_mcap_layout_and_rosbag2_records(scene):
+    from mcap.reader import make_reader
+
+    _, bag_path = scene
+    with open(bag_path, "rb") as f:
+        r = make_reader(f)
+        header = r.get_header()
+        summary = r.get_summary()
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+    assert header.profile == "ros2"
+    assert summary.statistics.message_count == 27 and len(summary.channels) == 9
+    for ch in summary.channels.values():
+        schema = summary.schemas[ch.schema_id]
+        assert ch.message_encoding == "cdr" and schema.encoding == "ros2msg"
+        assert "reliability: reliable" in ch.metadata["offered_qos_profiles"]
+        assert ch.metadata["topic_type_hash"].startswith("RIHS01_")
+    names = {summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert names == {POINTCLOUD2, VEHICLE_META, DETECTIONS}
+    assert "=" * 80 + "\nMSG: std_msgs/msg/Header" in msg_definition(VEHICLE_META)
+    info = meta["rosbag2"]["serialized_metadata"]
+    assert "rosbag2_bagfile_information" in info and "message_count: 27" in info
+    assert json.loads(meta["v2vlc_scene"]["timestamps"]) == ["000068", "000070", "000072"]
+
+
+def test_type_hashes_match_ros_generated_descriptions():
+    for t in (POINTCLOUD2, VEHICLE_META, DETECTIONS):
+        pkg, _, name = t.split("/")
+        cands = [REPO / "install" / pkg / "share" / pkg / "msg" / f"{name}.json",
+                 REPO / ".venv" / "share" / pkg / "msg" / f"{name}.json"]
+        path = next((p for p in cands if p.exists()), None)
+        if path is None:
+            pytest.skip(f"no ROS-generated type description for {t}")
+        want = json.loads(path.read_text())["type_hashes"][0]["hash_string"]
+        assert type_hash(t, {t: msg_definition(t)}) == want
+
+
+def test_rosbags_and_mcap_ros2_read_the_same(scene):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    sc, bag_path = scene
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for p in sorted((REPO / "msgs" / "msg").glob("*.msg")):
+        types.update(get_types_from_msg(p.read_text(), f"v2vlc_msgs/msg/{p.stem}"))
+    store.register(types)
+    via_rosbags = {}
+    with AnyReader([bag_path], default_typestore=store) as reader:
+        for conn, t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            via_rosbags[(conn.topic, t)] = msg
+    via_mcap = {}
+    with open(bag_path, "rb") as f:
+        for _s, ch, m, msg in make_reader(f, decoder_factories=[DecoderFactory()]) \
+                .iter_decoded_messages():
+            via_mcap[(ch.topic, m.log_time)] = msg
+    assert via_rosbags.keys() == via_mcap.keys() and len(via_mcap) == 27
+    t0 = 1_600_000_000 * 10**9
+    for (topic, t), a in via_rosbags.items():
+        b = via_mcap[(topic, t)]
+        cav = int(topic.split("/")[1][4:])
+        ts = sc.timestamps[(t - t0) // 100_000_000]
+        ref = sc.read(cav, ts)
+        if topic.endswith("/lidar/points"):
+            pa = np.frombuffer(a.data.tobytes(), "<f4").reshape(-1, 4)
+            pb = np.frombuffer(bytes(b.data), "<f4").reshape(-1, 4)
+            assert np.array_equal(pa, ref.points) and np.array_equal(pb, ref.points)
+            assert a.header.frame_id == b.header.frame_id == f"cav_{cav}_lidar"
+            assert [fl.name for fl in a.fields] == ["x", "y", "z", "intensity"]
+        elif topic.endswith("/pose"):
+            assert np.array_equal(np.asarray(a.lidar_pose), ref.lidar_pose)
+            assert np.array_equal(np.asarray(b.lidar_pose), ref.lidar_pose)
+            assert a.pose.orientation.w == b.pose.orientation.w
+            assert a.header.stamp.sec * 10**9 + a.header.stamp.nanosec == t
+        else:
+            assert [d.object_id for d in a.detections] == [d.object_id for d in b.detections] \
+                == sorted(ref.vehicles)
+            assert [d.yaw for d in a.detections] == [d.yaw for d in b.detections]
+
+
+def test_not_a_scene_bag(tmp_path):
+    (tmp_path / "x.mcap").write_bytes(b"not an mcap file")
+    with pytest.raises(BagFormatError, match="x.mcap"):
+        read_scene_bag(tmp_path / "x.mcap")
+
+
+def test_stats_and_show_commands(scene, tmp_path, capsys):
+    sc, _ = scene
+    assert cli_main(["scenes", "stats", str(sc.path), "--json"]) == 0
+    st = json.loads(capsys.readouterr().out)
+    assert st["frames"] == 3 and st["cavs_per_frame"]["mean"] == 3
+    assert st["ranges"]["eval"]["range"] == [-48.0, -24.0, 48.0, 24.0]
+    a = st["ranges"]["paper"]
+    assert a["ego_visible"] + a["hidden_seen_by_other"] + a["unseen_by_all"] == a["gt"]
+    out = tmp_path / "f.png"
+    assert cli_main(["scenes", "show", str(sc.path.parent), "--frame", "2", "--out",
+                     str(out)]) == 0
+    assert out.read_bytes()[:4] == b"\x89PNG"
+    assert cli_main(["scenes", "show", str(sc.path), "--frame", "5"]) == 2
