@@ -28,3 +28,20 @@ def test_hidden_share_counts_ego_unseen_but_cav_seen(tmp_path):
     assert np.isclose(a["share_hidden_seen_by_other"], 1 / 3)
     assert st["ranges"]["paper"]["gt"] == 4 and st["boxes_per_frame"]["mean"] == 5
     assert "33.3%" in format_stats(st)
+
+
+def test_twin_generated_scene_through_reader_stats_and_bag(tmp_path):
+    from v2vlc_core.cli.main import main as cli_main
+    from v2vlc_core.scenes.bag import read_scene_bag
+    from v2vlc_core.scenes.opv2v import list_scenarios
+
+    assert cli_main(["scenes", "generate", "--out", str(tmp_path), "--split", "test", "--scenes",
+                     "1", "--frames", "2", "--seed", "5", "--cavs", "2", "--beams", "8"]) == 0
+    (sc,) = list_scenarios(tmp_path / "test")
+    assert len(sc.cav_ids) == 2 and len(sc.timestamps) == 2
+    st = scene_stats(tmp_path / "test")
+    assert st["frames"] == 2 and st["boxes_per_frame"]["mean"] > 0
+    assert cli_main(["scenes", "to-bag", str(sc.path), "--out", str(tmp_path / "t.mcap")]) == 0
+    bag = read_scene_bag(tmp_path / "t.mcap")
+    ref = sc.read(sc.cav_ids[1], sc.timestamps[1])
+    assert np.array_equal(bag.frames[(ref.cav_id, ref.timestamp)].points, ref.points)
