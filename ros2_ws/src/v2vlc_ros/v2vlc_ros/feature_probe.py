@@ -29,6 +29,7 @@ import time
 
 import numpy as np
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -70,8 +71,10 @@ class FeatureProbe(Node):
         self.topic = self.declare_parameter("topic", "features").value
         self.shape = list(self.declare_parameter("shape", [256, 50, 176]).value)
         self.seed = int(self.declare_parameter("seed", 0).value)
-        self.sender_id = self.declare_parameter("sender_id", "1").value
-        self.ego_id = self.declare_parameter("ego_id", "0").value
+        # ids are strings in the messages, but `-p sender_id:=641` arrives as an integer
+        any_type = ParameterDescriptor(dynamic_typing=True)
+        self.sender_id = str(self.declare_parameter("sender_id", "1", any_type).value)
+        self.ego_id = str(self.declare_parameter("ego_id", "0", any_type).value)
         self.frame_id = self.declare_parameter("frame_id", "ego_lidar").value
         self.period = float(self.declare_parameter("period", 0.5).value)
         self.count = int(self.declare_parameter("count", 1 if self.mode == "echo" else 0).value)
