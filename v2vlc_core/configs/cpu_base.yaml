@@ -1,22 +1,22 @@
 # CPU scale: the embedded default for the digital twin (2 cores, no GPU). Same architecture as
-# paper_base.yaml; only the numbers differ (smaller range, fewer layers and filters).
-# Shared tensor: 64 x 30 x 60 at stride 4 of the 240 x 120 pillar grid.
+# paper_base.yaml; only the numbers differ (0.5 m pillars, fewer layers and filters).
+# Shared tensor: 64 x 24 x 48 at stride 4 of the 192 x 96 pillar grid (0.5 m pillars).
 name: cpu_base
 description: "PointPillars at CPU scale, no fusion (family base)"
 data: {max_cav: 5, comm_range: 70.0, eval_range: [-48.0, -24.0, 48.0, 24.0]}
 pillars:
   lidar_range: [-48.0, -24.0, -3.0, 48.0, 24.0, 1.0]
-  voxel_size: [0.4, 0.4, 4.0]
-  max_points_per_pillar: 32
+  voxel_size: [0.5, 0.5, 4.0]
+  max_points_per_pillar: 16
   max_pillars_train: 12000
   max_pillars_test: 16000
 backbone:
   vfe_filters: 32
   layer_nums: [1, 2, 2]
   layer_strides: [2, 2, 2]
-  num_filters: [32, 64, 96]
+  num_filters: [32, 64, 64]
   upsample_strides: [1, 2, 4]
-  num_upsample_filters: [64, 64, 64]
+  num_upsample_filters: [48, 48, 48]
   shrink_channels: 64
   shrink_stride: 2
 fusion: {method: none, uncertainty: false}
