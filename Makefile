@@ -32,6 +32,7 @@ COLCON_ARGS := build --base-paths msgs ros2_ws/src --build-base build --install-
 .PHONY: setup test lint pytest demo clean distclean FORCE
 
 setup: $(STAMPS)/workspace
+	@echo "setup: up to date (.venv, install/)"
 
 $(STAMPS)/venv: requirements.txt pyproject.toml tools/fix_ros_cmake_paths.py $(VENV_GONE)
 	@mkdir -p $(STAMPS) $(LOGS)
