@@ -1,0 +1,112 @@
+"""Helpers for the runtime tests: ROS processes under the repo's ROS environment, unique
+domains and ports (other sessions run tests on this machine at the same time)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "ros2_ws" / "src" / "v2vlc_ros"
+_counter = [0]
+
+
+def ros_env_or_skip(domain: int) -> dict:
+    from v2vlc_core import rosenv
+
+    try:
+        env = rosenv.ros_env(domain_id=domain)
+    except rosenv.WorkspaceNotBuiltError as exc:
+        pytest.skip(f"ROS workspace not built: {exc}")
+    # the package sources first, so the tests exercise this checkout even before a rebuild
+    env["PYTHONPATH"] = os.pathsep.join([str(SRC), env.get("PYTHONPATH", "")])
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def unique_domains(n: int) -> list[int]:
+    """n ROS domain ids from 40-99, spread by pid and a per-call offset."""
+    _counter[0] += 1
+    base = (os.getpid() * 7 + _counter[0] * 5) % (60 - n)
+    return [40 + base + i for i in range(n)]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Procs:
+    """Start processes; stop them all (SIGINT, then kill) at the end of the test."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, name: str, args: list[str], domain: int) -> subprocess.Popen:
+        from v2vlc_core import rosenv
+
+        env = ros_env_or_skip(domain)
+        out = open(self.tmp / f"{name}.log", "w")
+        p = subprocess.Popen([str(rosenv.find_layout().python), *args], env=env, stdout=out,
+                             stderr=subprocess.STDOUT, cwd=str(ROOT))
+        self.procs.append((name, p))
+        return p
+
+    def module(self, name: str, module: str, domain: int, *args: str, params: dict | None = None):
+        ros = []
+        for k, v in (params or {}).items():
+            ros += ["-p", f"{k}:={v}"]
+        return self.start(name, ["-m", module, *args, *(["--ros-args", *ros] if ros else [])], domain)
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text()
+
+    def stop(self, name: str | None = None, timeout: float = 8.0) -> None:
+        for n, p in self.procs:
+            if (name is None or n == name) and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for n, p in self.procs:
+            if name is None or n == name:
+                try:
+                    p.wait(timeout=timeout)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+
+def wait_for(pred, timeout: float, step: float = 0.1):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(step)
+    return pred()
+
+
+def read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def link_params(vehicle: str, *, forward=(), receive=(), listen=(), connect=(), stats=None, **extra) -> dict:
+    def arr(xs):
+        return "[" + ",".join(f"'{x}'" for x in xs) + "]" if xs else "['']"
+
+    p = {"vehicle_id": f"'{vehicle}'", "forward": arr(forward), "receive": arr(receive),
+         "listen": arr(listen), "connect": arr(connect), "diag_period": 0.3}
+    if stats:
+        p["stats_out"] = str(stats)
+    p.update(extra)
+    return p
