@@ -93,15 +93,16 @@ class FrameGatherer:
         strict: wait for all expected CAVs; give up only after ``give_up_s`` (None: never,
             except the memory bound below).
         give_up_s: strict mode's timeout since the ego's scan arrived.
-        max_pending: most frames held. Beyond it the oldest is evicted: emitted as ``"evicted"``
-            if its ego scan is there (a result for every scan), else dropped.
+        max_pending: most frames held. Beyond it one is evicted: an ego-less frame if there is
+            one (dropped), else the oldest stamp, emitted as ``"evicted"`` (a result per scan).
         orphan_s: a frame whose ego scan never arrives is dropped this long after its first CAV
             feature arrived.
         sort: order ``expected_cavs`` with :func:`sort_cav_ids` (offline order).
 
     Frames are independent: :meth:`pop_ready` returns every ready frame, oldest stamp first.
-    A feature for a stamp already emitted or dropped is refused (``"late"``). Counters are in
-    :attr:`stats`.
+    A feature for a stamp already emitted or dropped is refused (``"late"``); the last
+    ``closed_memory`` closed stamps are remembered, and below them every stamp at or under the
+    newest forgotten emitted one counts as late. Counters are in :attr:`stats`.
     """
 
     def __init__(self, expected_cavs, deadline_s: float, strict: bool = False, give_up_s: float | None = None,
@@ -119,7 +120,7 @@ class FrameGatherer:
         self.max_pending = int(max_pending)
         self.orphan_s = float(orphan_s)
         self._pending: dict[int, _Pending] = {}
-        self._closed: dict[int, None] = {}  # insertion-ordered set of emitted/dropped stamps
+        self._closed: dict[int, bool] = {}  # emitted/dropped stamps (insertion order) -> had ego scan
         self._closed_memory = int(closed_memory)
         self._floor: int | None = None  # every stamp <= floor counts as closed
         self._evicted: list[ReadyFrame] = []
@@ -131,23 +132,32 @@ class FrameGatherer:
         return stamp in self._closed or (self._floor is not None and stamp <= self._floor)
 
     def _close(self, stamp: int) -> None:
-        self._pending.pop(stamp, None)
-        self._closed[stamp] = None
+        fr = self._pending.pop(stamp, None)
+        self._closed[stamp] = fr is not None and fr.ego_arrival is not None
         while len(self._closed) > self._closed_memory:
             old = next(iter(self._closed))
-            del self._closed[old]
-            self._floor = old if self._floor is None else max(self._floor, old)
+            had_ego = self._closed.pop(old)
+            # only a forgotten frame that had the ego's scan raises the floor: a bogus stamp of an
+            # ego-less frame must never make the following real frames look late
+            if had_ego:
+                self._floor = old if self._floor is None else max(self._floor, old)
 
     def _frame(self, stamp: int, now_s: float) -> _Pending:
         fr = self._pending.get(stamp)
         if fr is None:
             fr = self._pending[stamp] = _Pending(first_arrival=float(now_s))
-            while len(self._pending) > self.max_pending:
-                self._evict_oldest(now_s)
         return fr
 
+    def _bound(self, now_s: float) -> None:
+        # called once the new entry is filled in, so a just-added ego scan is never taken for
+        # an ego-less frame
+        while len(self._pending) > self.max_pending:
+            self._evict_oldest(now_s)
+
     def _evict_oldest(self, now_s: float) -> None:
-        stamp = min(self._pending)
+        # ego-less frames go first (oldest arrival first), then the oldest stamp with an ego scan
+        orphans = [(fr.first_arrival, s) for s, fr in self._pending.items() if fr.ego_arrival is None]
+        stamp = min(orphans)[1] if orphans else min(self._pending)
         fr = self._pending[stamp]
         if fr.ego_arrival is not None:
             self._evicted.append(self._make_ready(stamp, fr, "evicted", now_s))
@@ -189,12 +199,14 @@ class FrameGatherer:
                 raise RuntimeInputError(f"FrameGatherer.add_ego: per-frame expected {extra} not in "
                                         f"expected_cavs {self.expected}")
             fr.expected = sort_cav_ids(ids) if self.sort else ids
+        self._bound(now_s)
         return True
 
     def add_cav(self, stamp_ns: int, cav_id, feature, valid_mask=None, now_s: float = 0.0) -> str:
         """A validated CAV feature for ``stamp_ns``. Returns ``"ok"``, ``"late"`` (frame already
         emitted or dropped), ``"duplicate"`` (this CAV already delivered this stamp; the first
-        copy is kept) or ``"unexpected"`` (not an expected CAV of the frame)."""
+        copy is kept), ``"unexpected"`` (not an expected CAV of the frame) or ``"dropped"`` (a new
+        ego-less frame that the memory bound evicted at once)."""
         stamp, cid = int(stamp_ns), str(cav_id)
         if self._is_closed(stamp):
             self.stats["late"] += 1
@@ -208,7 +220,8 @@ class FrameGatherer:
             self.stats["duplicate"] += 1
             return "duplicate"
         fr.cavs[cid] = (feature, valid_mask)
-        return "ok"
+        self._bound(now_s)
+        return "ok" if stamp in self._pending else "dropped"
 
     def is_ready(self, stamp_ns: int, now_s: float) -> str | None:
         """The reason the frame would be emitted now (see :class:`ReadyFrame`), or None."""
@@ -217,10 +230,13 @@ class FrameGatherer:
             return None
         if all(c in fr.cavs for c in self._expected_of(fr)):
             return "complete"
-        waited = float(now_s) - fr.ego_arrival
+        # compare against arrival + limit, the same sum next_deadline() returns, so a timer set
+        # to next_deadline() always finds the frame ready (no float round-off in between)
         if self.strict:
-            return "give_up" if self.give_up_s is not None and waited >= self.give_up_s else None
-        return "deadline" if waited >= self.deadline_s else None
+            if self.give_up_s is not None and float(now_s) >= fr.ego_arrival + self.give_up_s:
+                return "give_up"
+            return None
+        return "deadline" if float(now_s) >= fr.ego_arrival + self.deadline_s else None
 
     def pop_ready(self, now_s: float) -> list[ReadyFrame]:
         """Every frame ready at ``now_s`` (plus frames evicted since the last call), oldest
@@ -232,7 +248,7 @@ class FrameGatherer:
             if reason is not None:
                 out.append(self._make_ready(stamp, fr, reason, now_s))
                 self._close(stamp)
-            elif fr.ego_arrival is None and float(now_s) - fr.first_arrival >= self.orphan_s:
+            elif fr.ego_arrival is None and float(now_s) >= fr.first_arrival + self.orphan_s:
                 self.stats["dropped_no_ego"] += 1
                 self._close(stamp)
         out.sort(key=lambda r: r.stamp_ns)
