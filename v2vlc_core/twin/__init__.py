@@ -15,6 +15,22 @@ writes ``<out_dir>/<split>/<YYYY_MM_DD_HH_MM_SS>/data_protocol.yaml`` and ``<cav
 through ``v2vlc_core.scenes.opv2v.write_cav_frame`` and returns a summary (scenarios, frames, cav_frames,
 boxes, points_per_scan, seconds, cav_frames_per_s, cooperation_share). Same arguments -> identical files.
 
+LiDAR (``LidarConfig`` defaults): 32 beams evenly spaced from -25 to +2 deg (CARLA's lower/upper_fov as
+OPV2V used them), 0.2 deg azimuth steps (1800 columns, 57 600 rays per rotation, ~50-55 k returns in a
+town), 120 m range, Gaussian range noise 2 cm, 5 % random dropout, intensity = material reflectivity x
+exp(-0.004 r) (CARLA's attenuation model; road 0.3, buildings 0.45-0.75, walls 0.35-0.6, trees 0.15-0.3,
+vehicle paint 0.55-0.95) in [0, 1]. One rotation per saved frame (no motion distortion). All configurable.
+
+Towns (``STYLES``): ``grid`` (style A: 38-65 m blocks, one lane per direction + curb parking, tall
+buildings at the sidewalk, dense traffic with traffic lights) and ``suburb`` (style B, the held-out
+"Culver City" role: 85-130 m blocks, two lanes per direction, low set-back houses, garden walls, trees,
+sparser parking). Every scene draws its own numbers inside the style's ranges. Vehicles: cars
+4.2-4.9 x 1.8-2.0 x 1.4-1.6, SUVs 4.6-5.0 x 1.9-2.0 x 1.7-1.85, vans 5.0-5.5 x 2.0-2.2 x 2.0-2.4, trucks
+7.5-10 x 2.4-2.55 x 3.0-3.5, buses 11-12 x 2.5 x 3.1-3.3; CAVs are cars. 2-5 CAVs start around one
+intersection (the first approaching it, the second on a cross street, others oncoming, following, on
+other cross streets or just past it), all drive lane-following routes with random turns at 10 Hz,
+stop at red lights and never overlap another vehicle.
+
 Conventions and choices:
 - CARLA frame (x forward, y right, z up), poses ``[x, y, z, roll, yaw, pitch]`` in degrees; flat ground at
   z = 0, so roll = pitch = 0. The LiDAR sits at x=-0.5, z=1.9 on the car; points are in the sensor frame.

@@ -57,28 +57,51 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
     is_cav = []
     route_len = n_frames * DT * style.speed[1] + 40.0
 
-    # approach headings: the first two CAVs come from perpendicular streets (each sees the cross street
-    # the other cannot see around the corner buildings), the rest from the remaining directions
+    # CAV slots around the focus intersection, as in OPV2V scenes (CAVs on the same road or at the
+    # same intersection): the first approaches the focus, the second comes from a cross street; each
+    # further one is, at random, the oncoming car on the first one's street, a car on a cross street,
+    # a follower behind an earlier CAV, or a car that already crossed the focus. Each sees what the
+    # others' occluders hide.
+    def seg_len(node, h):
+        prev = (node[0] - DIRS[h][0], node[1] - DIRS[h][1])
+        return abs(town.xs[node[0]] - town.xs[prev[0]]) + abs(town.ys[node[1]] - town.ys[prev[1]]) - \
+            2 * town.half_width
+
     h0 = int(rng.integers(4))
-    h1 = (h0 + (1 if rng.random() < 0.5 else 3)) % 4
-    approaches = [h0, h1] + [int(h) for h in rng.permutation([h for h in range(4) if h not in (h0, h1)])]
-    k = 0
+    placed = []  # (node, heading, lane, back) of the CAVs
     tries = 0
-    while sum(is_cav) < n_cavs and tries < 200:
+    while len(placed) < n_cavs and tries < 300:
         tries += 1
-        h = approaches[k % 4] if k < 4 else approaches[int(rng.integers(4))]
-        # the node the CAV comes from is the one behind the focus along heading h
         lane = int(rng.integers(len(town.lane_offsets)))
-        prev = (fi - DIRS[h][0], fj - DIRS[h][1])
-        seg = abs(town.xs[fi] - town.xs[prev[0]]) + abs(town.ys[fj] - town.ys[prev[1]]) - 2 * town.half_width
-        back = float(min(rng.uniform(6.0, 40.0) + 12.0 * (k // 4), seg - 3.0))
+        if not placed:
+            kind = "approach"
+        elif len(placed) == 1:
+            kind = "cross"  # a cross-street CAV sees what the corner buildings hide from the first
+        else:
+            kind = ["oncoming", "cross", "follower", "departed"][int(rng.choice(4, p=[0.25, 0.35, 0.15, 0.25]))]
+        node, h = (fi, fj), h0
+        if kind == "approach":
+            back = rng.uniform(6.0, 40.0)
+        elif kind == "oncoming":
+            h, back = (h0 + 2) % 4, rng.uniform(6.0, 40.0)
+        elif kind == "cross":
+            h, back = (h0 + (1 if rng.random() < 0.5 else 3)) % 4, rng.uniform(6.0, 40.0)
+        elif kind == "follower":
+            node, h, lane, b = placed[int(rng.integers(len(placed)))]
+            back = b + rng.uniform(9.0, 25.0)
+        else:  # departed: beyond the focus, on a far segment, heading away from it
+            h = int(rng.integers(4))
+            node = (fi + DIRS[h][0], fj + DIRS[h][1])
+            back = seg_len(node, h) - rng.uniform(4.0, 30.0)
+        seg = seg_len(node, h)
+        if not (3.0 <= back <= seg - 3.0):
+            continue
         spec = sample_vehicle(rng, style.type_mix, "car")
-        route = plan_route(town, (fi, fj), h, lane, back, route_len, rng)
-        speed = float(rng.uniform(4.0, 9.0))
-        if traffic.try_add(route, 0.0, speed, spec["l"], spec["w"]):
+        route = plan_route(town, node, h, lane, float(back), route_len, rng)
+        if traffic.try_add(route, 0.0, float(rng.uniform(4.0, 9.0)), spec["l"], spec["w"]):
             specs.append(spec)
             is_cav.append(True)
-            k += 1
+            placed.append((node, h, lane, float(back)))
     if sum(is_cav) < n_cavs:
         raise ConfigError(f"could not place {n_cavs} CAVs in scenario {scenario_dir}")
 

@@ -1,7 +1,7 @@
 """Procedural towns: a road grid with lanes and intersections, buildings, walls, trees, parked vehicles.
 
 Two styles (``STYLES``):
-- ``grid`` (style A, the "CARLA towns" role): Manhattan-like dense blocks of 45-75 m, narrow streets
+- ``grid`` (style A, the "CARLA towns" role): Manhattan-like dense blocks of 38-65 m, narrow streets
   (one lane per direction plus parking on both sides), tall buildings close to the sidewalk, dense
   curb-side parking with vans and trucks.
 - ``suburb`` (style B, the held-out "Culver City" role): long 85-130 m blocks, wide roads (two lanes per
@@ -62,8 +62,8 @@ STYLES: dict[str, TownStyle] = {
         name="grid", n_roads=(6, 7), block_pitch=(38.0, 65.0), lanes_per_dir=1, lane_width=3.5,
         parking_width=2.6, sidewalk=3.0, lot_size=(14.0, 28.0), building_setback=(0.0, 1.5),
         building_height=(9.0, 45.0), building_fill=(0.85, 1.0), empty_lot=0.08, wall_prob=0.25,
-        wall_height=(2.0, 3.0), tree_prob=0.05, parked_prob=(0.4, 0.65),
-        type_mix={"car": 0.45, "suv": 0.2, "van": 0.18, "truck": 0.11, "bus": 0.06}, n_moving=(55, 70),
+        wall_height=(2.0, 3.0), tree_prob=0.05, parked_prob=(0.25, 0.45),
+        type_mix={"car": 0.45, "suv": 0.2, "van": 0.18, "truck": 0.11, "bus": 0.06}, n_moving=(60, 80),
         speed=(5.0, 10.0)),
     "suburb": TownStyle(
         name="suburb", n_roads=(4, 5), block_pitch=(85.0, 130.0), lanes_per_dir=2, lane_width=3.5,

@@ -48,16 +48,17 @@ class Route:
         return float(self.s[-1])
 
     def pose(self, s: float) -> tuple[float, float, float]:
-        """(x, y, yaw) at arc length ``s`` (clamped to the route)."""
-        s = float(np.clip(s, 0.0, self.length))
-        x = np.interp(s, self.s, self.pts[:, 0])
-        y = np.interp(s, self.s, self.pts[:, 1])
+        """(x, y, yaw) at arc length ``s`` (clamped to the route); yaw from a 1.5 m chord around ``s``."""
+        s = min(max(float(s), 0.0), self.length)
         a, b = max(s - 0.75, 0.0), min(s + 0.75, self.length)
         if b - a < 1e-6:
-            a, b = self.s[-2], self.s[-1]
-        dx = np.interp(b, self.s, self.pts[:, 0]) - np.interp(a, self.s, self.pts[:, 0])
-        dy = np.interp(b, self.s, self.pts[:, 1]) - np.interp(a, self.s, self.pts[:, 1])
-        return float(x), float(y), float(np.arctan2(dy, dx))
+            a, b = float(self.s[-2]), float(self.s[-1])
+        q = np.array([s, a, b])
+        i = np.clip(np.searchsorted(self.s, q, side="right") - 1, 0, len(self.s) - 2)
+        seg = self.s[i + 1] - self.s[i]
+        u = ((q - self.s[i]) / np.where(seg > 0, seg, 1.0))[:, None]
+        p = self.pts[i] * (1 - u) + self.pts[i + 1] * u
+        return float(p[0, 0]), float(p[0, 1]), float(np.arctan2(p[2, 1] - p[1, 1], p[2, 0] - p[1, 0]))
 
 
 def plan_route(town: Town, node: tuple[int, int], heading: int, lane: int, start_back: float,
@@ -149,22 +150,35 @@ class Traffic:
         self.v: list[float] = []
         self.size: list[tuple[float, float]] = []
         self.speed_now: list[float] = []
+        self._cur = np.zeros((0, 5))  # current boxes, updated as vehicles move
+        self._pradius = 0.5 * np.hypot(self.parked[:, 2], self.parked[:, 3])
 
     def boxes(self) -> np.ndarray:
         """(N,5) [x, y, l, w, yaw] of the moving vehicles now."""
-        out = np.zeros((len(self.routes), 5))
-        for k, r in enumerate(self.routes):
-            x, y, yaw = r.pose(self.s[k])
-            out[k] = (x, y, self.size[k][0], self.size[k][1], yaw)
-        return out
+        return self._cur.copy()
+
+    def _blocked(self, box: np.ndarray, skip: int = -1) -> bool:
+        """Whether ``box`` overlaps a parked vehicle or a moving one other than ``skip``."""
+        x, y = box[0], box[1]
+        ra = 0.5 * np.hypot(box[2], box[3])
+        cur = self._cur
+        # bounding-circle prefilter, so the exact SAT test only runs for close pairs
+        near = np.hypot(cur[:, 0] - x, cur[:, 1] - y) < ra + 0.5 * np.hypot(cur[:, 2], cur[:, 3]) + \
+            2 * self.margin
+        if 0 <= skip < len(near):
+            near[skip] = False
+        pn = np.hypot(self.parked[:, 0] - x, self.parked[:, 1] - y) < \
+            ra + self._pradius + 2 * self.parked_margin
+        return bool((near.any() and obb_overlap(box, cur[near], self.margin).any()) or
+                    (pn.any() and obb_overlap(box, self.parked[pn], self.parked_margin).any()))
 
     def try_add(self, route: Route, s0: float, speed: float, length: float, width: float) -> bool:
         """Add a vehicle at arc ``s0`` of ``route`` unless it would overlap anything; True if added."""
         x, y, yaw = route.pose(s0)
         box = np.array([x, y, length, width, yaw])
-        if obb_overlap(box, self.parked, self.parked_margin).any() or \
-                obb_overlap(box, self.boxes(), self.margin).any():
+        if self._blocked(box):
             return False
+        self._cur = np.concatenate([self._cur, box[None]])
         self.routes.append(route)
         self.s.append(float(s0))
         self.v.append(float(speed))
@@ -180,9 +194,6 @@ class Traffic:
     def step(self, dt: float, rng: np.random.Generator) -> None:
         """Advance every vehicle by ``speed * dt``; it stops at a red light's entry line, and waits when
         the move would overlap another vehicle."""
-        cur = self.boxes()
-        self._radius = 0.5 * np.hypot(cur[:, 2], cur[:, 3])
-        self._pradius = 0.5 * np.hypot(self.parked[:, 2], self.parked[:, 3])
         for k in rng.permutation(len(self.routes)):
             r = self.routes[k]
             ns = min(self.s[k] + self.v[k] * dt, r.length)
@@ -196,18 +207,10 @@ class Traffic:
                 continue
             x, y, yaw = r.pose(ns)
             box = np.array([x, y, self.size[k][0], self.size[k][1], yaw])
-            # bounding-circle prefilter, so the exact SAT test only runs for close pairs
-            ra = 0.5 * np.hypot(box[2], box[3])
-            near = np.hypot(cur[:, 0] - x, cur[:, 1] - y) < ra + self._radius + 2 * self.margin
-            near[k] = False
-            pn = np.hypot(self.parked[:, 0] - x, self.parked[:, 1] - y) < \
-                ra + self._pradius + 2 * self.parked_margin
-            hit = (near.any() and obb_overlap(box, cur[near], self.margin).any()) or \
-                (pn.any() and obb_overlap(box, self.parked[pn], self.parked_margin).any())
-            if hit:
+            if self._blocked(box, skip=k):
                 self.speed_now[k] = 0.0
                 continue
             self.speed_now[k] = (ns - self.s[k]) / dt
             self.s[k] = ns
-            cur[k] = box
+            self._cur[k] = box
         self.time += dt
