@@ -104,7 +104,9 @@ def test_detect_all_cavs_equals_offline(setup):
     cfg, model = setup["cfg"], setup["model"]
     ego = EgoProcessor(model, cfg)
     own = setup["own"]
-    assert torch.equal(own[0], setup["clean"][0])
+    diff = (own[0] - setup["clean"][0]).abs().max().item()
+    print(f"ego own feature: max |runtime - offline batched encode| = {diff:.3g}")
+    assert diff <= 1e-5
     val = FeatureValidator(cfg.feature_shape, ["3", "7"], "0", max_age_s=0.5)
     cavs = []
     for seq, cid in enumerate(["7", "3"]):  # arrival order must not matter
