@@ -52,10 +52,11 @@ def test_paper_scale_forward_shapes():
     assert bool((out["clean"] >= 0).all())  # after the shrink header's ReLU
 
 
-def test_cpu_scale_forward_shapes_and_decode():
+def test_cpu_scale_forward_shapes():
     cfg, out = _shapes("cpu_none")
-    assert out["clean"].shape == (2, 64, 30, 60)
-    assert out["cls"].shape == (1, 2, 30, 60) and out["reg"].shape == (1, 14, 30, 60)
+    c, h, w = cfg.feature_shape  # the CPU family's numbers may change; the layout may not
+    assert out["clean"].shape == (2, c, h, w)
+    assert out["cls"].shape == (1, 2, h, w) and out["reg"].shape == (1, 14, h, w)
 
 
 def test_box_encode_decode_round_trip():
@@ -144,7 +145,8 @@ def test_detector_loss_parts_with_lcrn():
     batch["gt_boxes"] = torch.tensor([[[5.0, 3.0, -1.0, 4.0, 1.8, 1.5, 0.2]]])
     batch["gt_mask"] = torch.tensor([[True]])
     out = model(batch, channel="lossy", generator=torch.Generator().manual_seed(0))
-    assert out["repaired"].shape == (2, 64, 30, 60) and out["log_scale"].shape == (2, 1, 30, 60)
+    c, h, w = cfg.feature_shape
+    assert out["repaired"].shape == (2, c, h, w) and out["log_scale"].shape == (2, 1, h, w)
     assert torch.equal(out["received"][0], out["clean"][0])  # ego never corrupted
     total, parts = model.loss(out, batch)
     assert set(parts) >= {"cls", "reg", "repair", "total"}

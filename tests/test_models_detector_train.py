@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from v2vlc_core.config import load_config
+from v2vlc_core.config import config_from_dict, load_config
 from v2vlc_core.data.batch import make_batch
 from v2vlc_core.geometry.boxes import box_corners_bev
 from v2vlc_core.geometry.iou import rotated_iou_bev
@@ -16,7 +16,7 @@ BOXES = np.array([[10.0, 5.0, -1.0, 4.2, 1.8, 1.5, 0.2],
 
 def _scene(rng):
     """Ground plane (z = -1.9) plus points on the four sides and the top of each box."""
-    ground = np.c_[rng.uniform(-48, 48, 4000), rng.uniform(-24, 24, 4000), np.full(4000, -1.9)]
+    ground = np.c_[rng.uniform(-34, 34, 3000), rng.uniform(-18, 18, 3000), np.full(3000, -1.9)]
     parts = [ground]
     for b in BOXES:
         c = box_corners_bev(b[None])[0]
@@ -34,7 +34,11 @@ def _scene(rng):
 
 def test_short_training_lowers_loss():
     torch.manual_seed(0)  # test-side only: weight initialisation
-    cfg = load_config("cpu_none")
+    # the CPU-scale family's numbers on a smaller crop (half the cells): keeps the test fast
+    raw = load_config("cpu_none").to_dict()
+    raw["pillars"]["lidar_range"] = [-32.0, -16.0, -3.0, 32.0, 16.0, 1.0]
+    raw["data"]["eval_range"] = [-32.0, -16.0, 32.0, 16.0]
+    cfg = config_from_dict(raw, where="test")
     rng = np.random.default_rng(0)
     batch = make_batch([[_scene(rng)]], [BOXES], cfg, train=True, rng=rng)
     model = CooperativeDetector(cfg).train()
