@@ -2,7 +2,10 @@
 
 The steps are exactly those of offline evaluation (``scenes.cooperative.build_cooperative_frame``
 then ``data.batch.make_batch(train=False)`` then ``CooperativeDetector.encode``), called through
-the same functions, so a CAV node's feature equals the offline one bit for bit (raw codec):
+the same functions, so a CAV node's feature equals the offline single-agent encode of that CAV bit
+for bit (raw codec). Against the offline multi-agent batch (agents stacked, BatchNorm in eval
+mode so agents are independent) only the float order of the batched convolutions differs:
+measured 0 to 1.5e-8 max abs on the CPU-scale model (tests/test_runtime_core_pipeline.py).
 
 1. :func:`points_to_ego_frame`: own-car points removed in the sensor's own frame
    (``cooperative.remove_own_points``), then projected into the ego LiDAR frame with
