@@ -105,10 +105,10 @@ class BackboneConfig:
 class FusionConfig:
     """How the ego fuses its own feature with the (repaired) CAV features."""
 
-    method: str = "v2vam"
+    method: str = "none"
     intra: bool = True  # V2VAM: intra-vehicle attention branch
     inter: bool = True  # V2VAM: inter-vehicle attention branch
-    uncertainty: bool = True  # V2VAM: LCRN's repair uncertainty down-weights inter-attention logits
+    uncertainty: bool = False  # V2VAM: LCRN's repair uncertainty down-weights inter-attention logits
     passes: int = 2  # consecutive criss-cross attention passes
 
     def validate(self, where):
