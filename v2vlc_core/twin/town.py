@@ -2,7 +2,7 @@
 
 Two styles (``STYLES``):
 - ``grid`` (style A, the "CARLA towns" role): Manhattan-like dense blocks of 38-65 m, narrow streets
-  (one lane per direction plus parking on both sides), tall buildings close to the sidewalk, dense
+  (one or two lanes per direction plus parking on both sides), tall buildings close to the sidewalk, dense
   curb-side parking with vans and trucks.
 - ``suburb`` (style B, the held-out "Culver City" role): long 85-130 m blocks, wide roads (two lanes per
   direction plus parking), low detached houses set back behind lawns, garden walls / fences, trees and
@@ -39,7 +39,7 @@ class TownStyle:
     name: str
     n_roads: tuple[int, int]          # roads per axis (inclusive range)
     block_pitch: tuple[float, float]  # distance between neighbouring road centre lines
-    lanes_per_dir: int
+    lanes_per_dir: tuple[int, int]  # travel lanes per direction (inclusive range)
     lane_width: float
     parking_width: float
     sidewalk: float
@@ -59,14 +59,14 @@ class TownStyle:
 
 STYLES: dict[str, TownStyle] = {
     "grid": TownStyle(
-        name="grid", n_roads=(6, 7), block_pitch=(38.0, 65.0), lanes_per_dir=1, lane_width=3.5,
+        name="grid", n_roads=(6, 7), block_pitch=(38.0, 65.0), lanes_per_dir=(1, 2), lane_width=3.5,
         parking_width=2.6, sidewalk=3.0, lot_size=(14.0, 28.0), building_setback=(0.0, 1.5),
         building_height=(9.0, 45.0), building_fill=(0.85, 1.0), empty_lot=0.08, wall_prob=0.25,
         wall_height=(2.0, 3.0), tree_prob=0.05, parked_prob=(0.25, 0.45),
         type_mix={"car": 0.45, "suv": 0.2, "van": 0.18, "truck": 0.11, "bus": 0.06}, n_moving=(60, 80),
         speed=(5.0, 10.0)),
     "suburb": TownStyle(
-        name="suburb", n_roads=(4, 5), block_pitch=(85.0, 130.0), lanes_per_dir=2, lane_width=3.5,
+        name="suburb", n_roads=(4, 5), block_pitch=(85.0, 130.0), lanes_per_dir=(2, 2), lane_width=3.5,
         parking_width=2.6, sidewalk=3.5, lot_size=(20.0, 34.0), building_setback=(4.0, 9.0),
         building_height=(3.5, 9.0), building_fill=(0.4, 0.7), empty_lot=0.2, wall_prob=0.45,
         wall_height=(1.2, 2.2), tree_prob=0.45, parked_prob=(0.25, 0.45),
@@ -118,7 +118,7 @@ def build_town(style: TownStyle | str, rng: np.random.Generator) -> Town:
     ys = np.concatenate([[0.0], np.cumsum(rng.uniform(*style.block_pitch, ny - 1))])
     xs -= xs.mean()
     ys -= ys.mean()
-    lanes = style.lanes_per_dir
+    lanes = int(rng.integers(style.lanes_per_dir[0], style.lanes_per_dir[1] + 1))
     hw = lanes * style.lane_width + style.parking_width
     lane_offsets = (np.arange(lanes) + 0.5) * style.lane_width
 
