@@ -30,8 +30,7 @@ import torch
 from ..channel.codec import CODECS, CodecError, encode_tensor
 from ..data.pillars import Pillars, pillarize
 from ..errors import V2VLCError
-from ..geometry.poses import transform_points, x1_to_x2
-from ..scenes.cooperative import remove_own_points
+from ..scenes.cooperative import project_to_ego
 
 
 class RuntimeInputError(V2VLCError):
@@ -80,17 +79,14 @@ def _check_pose(pose, where: str) -> np.ndarray:
 def points_to_ego_frame(points_sensor, sensor_pose6, ego_pose6) -> np.ndarray:
     """Raw sensor-frame points (N, 4) of a vehicle -> (N', 4) float32 in the ego LiDAR frame.
 
-    Own-car points are removed in the sensor's frame first, then the points are projected with
-    ``x1_to_x2(sensor_pose, ego_pose)`` - the exact expression of
-    ``cooperative.build_cooperative_frame``. For the ego itself pass its pose twice: offline
-    evaluation applies that (numerically near-identity) transform to the ego's points too.
+    Input checks, then ``cooperative.project_to_ego`` - the same function offline samples use.
+    For the ego itself pass its pose twice: offline evaluation applies that (numerically
+    near-identity) transform to the ego's points too.
     """
     pts = _check_points(points_sensor, "points_to_ego_frame")
     sp = _check_pose(sensor_pose6, "points_to_ego_frame: sensor pose")
     ep = _check_pose(ego_pose6, "points_to_ego_frame: ego pose")
-    # same dtype path as the scene reader (PCD points are float32) so the cast below matches
-    pts = remove_own_points(pts.astype(np.float32, copy=False))
-    return transform_points(x1_to_x2(sp, ep), pts).astype(np.float32, copy=False)
+    return project_to_ego(pts, sp, ep)
 
 
 def pillarize_test(points_ego: np.ndarray, cfg) -> Pillars:

@@ -46,6 +46,16 @@ def remove_own_points(points: np.ndarray) -> np.ndarray:
     return points[~on_car]
 
 
+def project_to_ego(points: np.ndarray, sensor_pose, ego_pose) -> np.ndarray:
+    """A vehicle's raw scan -> float32 points in the ego LiDAR frame (the paper's Eq. 1).
+
+    Own-car points are removed in the sensor's own frame first. The one definition of this step:
+    offline samples and the runtime's CAV node both call it, so their features are bit-identical.
+    """
+    pts = remove_own_points(np.asarray(points).astype(np.float32, copy=False))
+    return transform_points(x1_to_x2(sensor_pose, ego_pose), pts).astype(np.float32, copy=False)
+
+
 def labels_to_boxes(vehicles: dict, world_to_frame: np.ndarray):
     """`{id: VehicleLabel}` -> (boxes (M, 7) float64, ids (M,) int64) in the given frame."""
     ids = np.array(sorted(vehicles), dtype=np.int64)
@@ -103,9 +113,7 @@ def build_cooperative_frame(scenario, ts, max_cav: int = 5, comm_range: float = 
     world_to_ego = np.linalg.inv(pose_to_matrix(ego_pose))
     points_ego, merged = [], {}
     for f in frames:
-        pts = remove_own_points(f.points)
-        points_ego.append(transform_points(x1_to_x2(f.lidar_pose, ego_pose), pts)
-                          .astype(np.float32, copy=False))
+        points_ego.append(project_to_ego(f.points, f.lidar_pose, ego_pose))
         for vid, label in f.vehicles.items():
             merged.setdefault(vid, label)  # same actor at the same stamp: first CAV's label
     gt_boxes, gt_ids = labels_to_boxes(merged, world_to_ego)
