@@ -5,7 +5,7 @@ import math
 import numpy as np
 import torch
 
-from v2vlc_core.config import load_config
+from v2vlc_core.config import config_from_dict, load_config
 from v2vlc_core.models.detector import CooperativeDetector
 from v2vlc_core.models.head import (
     assign_targets,
@@ -57,6 +57,34 @@ def test_cpu_scale_forward_shapes():
     c, h, w = cfg.feature_shape  # the CPU family's numbers may change; the layout may not
     assert out["clean"].shape == (2, c, h, w)
     assert out["cls"].shape == (1, 2, h, w) and out["reg"].shape == (1, 14, h, w)
+
+
+def test_v2vam_lcrn_forward_lossy_passes_uncertainty():
+    torch.manual_seed(0)  # test-side only: weight initialisation
+    cfg = load_config("cpu_v2vam_lcrn")
+    assert cfg.fusion.uncertainty and cfg.lcrn.uncertainty
+    model = CooperativeDetector(cfg).eval()
+    batch = _random_batch(cfg, agents=2, pillars=32)
+    seen = {}
+    fusion_forward = model.fusion.forward
+
+    def spy(features, record_len, uncertainty=None):
+        seen["u"] = uncertainty
+        return fusion_forward(features, record_len, uncertainty=uncertainty)
+
+    model.fusion.forward = spy
+    with torch.no_grad():
+        out = model(batch, channel="lossy", p=0.5, generator=torch.Generator().manual_seed(0))
+    assert seen["u"] is out["log_scale"]  # LCRN's log-scale reaches the fusion as uncertainty
+    model.fusion.forward = fusion_forward
+    with torch.no_grad():
+        plain = model(batch, channel="ideal")
+    c, h, w = cfg.feature_shape
+    assert out["cls"].shape == (1, 2, h, w) and out["log_scale"].shape == (1, 1, h, w)
+    assert out["p_used"].tolist() == [0.0, 0.5]
+    assert torch.equal(out["received"][0], out["clean"][0])
+    assert not torch.equal(out["received"][1], out["clean"][1])
+    assert torch.equal(plain["received"], plain["clean"])
 
 
 def test_box_encode_decode_round_trip():
@@ -139,14 +167,16 @@ def test_decode_threshold_nms_and_max_boxes():
 
 def test_detector_loss_parts_with_lcrn():
     torch.manual_seed(0)  # test-side only: weight initialisation
-    cfg = load_config("cpu_v2vam_lcrn")
+    raw = load_config("cpu_avefuse_lcrn").to_dict()  # a cheap fusion, LCRN with its scale head on
+    raw["lcrn"]["uncertainty"] = True
+    cfg = config_from_dict(raw, where="test")
     model = CooperativeDetector(cfg)
-    batch = _random_batch(cfg, agents=3, pillars=32)
+    batch = _random_batch(cfg, agents=2, pillars=32)
     batch["gt_boxes"] = torch.tensor([[[5.0, 3.0, -1.0, 4.0, 1.8, 1.5, 0.2]]])
     batch["gt_mask"] = torch.tensor([[True]])
     out = model(batch, channel="lossy", generator=torch.Generator().manual_seed(0))
     c, h, w = cfg.feature_shape
-    assert out["repaired"].shape == (2, c, h, w) and out["log_scale"].shape == (2, 1, h, w)
+    assert out["repaired"].shape == (1, c, h, w) and out["log_scale"].shape == (1, 1, h, w)
     assert torch.equal(out["received"][0], out["clean"][0])  # ego never corrupted
     total, parts = model.loss(out, batch)
     assert set(parts) >= {"cls", "reg", "repair", "total"}
