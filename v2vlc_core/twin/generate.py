@@ -20,7 +20,9 @@ DEFAULT_STYLE = {"train": "grid", "validate": "grid", "test": "grid", "test_held
 EVAL_RANGES = {"paper": (-140.0, 140.0, -40.0, 40.0), "cpu": (-48.0, 48.0, -24.0, 24.0)}
 DT = 0.1          # 10 Hz
 TS_STEP = 2       # CARLA frame ids of saved frames advance by 2 (20 Hz world, every 2nd saved)
-GPS_NOISE = (0.2, 0.2)  # predicted_ego_pos noise: metres, degrees
+GPS_NOISE = (0.2, 0.2)
+# how further CAVs are placed relative to the first (see generate_scenario)
+CAV_SLOTS = {"second": "cross", "p": (0.4, 0.4, 0.1, 0.1)}  # predicted_ego_pos noise: metres, degrees
 
 
 def _scene_seed(seed: int, split: str, index: int) -> np.random.SeedSequence:
@@ -75,10 +77,10 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
         lane = int(rng.integers(len(town.lane_offsets)))
         if not placed:
             kind = "approach"
-        elif len(placed) == 1:
-            kind = "cross"  # a cross-street CAV sees what the corner buildings hide from the first
+        elif len(placed) == 1 and CAV_SLOTS["second"]:
+            kind = CAV_SLOTS["second"]
         else:
-            kind = ["oncoming", "cross", "follower", "departed"][int(rng.choice(4, p=[0.25, 0.35, 0.15, 0.25]))]
+            kind = ["oncoming", "cross", "follower", "departed"][int(rng.choice(4, p=CAV_SLOTS["p"]))]
         node, h = (fi, fj), h0
         if kind == "approach":
             back = rng.uniform(6.0, 40.0)
@@ -256,7 +258,7 @@ def generate_split(out_dir, split: str, n_scenes: int, n_frames: int, seed: int,
     summary["seconds"] = time.perf_counter() - start
     summary["cav_frames_per_s"] = summary["cav_frames"] / max(summary["seconds"], 1e-9)
     summary["points_per_scan"] = summary["points"] / max(summary["cav_frames"], 1)
-    summary["cooperation_share"] = cooperation_share(split_dir)
+    summary["cooperation_share"] = cooperation_share(split_dir, scenarios=summary["scenarios"])
     return summary
 
 
@@ -313,11 +315,12 @@ def cooperation_share_from_frames(frames, ranges=None, comm_range: float = 70.0)
     return {k: {"share": (a / t if t else 0.0), "coop_only": a, "total": t} for k, (a, t) in acc.items()}
 
 
-def _frames_from_split(split_dir):
+def _frames_from_split(split_dir, scenarios=None):
     split_dir = Path(split_dir)
     if not split_dir.is_dir():
         raise SceneFormatError(f"{split_dir}: not a folder")
-    for scen in sorted(p for p in split_dir.iterdir() if p.is_dir()):
+    names = sorted(p.name for p in split_dir.iterdir() if p.is_dir()) if scenarios is None else sorted(scenarios)
+    for scen in (split_dir / n for n in names):
         cavs = sorted(int(p.name) for p in scen.iterdir() if p.is_dir() and p.name.lstrip("-").isdigit())
         if not cavs:
             continue
@@ -335,10 +338,10 @@ def _frames_from_split(split_dir):
             yield fr
 
 
-def cooperation_share(split_dir, ranges=None, comm_range: float = 70.0) -> dict:
-    """``cooperation_share_from_frames`` over every scenario and timestamp of an OPV2V split folder
-    (reads only the yaml files)."""
-    return cooperation_share_from_frames(_frames_from_split(split_dir), ranges, comm_range)
+def cooperation_share(split_dir, ranges=None, comm_range: float = 70.0, scenarios=None) -> dict:
+    """``cooperation_share_from_frames`` over every timestamp of the scenarios of an OPV2V split folder
+    (all of them, or the names in ``scenarios``); reads only the yaml files."""
+    return cooperation_share_from_frames(_frames_from_split(split_dir, scenarios), ranges, comm_range)
 
 
 __all__ = ["generate_split", "generate_scenario", "cooperation_share", "cooperation_share_from_frames",

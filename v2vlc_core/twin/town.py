@@ -4,9 +4,9 @@ Two styles (``STYLES``):
 - ``grid`` (style A, the "CARLA towns" role): Manhattan-like dense blocks of 38-65 m, narrow streets
   (one or two lanes per direction plus parking on both sides), tall buildings close to the sidewalk, dense
   curb-side parking with vans and trucks.
-- ``suburb`` (style B, the held-out "Culver City" role): long 85-130 m blocks, wide roads (two lanes per
-  direction plus parking), low detached houses set back behind lawns, garden walls / fences, trees and
-  sparser parking.
+- ``suburb`` (style B, the held-out "Culver City" role): long 70-110 m blocks, wider roads (one or two
+  lanes per direction plus parking, wider sidewalks), low detached houses set back behind front yards,
+  garden walls / hedges along most lots, trees and sparser parking.
 
 Roads run along x (at ``ys``) and along y (at ``xs``); intersections are their crossings. Traffic is
 right-hand in CARLA's frame (x forward, y right): a car heading ``h`` keeps its lane on the side of
@@ -66,11 +66,11 @@ STYLES: dict[str, TownStyle] = {
         type_mix={"car": 0.45, "suv": 0.2, "van": 0.18, "truck": 0.11, "bus": 0.06}, n_moving=(60, 80),
         speed=(5.0, 10.0)),
     "suburb": TownStyle(
-        name="suburb", n_roads=(4, 5), block_pitch=(85.0, 130.0), lanes_per_dir=(2, 2), lane_width=3.5,
-        parking_width=2.6, sidewalk=3.5, lot_size=(20.0, 34.0), building_setback=(4.0, 9.0),
-        building_height=(3.5, 9.0), building_fill=(0.4, 0.7), empty_lot=0.2, wall_prob=0.45,
-        wall_height=(1.2, 2.2), tree_prob=0.45, parked_prob=(0.25, 0.45),
-        type_mix={"car": 0.5, "suv": 0.22, "van": 0.15, "truck": 0.08, "bus": 0.05}, n_moving=(24, 34),
+        name="suburb", n_roads=(5, 6), block_pitch=(70.0, 110.0), lanes_per_dir=(1, 2), lane_width=3.5,
+        parking_width=2.6, sidewalk=3.5, lot_size=(20.0, 34.0), building_setback=(2.5, 6.0),
+        building_height=(3.5, 9.0), building_fill=(0.5, 0.8), empty_lot=0.1, wall_prob=0.7,
+        wall_height=(1.6, 2.6), tree_prob=0.45, parked_prob=(0.25, 0.45),
+        type_mix={"car": 0.5, "suv": 0.22, "van": 0.15, "truck": 0.08, "bus": 0.05}, n_moving=(40, 55),
         speed=(6.0, 13.0)),
 }
 
@@ -196,8 +196,9 @@ def _fill_lot(lot, block, style, rng, add):
         cy = iy0 + h / 2 if "y0" in sides else (iy1 - h / 2 if "y1" in sides else (iy0 + iy1) / 2)
         hz = rng.uniform(*style.building_height) / 2
         add(cx, cy, hz, w / 2, h / 2, hz, 0.0, "building")
-    if sides and rng.random() < style.wall_prob:
-        s = sides[int(rng.integers(len(sides)))]
+    for s in sides:  # garden walls / fences / hedges along the street sides of the lot
+        if rng.random() >= style.wall_prob:
+            continue
         wh = rng.uniform(*style.wall_height) / 2
         th = 0.15
         if s in ("x0", "x1"):
