@@ -20,9 +20,10 @@ DEFAULT_STYLE = {"train": "grid", "validate": "grid", "test": "grid", "test_held
 EVAL_RANGES = {"paper": (-140.0, 140.0, -40.0, 40.0), "cpu": (-48.0, 48.0, -24.0, 24.0)}
 DT = 0.1          # 10 Hz
 TS_STEP = 2       # CARLA frame ids of saved frames advance by 2 (20 Hz world, every 2nd saved)
-GPS_NOISE = (0.2, 0.2)
-# how further CAVs are placed relative to the first (see generate_scenario)
-CAV_SLOTS = {"second": "cross", "p": (0.4, 0.4, 0.1, 0.1)}  # predicted_ego_pos noise: metres, degrees
+GPS_NOISE = (0.2, 0.2)  # predicted_ego_pos noise: metres, degrees
+# how further CAVs are placed relative to the first (see generate_scenario): the second one's slot,
+# then the probabilities of oncoming / cross / follower / departed for the others
+CAV_SLOTS = {"second": "cross", "p": (0.4, 0.4, 0.1, 0.1)}
 
 
 def _scene_seed(seed: int, split: str, index: int) -> np.random.SeedSequence:
