@@ -1,10 +1,11 @@
-"""Shared test settings: small thread pools (2-core CI machine), deterministic algorithms."""
+"""Shared test settings: one torch thread (CI has 2 cores, and several test processes - ROS nodes,
+trainers - run at once; oversubscribed threads were measured ~5x slower), deterministic algorithms."""
 
 import os
 
-os.environ.setdefault("OMP_NUM_THREADS", "2")
+os.environ["OMP_NUM_THREADS"] = "1"  # inherited by every subprocess a test starts
 
 import torch  # noqa: E402
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)
 torch.use_deterministic_algorithms(True, warn_only=True)
