@@ -26,6 +26,10 @@ setup(
             "v2v_link = v2vlc_ros.zenoh_link:main",
             "bag_replay = v2vlc_ros.bag_replay:main",
             "topic_tool = v2vlc_ros.topic_tool:main",
+            "cav_node = v2vlc_ros.cav_node:main",
+            "ego_node = v2vlc_ros.ego_node:main",
+            "recorder = v2vlc_ros.recorder:main",
+            "up = v2vlc_ros.up:main",
         ],
     },
 )

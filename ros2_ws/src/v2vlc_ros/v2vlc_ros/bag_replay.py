@@ -23,7 +23,9 @@ Parameters: ``bag`` (path), ``vehicles`` (ids, default all ``cav_<id>`` in the b
 ``domains`` (one per vehicle; default ``ROS_DOMAIN_ID`` for all), ``rate`` (1.0),
 ``pace_topic`` (""), ``pace_domain`` (-1 = the first vehicle's), ``pace_timeout`` (5.0),
 ``barrier_topics`` (["lidar/points"]), ``expect_subscribers`` (1), ``barrier_timeout`` (30.0),
-``barrier_strict`` (false), ``frames`` (0 = all), ``start_frame`` (0), ``linger`` (1.0 s before
+``barrier_strict`` (false), ``barrier_counts`` (``"topic=n"`` entries: that topic needs n
+subscribers), ``timings_out`` (JSON file: per frame the scan stamp and the wall time it was
+published, for end-to-end latency), ``frames`` (0 = all), ``start_frame`` (0), ``linger`` (1.0 s before
 exit, so reliable readers get the last samples). Prints ``BAG_REPLAY_DONE <json>`` at the end.
 
 Start::
@@ -109,6 +111,13 @@ class Replay:
         self.max_frames = int(dp("frames", 0).value)
         self.start_frame = int(dp("start_frame", 0).value)
         self.linger = float(dp("linger", 1.0).value)
+        # per-topic subscriber counts for the barrier: "topic=count" (overrides expect_subscribers)
+        self.barrier_counts = {}
+        for spec in dp("barrier_counts", [""]).value:
+            if spec:
+                t, _, n = spec.rpartition("=")
+                self.barrier_counts[t] = int(n)
+        self.timings_out = str(dp("timings_out", "").value)
         if not self.bag or not os.path.isfile(self.bag):
             raise SystemExit(f"bag_replay: parameter bag must name an MCAP file, got {self.bag!r}")
         self.frames, self.meta = load_frames(self.bag)
@@ -170,10 +179,11 @@ class Replay:
 
     def barrier(self) -> bool:
         """Wait for the expected subscribers (and the pace publisher); True when all matched."""
-        waiting = [(t, p) for t, p in self.pubs.items() if any(t.endswith(b) for b in self.barrier_topics)]
+        waiting = [(t, p) for t, p in self.pubs.items()
+                   if any(t.endswith(b) for b in self.barrier_topics) or t in self.barrier_counts]
         end = time.monotonic() + self.barrier_timeout
         while True:
-            short = [t for t, p in waiting if p.get_subscription_count() < self.expect]
+            short = [t for t, p in waiting if p.get_subscription_count() < self.barrier_counts.get(t, self.expect)]
             if self.pace_topic and self.pace_sub.get_publisher_count() < 1:
                 short.append(self.pace_topic + " (publisher)")
             if not short:
@@ -192,12 +202,14 @@ class Replay:
         paced_ok = 0
         t_wall0 = time.monotonic()
         t_log0 = frames[0][0] if frames else 0
+        sent = []   # per frame: scan stamp (ns) and the wall time its first message went out
         for i, (log_time, items) in enumerate(frames):
             if self.rate > 0:
                 wait = t_wall0 + (log_time - t_log0) / 1e9 / self.rate - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)
             stamp = None
+            t_pub = time.time_ns()
             for topic, _, data in items:
                 pub = self.pubs.get(topic)
                 if pub is None:
@@ -206,6 +218,9 @@ class Replay:
                 counts[topic] += 1
                 if topic.endswith("lidar/points") and stamp is None:
                     stamp = header_stamp(data)
+            if stamp is not None:
+                sent.append({"stamp_ns": stamp[0] * 1_000_000_000 + stamp[1], "t_pub_ns": t_pub,
+                             "t_done_ns": time.time_ns()})
             if self.rate == 0 and self.pace_topic and stamp is not None:
                 end = time.monotonic() + self.pace_timeout
                 while tuple(stamp) not in self.pace_stamps and time.monotonic() < end:
@@ -215,6 +230,9 @@ class Replay:
                 else:
                     self.log.warning(f"frame {i}: no {self.pace_topic} for stamp {stamp} within "
                                      f"{self.pace_timeout} s; going on")
+        if self.timings_out:
+            with open(self.timings_out, "w") as f:
+                json.dump(sent, f)
         time.sleep(self.linger)
         return {"frames": len(frames), "messages": dict(counts), "paced": paced_ok,
                 "wall_s": round(time.monotonic() - t_wall0, 3), "domains": self.domain_of}

@@ -455,7 +455,11 @@ class V2VLink(Node):
                     d["latency_ms_max"] = float(max(lat))
                     d["latency_ms_last"] = float(lat[-1])
                 rx[f"{sender}{topic}"] = d
-            return {"vehicle_id": self.vehicle_id, "channel": self.cfg.mode,
+            try:  # connected Zenoh peers: the supervisor waits for them before replay starts
+                peers = len(list(self.session.info.peers_zid())) if not self.stop.is_set() else 0
+            except Exception:  # noqa: BLE001 - a closed session
+                peers = 0
+            return {"vehicle_id": self.vehicle_id, "channel": self.cfg.mode, "peers": peers,
                     "uptime_s": round(time.monotonic() - self.started, 3),
                     "sent": dict(self.sent), "bytes_out": dict(self.bytes_out), "rx": rx,
                     "rejected": dict(self.rejected), "queue_overflow": self.overflow}

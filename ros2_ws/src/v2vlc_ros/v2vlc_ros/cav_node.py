@@ -1,0 +1,193 @@
+"""cav_node: one connected vehicle's feature extractor (a thin wrapper over v2vlc_core.runtime).
+
+Inputs (in this vehicle's own ROS 2 domain):
+  ``/cav_<id>/lidar/points``  sensor_msgs/PointCloud2 (x, y, z, intensity float32, sensor frame)
+  ``/cav_<id>/pose``          v2vlc_msgs/VehicleMeta  (this vehicle's LiDAR pose per scan stamp)
+  ``/cav_<ego>/pose``         v2vlc_msgs/VehicleMeta  (the EGO's pose, brought into this domain by
+                              this vehicle's v2v_link from the ego's link: V2V metadata sharing)
+For every scan stamp that has all three, ``CavProcessor.process`` projects the points into the
+ego LiDAR frame, pillarises, encodes (backbone + shrink header) and the codec packs the tensor;
+the result goes out as v2vlc_msgs/FeatureMap on ``/cav_<id>/feature`` (header stamp = scan
+stamp, frame_id = ``cav_<ego>_lidar``, sender/ego ids, seq, sender_pose), which the link
+forwards to the ego. Scans wait (bounded, ``max_pending``) for their poses; the oldest are dropped.
+
+Parameters: ``vehicle_id``, ``ego_id``, ``checkpoint``, ``codec`` (raw | fp16 | int8 | zlib+...),
+``points_topic`` / ``pose_topic`` / ``ego_pose_topic`` / ``feature_topic`` (defaults above),
+``max_pending`` (16), ``threads`` (torch threads, 1), ``status_out`` (JSON status/stats file,
+rewritten while running; ``ready`` is true once the ego-pose input has a publisher (the link)
+and the feature output a subscriber). Prints ``CAV_NODE_STATS <json>`` at shutdown.
+
+Start::
+
+    .venv/bin/python -m v2vlc_core.rosenv run cav_node --ros-args -p vehicle_id:=1 -p ego_id:=0 \\
+        -p checkpoint:=v2vlc_core/checkpoints/cpu_v2vam_lcrn__lossy.pt
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import OrderedDict, defaultdict
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from v2vlc_msgs.msg import FeatureMap, VehicleMeta
+
+from v2vlc_ros.node_util import DYN, QOS, StatusFile, cloud_to_numpy, percentiles, stamp_ns
+
+
+class CavNode(Node):
+    """See the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__("cav_node")
+        dp = self.declare_parameter
+        self.vid = str(dp("vehicle_id", "", DYN).value or "")
+        self.ego = str(dp("ego_id", "", DYN).value or "")
+        ckpt = str(dp("checkpoint", "").value)
+        codec = str(dp("codec", "raw").value)
+        if not self.vid or not self.ego or not ckpt:
+            raise ValueError("cav_node: parameters vehicle_id, ego_id and checkpoint are required")
+        if self.vid == self.ego:
+            raise ValueError(f"cav_node: vehicle_id {self.vid!r} is the ego; run ego_node for it")
+        points_topic = str(dp("points_topic", f"/cav_{self.vid}/lidar/points").value)
+        pose_topic = str(dp("pose_topic", f"/cav_{self.vid}/pose").value)
+        ego_pose_topic = str(dp("ego_pose_topic", f"/cav_{self.ego}/pose").value)
+        feature_topic = str(dp("feature_topic", f"/cav_{self.vid}/feature").value)
+        self.max_pending = int(dp("max_pending", 16).value)
+        threads = int(dp("threads", 1).value)
+        self.status = StatusFile(str(dp("status_out", "").value))
+
+        import torch
+
+        from v2vlc_core.checkpoint import load_model
+        from v2vlc_core.runtime import CavProcessor
+
+        torch.set_num_threads(max(1, threads))
+        model, cfg, _ = load_model(ckpt)
+        self.proc = CavProcessor(model, cfg, codec=codec)
+        self.frame_id = f"cav_{self.ego}_lidar"
+
+        self.scans: OrderedDict[int, object] = OrderedDict()
+        self.own_pose: OrderedDict[int, object] = OrderedDict()
+        self.ego_pose: OrderedDict[int, object] = OrderedDict()
+        self.seq = 0
+        self.counts: dict[str, int] = defaultdict(int)
+        self.timings: dict[str, list] = defaultdict(list)
+        self.bytes_out = 0
+
+        self.pub = self.create_publisher(FeatureMap, feature_topic, QOS)
+        self.subs = [
+            self.create_subscription(PointCloud2, points_topic, self._on_scan, QOS),
+            self.create_subscription(VehicleMeta, pose_topic, lambda m: self._on_pose(m, self.own_pose), QOS),
+            self.create_subscription(VehicleMeta, ego_pose_topic, lambda m: self._on_pose(m, self.ego_pose), QOS),
+        ]
+        self.topics = {"points": points_topic, "pose": pose_topic, "ego_pose": ego_pose_topic,
+                       "feature": feature_topic}
+        self.timer = self.create_timer(0.2, self._write_status)
+        self.get_logger().info(f"cav_node {self.vid} -> ego {self.ego}: {self.topics}, codec {codec}, "
+                               f"feature {self.proc.shape}")
+
+    # -------------------------------------------------------------------- inputs
+    def _bound(self, d: OrderedDict, what: str) -> None:
+        while len(d) > self.max_pending:
+            d.popitem(last=False)
+            self.counts[f"dropped_{what}"] += 1
+
+    def _on_scan(self, msg) -> None:
+        s = stamp_ns(msg.header)
+        self.counts["scans"] += 1
+        self.scans[s] = (msg, time.time_ns())
+        self._bound(self.scans, "scan")
+        self._try(s)
+
+    def _on_pose(self, msg, store: OrderedDict) -> None:
+        s = stamp_ns(msg.header)
+        store[s] = msg
+        self._bound(store, "pose")
+        self._try(s)
+
+    # -------------------------------------------------------------------- compute
+    def _try(self, s: int) -> None:
+        if s not in self.scans or s not in self.own_pose or s not in self.ego_pose:
+            return
+        msg, t_rx = self.scans.pop(s)
+        own, ego = self.own_pose[s], self.ego_pose[s]
+        t0 = time.perf_counter()
+        try:
+            pts = cloud_to_numpy(msg)
+            payload = self.proc.process(pts, list(own.lidar_pose), list(ego.lidar_pose))
+        except Exception as exc:  # noqa: BLE001 - one bad scan must not stop the vehicle
+            self.counts["errors"] += 1
+            self.get_logger().error(f"scan {s}: {exc!r}")
+            return
+        t1 = time.perf_counter()
+        out = FeatureMap()
+        out.header.stamp = msg.header.stamp
+        out.header.frame_id = self.frame_id
+        out.sender_id, out.ego_id, out.seq = self.vid, self.ego, self.seq
+        out.dtype, out.shape = payload.dtype, [int(v) for v in payload.shape]
+        out.codec, out.codec_params = payload.codec, payload.codec_params
+        out.data = payload.data
+        out.sender_pose = own.pose
+        self.pub.publish(out)
+        t2 = time.perf_counter()
+        self.seq += 1
+        self.counts["published"] += 1
+        self.bytes_out += len(payload.data)
+        for k, v in payload.timings.items():
+            self.timings[k].append(v)
+        self.timings["publish_ms"].append((t2 - t1) * 1e3)
+        self.timings["node_ms"].append((t2 - t0) * 1e3)
+        self.timings["wait_ms"].append((time.time_ns() - t_rx) / 1e6 - (t2 - t0) * 1e3)
+        for d in (self.own_pose, self.ego_pose):
+            for old in [k for k in d if k <= s]:
+                del d[old]
+
+    # -------------------------------------------------------------------- status
+    def ready(self) -> bool:
+        """The V2V side is wired: the link publishes the ego pose here and takes our features
+        (the scan/own-pose publishers are the replay's, checked by its own start barrier)."""
+        return self.subs[2].get_publisher_count() > 0 and self.pub.get_subscription_count() > 0
+
+    def stats(self) -> dict:
+        return {"vehicle_id": self.vid, "ego_id": self.ego, "ready": self.ready(), **self.counts,
+                "bytes_out": self.bytes_out,
+                "bytes_per_frame": self.bytes_out / max(1, self.counts["published"]),
+                "timings_ms": {k: percentiles(v) for k, v in self.timings.items()}}
+
+    def _write_status(self) -> None:
+        self.status.write(self.stats())
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    rc = 0
+    try:
+        node = CavNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # noqa: BLE001 - configuration errors: one line, exit code 2
+        print(f"cav_node: error: {exc}", file=sys.stderr)
+        rc = 2
+    finally:
+        if node is not None:
+            try:
+                s = node.stats()
+                node.status.write(s)
+                print("CAV_NODE_STATS " + json.dumps(s, sort_keys=True), flush=True)
+            except Exception:  # noqa: BLE001 - stats are best effort at shutdown
+                pass
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,207 @@
+"""`v2vlc up SCENARIO.yaml`: start a whole V2V scenario graph (ROS-free front).
+
+This module validates the scenario file (a fixed schema: unknown keys, wrong types, missing
+files are errors that name the key, before anything starts), resolves it into a plain dict and
+hands it to the supervisor ``python -m v2vlc_ros.up`` (ros2_ws) under the ROS environment.
+
+Scenario file keys (see scenarios/demo_3cav.yaml):
+
+``name``        label (default: the file name)
+``bag``         scene MCAP (``v2vlc scenes to-bag``) - or ``scene``: an OPV2V scenario folder,
+                converted to a bag in the output folder (then AP uses the scene's own ground truth)
+``ego``         ego id (default: the bag's ego); ``vehicles``: ids to run (default: all in the bag)
+``checkpoint``  model checkpoint (carries its config); ``codec``: raw | fp16 | int8 | zlib+...
+``channel``     ``{mode: ideal|lossy|ch_lossy|packet, p, value_range, loss_model, per, ge_p, ge_r,
+                ge_k, ge_h, mtu, partial, delay_ms, bandwidth_mbps, max_backlog_s, seed}``
+                (p < 0: p ~ U[0,1] per message, the paper's test)
+``deadline_s``, ``strict``, ``give_up_s``  the ego's gathering rule
+``rate``        replay rate (1.0 = recorded 10 Hz; 0 = as fast as the ego produces results)
+``frames``      play at most this many frames (0 = all)
+``domains``     one ROS domain per vehicle (list) or ``auto``; ``zenoh_port``: base port or ``auto``
+``startup_timeout_s``  how long the graph may take to connect
+
+Relative paths resolve against the current directory, then against the scenario file's folder.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..errors import ConfigError
+
+CHANNEL_KEYS = {"mode": str, "p": float, "value_range": str, "loss_model": str, "per": float, "ge_p": float,
+                "ge_r": float, "ge_k": float, "ge_h": float, "mtu": int, "fragment_overhead": int,
+                "partial": str, "delay_ms": float, "bandwidth_mbps": float, "max_backlog_s": float, "seed": int}
+CHANNEL_MODES = ("ideal", "lossy", "ch_lossy", "packet")
+KEYS = {"name": str, "bag": str, "scene": str, "ego": (str, int), "vehicles": (list, str),
+        "checkpoint": str, "codec": str, "channel": dict, "deadline_s": float, "strict": bool,
+        "give_up_s": float, "rate": float, "frames": int, "domains": (list, str), "zenoh_port": (int, str),
+        "startup_timeout_s": float, "threads": int}
+DEFAULTS = {"codec": "raw", "deadline_s": 0.1, "strict": False, "give_up_s": 10.0, "rate": 0.0, "frames": 0,
+            "domains": "auto", "zenoh_port": "auto", "startup_timeout_s": 90.0, "vehicles": "auto", "threads": 1}
+
+
+def _typed(value, want, where: str):
+    types = want if isinstance(want, tuple) else (want,)
+    if float in types and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if bool not in types and isinstance(value, bool):
+        raise ConfigError(f"{where}: expected {'/'.join(t.__name__ for t in types)}, got a boolean")
+    if not isinstance(value, types):
+        raise ConfigError(f"{where}: expected {'/'.join(t.__name__ for t in types)}, got {type(value).__name__} "
+                          f"{value!r}")
+    return value
+
+
+def _path(value: str, base: Path, where: str, must_exist: bool = True, is_dir: bool = False) -> str:
+    p = Path(value).expanduser()
+    cands = [p] if p.is_absolute() else [Path.cwd() / p, base / p]
+    for c in cands:
+        if (c.is_dir() if is_dir else c.is_file()):
+            return str(c.resolve())
+    if must_exist:
+        raise ConfigError(f"{where}: {'folder' if is_dir else 'file'} {value!r} not found "
+                          f"(looked in {', '.join(str(c) for c in cands)})")
+    return str(cands[0])
+
+
+def parse_channel_override(text: str) -> dict:
+    """``--channel`` text: ``MODE`` or ``MODE:key=value,key=value`` -> a channel dict."""
+    mode, _, rest = text.partition(":")
+    out: dict = {"mode": mode.strip()}
+    for item in filter(None, (s.strip() for s in rest.split(","))):
+        k, eq, v = item.partition("=")
+        if not eq:
+            raise ConfigError(f"--channel: {item!r} is not key=value")
+        k = k.strip()
+        if k not in CHANNEL_KEYS:
+            raise ConfigError(f"--channel: unknown key {k!r}; allowed: {', '.join(sorted(CHANNEL_KEYS))}")
+        try:
+            out[k] = CHANNEL_KEYS[k](v) if CHANNEL_KEYS[k] is not str else v
+        except ValueError:
+            raise ConfigError(f"--channel: {k}={v!r} is not a {CHANNEL_KEYS[k].__name__}") from None
+    return out
+
+
+def load_scenario(path, channel: str | None = None, frames: int | None = None) -> dict:
+    """Validate a scenario file (plus command-line overrides) -> the resolved scenario dict.
+
+    Raises :class:`ConfigError` naming the file and the key."""
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: scenario file not found")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: the scenario must be a mapping of keys, got {type(raw).__name__}")
+    unknown = sorted(set(raw) - set(KEYS))
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; allowed: {', '.join(sorted(KEYS))}")
+    sc = dict(DEFAULTS)
+    for k, v in raw.items():
+        sc[k] = _typed(v, KEYS[k], f"{path}: {k}")
+    base = path.resolve().parent
+    sc["name"] = sc.get("name") or path.stem
+    sc["scenario_file"] = str(path.resolve())
+    if ("bag" in sc) == ("scene" in sc):
+        raise ConfigError(f"{path}: give exactly one of 'bag' (scene MCAP) or 'scene' (OPV2V scenario folder)")
+    if "bag" in sc:
+        sc["bag"] = _path(sc["bag"], base, f"{path}: bag")
+    else:
+        sc["scene"] = _path(sc["scene"], base, f"{path}: scene", is_dir=True)
+    if "checkpoint" not in sc:
+        raise ConfigError(f"{path}: 'checkpoint' is required")
+    sc["checkpoint"] = _path(sc["checkpoint"], base, f"{path}: checkpoint")
+    ch = dict(sc.get("channel") or {"mode": "ideal"})
+    if channel:
+        over = parse_channel_override(channel)
+        ch = over if over["mode"] != ch.get("mode") else {**ch, **over}
+    for k, v in ch.items():
+        if k not in CHANNEL_KEYS:
+            raise ConfigError(f"{path}: channel.{k}: unknown key; allowed: {', '.join(sorted(CHANNEL_KEYS))}")
+        ch[k] = _typed(v, CHANNEL_KEYS[k], f"{path}: channel.{k}")
+    ch.setdefault("mode", "ideal")
+    if ch["mode"] not in CHANNEL_MODES:
+        raise ConfigError(f"{path}: channel.mode must be one of {CHANNEL_MODES}, got {ch['mode']!r}")
+    for k in ("per", "ge_p", "ge_r", "ge_k", "ge_h"):
+        if k in ch and not 0.0 <= ch[k] <= 1.0:
+            raise ConfigError(f"{path}: channel.{k} must be in [0, 1], got {ch[k]}")
+    if ch.get("p", 0.0) > 1.0:
+        raise ConfigError(f"{path}: channel.p must be <= 1 (negative: U[0,1]), got {ch['p']}")
+    sc["channel"] = ch
+    if frames is not None:
+        sc["frames"] = int(frames)
+    for k in ("deadline_s", "give_up_s", "rate", "startup_timeout_s"):
+        if sc[k] < 0:
+            raise ConfigError(f"{path}: {k} must be >= 0, got {sc[k]}")
+    if sc["frames"] < 0:
+        raise ConfigError(f"{path}: frames must be >= 0")
+    if isinstance(sc["vehicles"], str) and sc["vehicles"] != "auto":
+        raise ConfigError(f"{path}: vehicles must be a list of ids or 'auto'")
+    if isinstance(sc["vehicles"], list):
+        sc["vehicles"] = [str(v) for v in sc["vehicles"]]
+    if isinstance(sc["domains"], str) and sc["domains"] != "auto":
+        raise ConfigError(f"{path}: domains must be a list of ROS domain ids or 'auto'")
+    if isinstance(sc["domains"], list):
+        if not all(isinstance(d, int) and 0 <= d <= 232 for d in sc["domains"]):
+            raise ConfigError(f"{path}: domains must be integers in [0, 232], got {sc['domains']}")
+    if isinstance(sc["zenoh_port"], str) and sc["zenoh_port"] != "auto":
+        raise ConfigError(f"{path}: zenoh_port must be a port number or 'auto'")
+    if "ego" in sc:
+        sc["ego"] = str(sc["ego"])
+    from ..channel.codec import CODECS
+
+    if sc["codec"] not in CODECS:
+        raise ConfigError(f"{path}: codec must be one of {', '.join(CODECS)}, got {sc['codec']!r}")
+    return sc
+
+
+def register(sub):
+    p = sub.add_parser("up", help="run a scenario graph (per-vehicle ROS 2 nodes + Zenoh V2V link)",
+                       description="Start every node of a scenario file as its own process (per vehicle a "
+                       "v2v_link and a cav_node or ego_node, bag replay, recorder), wait for the graph, play "
+                       "the bag, write per-frame detections/timings (and AP when the bag has ground truth), "
+                       "then shut everything down. Ctrl-C stops cleanly.")
+    p.add_argument("scenario", help="scenario YAML (scenarios/*.yaml)")
+    p.add_argument("--channel", default=None,
+                   help="override the channel: MODE or MODE:key=value,... e.g. 'packet:per=0.2,mtu=1200' "
+                   "or 'lossy:p=-1' (modes: ideal, lossy, ch_lossy, packet)")
+    p.add_argument("--frames", type=int, default=None, help="play at most N frames")
+    p.add_argument("--json", required=True, help="write per-frame detections, timings and AP here")
+    p.add_argument("--record", default=None, help="MCAP of the ego outputs (default: next to --json)")
+    p.add_argument("--out-dir", default=None, help="logs and intermediate files (default: <json>.d/)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    import signal
+    import subprocess
+
+    from .. import rosenv
+
+    sc = load_scenario(args.scenario, channel=args.channel, frames=args.frames)
+    out_json = Path(args.json).resolve()
+    out_dir = Path(args.out_dir).resolve() if args.out_dir else out_json.with_suffix(".d")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sc["json"] = str(out_json)
+    sc["record"] = str(Path(args.record).resolve()) if args.record else str(out_json.with_suffix(".mcap"))
+    sc["out_dir"] = str(out_dir)
+    sc["progress"] = not args.quiet
+    resolved = out_dir / "scenario.resolved.json"
+    resolved.write_text(json.dumps(sc, indent=2))
+    env = rosenv.ros_env()
+    cmd = rosenv.ros_python_cmd("v2vlc_ros.up", ["--resolved", str(resolved)])
+    proc = subprocess.Popen(cmd, env=env)
+    # Ctrl-C reaches the supervisor too (same process group); it shuts the graph down itself
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        rc = proc.wait()
+    finally:
+        signal.signal(signal.SIGINT, old)
+    return rc
