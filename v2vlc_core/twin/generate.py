@@ -114,7 +114,7 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
     while len(is_cav) - n_cavs < n_moving and tries < 20 * n_moving:
         tries += 1
         # most traffic on the streets around the focus intersection (queues at its lights)
-        reach = 1 if rng.random() < 0.7 else 2
+        reach = 1 if rng.random() < style.traffic_near else 2
         i = int(np.clip(fi + rng.integers(-reach, reach + 1), 0, nxs - 1))
         j = int(np.clip(fj + rng.integers(-reach, reach + 1), 0, nys - 1))
         h = int(rng.integers(4))
@@ -249,6 +249,10 @@ def generate_split(out_dir, split: str, n_scenes: int, n_frames: int, seed: int,
         n = int(rng.integers(lo, hi + 1))
         stamp = base + _dt.timedelta(hours=3 * i, seconds=int(rng.integers(0, 3 * 3600 - 60)))
         name = stamp.strftime("%Y_%m_%d_%H_%M_%S")
+        if (split_dir / name).exists():
+            # never mix a new scene with the CAV folders of an older run under the same name
+            raise ConfigError(f"{split_dir / name}: scenario folder already exists; remove it or choose "
+                              "another output folder or seed")
         if progress:
             progress(i, n_scenes, name)
         st = generate_scenario(split_dir / name, int(n_frames), rng, n, lidar, style, binary_pcd,

@@ -55,6 +55,7 @@ class TownStyle:
     type_mix: dict = field(default_factory=dict)  # vehicle class -> share
     n_moving: tuple[int, int] = (20, 30)
     speed: tuple[float, float] = (5.0, 11.0)
+    traffic_near: float = 0.7  # share of moving vehicles spawned within one intersection of the focus
 
 
 STYLES: dict[str, TownStyle] = {
@@ -69,9 +70,9 @@ STYLES: dict[str, TownStyle] = {
         name="suburb", n_roads=(5, 6), block_pitch=(70.0, 110.0), lanes_per_dir=(1, 2), lane_width=3.5,
         parking_width=2.6, sidewalk=3.5, lot_size=(20.0, 34.0), building_setback=(2.5, 6.0),
         building_height=(3.5, 9.0), building_fill=(0.5, 0.8), empty_lot=0.1, wall_prob=0.7,
-        wall_height=(1.6, 2.6), tree_prob=0.45, parked_prob=(0.25, 0.45),
+        wall_height=(1.6, 2.6), tree_prob=0.45, parked_prob=(0.35, 0.55),
         type_mix={"car": 0.5, "suv": 0.22, "van": 0.15, "truck": 0.08, "bus": 0.05}, n_moving=(40, 55),
-        speed=(6.0, 13.0)),
+        speed=(6.0, 13.0), traffic_near=0.85),
 }
 
 MATERIAL = {"building": (0.45, 0.75), "wall": (0.35, 0.6), "tree": (0.15, 0.3), "vehicle": (0.55, 0.95)}
