@@ -103,6 +103,8 @@ def test_heldout_uses_other_style_and_bad_args(tmp_path):
     assert s["town_style"] == "suburb"
     scen = Scenario(Path(s["split_dir"]) / s["scenarios"][0])
     assert scen.protocol["town_style"] == "suburb" and len(scen.cav_ids) == 2
+    with pytest.raises(ConfigError, match="already exists"):  # never mixes with an older run
+        generate_split(tmp_path, "test_heldout", n_scenes=1, n_frames=1, seed=0, n_cavs=2, lidar=SMALL)
     with pytest.raises(ConfigError):
         generate_split(tmp_path, "nope", 1, 1, 0)
     with pytest.raises(ConfigError):
