@@ -79,3 +79,9 @@ def test_missing_and_invalid_files(tmp_path):
 def test_roundtrip_through_dict():
     cfg = load_config("cpu_v2vam_lcrn")
     assert config_from_dict(cfg.to_dict()) == cfg
+
+
+def test_scene_tools_use_the_cpu_config_eval_range():
+    from v2vlc_core.scenes.stats import CPU_EVAL_RANGE
+
+    assert list(CPU_EVAL_RANGE) == load_config("cpu_base").data.eval_range

@@ -6,15 +6,10 @@ from ..errors import SceneFormatError
 
 
 def _cpu_eval_range():
-    """data.eval_range of the CPU-scale base config (fallback: the documented default)."""
-    try:
-        from ..config import load_config
+    """data.eval_range of the CPU-scale base config."""
+    from ..scenes.stats import CPU_EVAL_RANGE
 
-        return list(load_config("cpu_base").data.eval_range)
-    except Exception:  # the config module's API is not ours; the value is documented anyway
-        from ..scenes.stats import CPU_EVAL_RANGE
-
-        return list(CPU_EVAL_RANGE)
+    return list(CPU_EVAL_RANGE)
 
 
 def _generate(args) -> int:

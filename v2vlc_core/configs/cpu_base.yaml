@@ -1,12 +1,12 @@
 # CPU scale: the embedded default for the digital twin (2 cores, no GPU). Same architecture as
-# paper_base.yaml; only the numbers differ (0.5 m pillars, fewer layers and filters).
-# Shared tensor: 64 x 24 x 48 at stride 4 of the 192 x 96 pillar grid (0.5 m pillars).
+# paper_base.yaml; only the numbers differ (0.6 m pillars over +-57.6 x +-28.8 m, fewer layers and filters).
+# Shared tensor: 64 x 24 x 48 at stride 4 of the 192 x 96 pillar grid (0.6 m pillars).
 name: cpu_base
 description: "PointPillars at CPU scale, no fusion (family base)"
-data: {max_cav: 5, comm_range: 70.0, eval_range: [-48.0, -24.0, 48.0, 24.0]}
+data: {max_cav: 5, comm_range: 70.0, eval_range: [-57.6, -28.8, 57.6, 28.8]}
 pillars:
-  lidar_range: [-48.0, -24.0, -3.0, 48.0, 24.0, 1.0]
-  voxel_size: [0.5, 0.5, 4.0]
+  lidar_range: [-57.6, -28.8, -3.0, 57.6, 28.8, 1.0]
+  voxel_size: [0.6, 0.6, 4.0]
   max_points_per_pillar: 16
   max_pillars_train: 12000
   max_pillars_test: 16000

@@ -11,7 +11,7 @@ from ..geometry.boxes import points_in_boxes
 from .cooperative import boxes_inside_range, build_cooperative_frame
 from .opv2v import open_scenes
 
-CPU_EVAL_RANGE = (-48.0, -24.0, 48.0, 24.0)  # cpu_base.yaml data.eval_range
+CPU_EVAL_RANGE = (-57.6, -28.8, 57.6, 28.8)  # cpu_base.yaml data.eval_range (a test checks they agree)
 PAPER_EVAL_RANGE = (-140.0, -40.0, 140.0, 40.0)  # OpenCOOD / the paper
 
 
