@@ -89,6 +89,7 @@ class Supervisor:
         fh.close()
         proc = Proc(name, p, log)
         self.procs.append(proc)
+        (self.out / "pids.json").write_text(json.dumps({pr.name: pr.p.pid for pr in self.procs}))
         return proc
 
     def stop_all(self) -> dict:

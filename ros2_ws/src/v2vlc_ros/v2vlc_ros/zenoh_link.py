@@ -286,11 +286,12 @@ class V2VLink(Node):
 
     def _stream(self, sender: str, topic: str) -> Stream:
         key = (sender, topic)
-        if key not in self.streams:
-            # one child generator per stream, derived deterministically from the seed
-            child = np.random.default_rng([self.cfg.seed, len(self.streams)])
-            self.streams[key] = Stream(self.cfg, child)
-        return self.streams[key]
+        with self.lock:  # stats() iterates the streams from the diagnostics timer thread
+            if key not in self.streams:
+                # one child generator per stream, derived deterministically from the seed
+                child = np.random.default_rng([self.cfg.seed, len(self.streams)])
+                self.streams[key] = Stream(self.cfg, child)
+            return self.streams[key]
 
     def _match(self, topic: str) -> str | None:
         for pattern, type_name in self.receive:
@@ -447,7 +448,7 @@ class V2VLink(Node):
         """All counters as a JSON-able dict."""
         with self.lock:
             rx = {}
-            for (sender, topic), st in self.streams.items():
+            for (sender, topic), st in list(self.streams.items()):
                 d = dict(st.counts)
                 lat = [v for v in st.latency_ms if not math.isnan(v)]
                 if lat:

@@ -1,0 +1,193 @@
+"""The whole scenario graph in real processes (one ROS domain per vehicle, Zenoh between them):
+ideal channel == offline `v2vlc eval`, total packet loss == the ego alone, a killed CAV does not
+stop the ego, malformed features are rejected and counted by a running ego node."""
+
+import json
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from runtime_util import ROOT, Procs, free_port, read_json, ros_env_or_skip, unique_domains, wait_for
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """A 3-frame, 3-vehicle twin scene (16 beams), its bag, and a seeded random checkpoint."""
+    from v2vlc_core.checkpoint import save_checkpoint
+    from v2vlc_core.cli.main import main as cli
+    from v2vlc_core.config import load_config
+    from v2vlc_core.models.detector import CooperativeDetector
+
+    tmp = tmp_path_factory.mktemp("graph")
+    assert cli(["scenes", "generate", "--out", str(tmp / "scn"), "--split", "test", "--scenes", "1",
+                "--frames", "3", "--cavs", "3", "--seed", "7", "--beams", "16",
+                "--azimuth-resolution", "0.8"]) == 0
+    scene = next((tmp / "scn" / "test").iterdir())
+    if not scene.is_dir():
+        scene = next(p for p in (tmp / "scn" / "test").iterdir() if p.is_dir())
+    cfg = load_config("cpu_v2vam_lcrn")
+    torch.manual_seed(0)
+    model = CooperativeDetector(cfg).eval()
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():  # a head that fires on some anchors, so decode + NMS are exercised
+        model.anchor_head.cls.weight.normal_(0, 1.0, generator=g)
+        model.anchor_head.cls.bias.fill_(-1.9)
+        model.anchor_head.reg.weight.normal_(0, 0.01, generator=g)
+    save_checkpoint(tmp / "rand.pt", model, cfg)
+    from v2vlc_core.scenes.bag import scene_to_bag
+
+    scene_to_bag(scene, tmp / "scene.mcap")
+    return {"tmp": tmp, "scene": scene, "split": tmp / "scn" / "test", "ckpt": tmp / "rand.pt",
+            "bag": tmp / "scene.mcap", "model": model, "cfg": cfg}
+
+
+def _up(world, name, channel, strict=True, deadline=0.1, frames=None, kill=None, timeout=120):
+    """Run the supervisor on the scene (its own unique domains/port); returns the result JSON."""
+    from v2vlc_core.cli.up import load_scenario
+
+    tmp = world["tmp"]
+    doms = unique_domains(3)
+    yml = tmp / f"{name}.yaml"
+    yml.write_text(json.dumps({"scene": str(world["scene"]), "checkpoint": str(world["ckpt"]),
+                               "channel": channel, "strict": strict, "deadline_s": deadline,
+                               "give_up_s": 20.0, "domains": doms, "zenoh_port": free_port()}))
+    sc = load_scenario(yml, frames=frames)
+    out = tmp / name
+    out.mkdir(exist_ok=True)
+    sc.update(json=str(out / "result.json"), record=str(out / "ego.mcap"), out_dir=str(out), progress=True)
+    (out / "resolved.json").write_text(json.dumps(sc))
+    env = ros_env_or_skip(doms[0])
+    log = open(out / "up.log", "w")
+    p = subprocess.Popen([str(ROOT / ".venv" / "bin" / "python"),
+                          "-m", "v2vlc_ros.up", "--resolved", str(out / "resolved.json")],
+                         env=env, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT))
+    try:
+        if kill is not None:
+            kill(out)
+        rc = p.wait(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            p.wait(timeout=20)
+    text = (out / "up.log").read_text()
+    return rc, read_json(out / "result.json"), text, out
+
+
+def _canon(boxes, scores):
+    """Boxes/scores in a canonical row order: tied scores may come out of NMS in either order."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    # distinct boxes sit on the anchor grid (>= 1 m apart or another anchor yaw): sort by place
+    idx = np.lexsort((np.round(b[:, 6], 1), np.round(b[:, 1], 1), np.round(b[:, 0], 1)))
+    return b[idx], s[idx]
+
+
+def _offline(world):
+    from v2vlc_core.eval.evaluate import evaluate_checkpoint, frames_to_json
+
+    res, frames = evaluate_checkpoint(world["ckpt"], world["split"], progress=False)
+    return res, {f["timestamp"]: f for f in frames_to_json(frames)}, frames
+
+
+def test_ideal_strict_graph_equals_offline_eval(world):
+    rc, res, log, out = _up(world, "ideal", {"mode": "ideal"})
+    assert rc == 0, log
+    off_res, off, _ = _offline(world)
+    assert res["frames_out"] == 3 and len(res["frames"]) == 3
+    for fr in res["frames"]:
+        o = off[fr["timestamp"]]
+        assert fr["cav_ids"] == o["cav_ids"] and fr["missing_ids"] == []
+        a, sa = _canon(fr["pred_boxes_full"], fr["pred_scores_full"])
+        b, sb = _canon(o["pred_boxes"], o["pred_scores"])
+        assert a.shape == b.shape and len(a) > 0
+        np.testing.assert_allclose(a, b, atol=1e-4)
+        np.testing.assert_allclose(sa, sb, atol=1e-4)
+        np.testing.assert_allclose(np.asarray(fr["gt_boxes"]).reshape(-1, 7),
+                                   np.asarray(o["gt_boxes"]).reshape(-1, 7), atol=1e-5)
+    for k in ("ap_30", "ap_50", "ap_70"):
+        assert res["ap"][k] == pytest.approx(off_res[k], abs=1e-9)
+    # the recorder wrote a readable ros2 MCAP with every detection message
+    from mcap.reader import make_reader
+
+    with open(res["record"], "rb") as f:
+        r = make_reader(f)
+        assert r.get_header().profile == "ros2"
+        n = sum(1 for _s, ch, _m in r.iter_messages() if ch.topic.endswith("/detections"))
+    assert n == 3
+    assert all(c == 0 for k, c in res["exit_codes"].items() if k != "bag_replay")
+
+
+def test_total_packet_loss_gives_ego_only_output_every_frame(world):
+    from v2vlc_core.data.batch import make_batch
+    from v2vlc_core.scenes.cooperative import build_cooperative_frame
+    from v2vlc_core.scenes.opv2v import Scenario
+
+    rc, res, log, out = _up(world, "loss", {"mode": "packet", "per": 1.0, "mtu": 1000}, strict=False,
+                            deadline=0.3)
+    assert rc == 0, log
+    assert res["frames_out"] == 3
+    model, cfg = world["model"], world["cfg"]
+    sc = Scenario(world["scene"])
+    for fr in res["frames"]:
+        assert fr["fused_ids"] == [str(fr["ego_id"])] and len(fr["missing_ids"]) == 2
+        cf = build_cooperative_frame(sc, fr["timestamp"], max_cav=cfg.data.max_cav, comm_range=cfg.data.comm_range)
+        with torch.no_grad():
+            boxes, scores = model.decode(model(make_batch([cf.points_ego[:1]], [cf.gt_boxes], cfg, train=False),
+                                               channel="ideal"))[0]
+        np.testing.assert_allclose(_canon(fr["pred_boxes_full"], fr["pred_scores_full"])[0],
+                                   _canon(boxes, scores)[0], atol=1e-4)
+    links = res["links"][str(res["ego_id"])]["rx"]
+    assert all(v.get("delivered", 0) == 0 and v["lost"] == v["received"] >= 3 for v in links.values())
+
+
+def test_killed_cav_does_not_stop_the_ego(world):
+    def kill(out):
+        # after the first result, SIGKILL one CAV node (found by the supervisor's pid file)
+        assert wait_for(lambda: (out / "ego_results.jsonl").exists()
+                        and (out / "ego_results.jsonl").read_text().strip(), 90, 0.05)
+        pids = read_json(out / "pids.json")
+        os.kill(pids[next(k for k in pids if k.startswith("cav_node_"))], signal.SIGKILL)
+
+    rc, res, log, out = _up(world, "kill", {"mode": "ideal"}, strict=False, deadline=0.3, kill=kill)
+    assert rc == 0, log
+    assert res["frames_out"] == 3
+    assert any(fr["missing_ids"] for fr in res["frames"][1:]), res["frames"]
+
+
+def test_malformed_features_rejected_and_counted_by_running_ego(world, tmp_path):
+    (dom,) = unique_domains(1)
+    procs = Procs(tmp_path)
+    bag = world["bag"]
+    from v2vlc_core.scenes.bag import read_scene_bag
+
+    b = read_scene_bag(bag)
+    ego, cav = str(b.ego_id), str([c for c in b.cav_ids if c != b.ego_id][0])
+    try:
+        procs.module("ego", "v2vlc_ros.ego_node", dom, params={
+            "vehicle_id": f"'{ego}'", "cav_ids": f"['{cav}']", "checkpoint": str(world["ckpt"]),
+            "deadline_s": 0.2, "status_out": str(tmp_path / "ego.json")})
+        assert wait_for(lambda: read_json(tmp_path / "ego.json"), 40), procs.log("ego")
+        shape = ",".join(str(v) for v in world["cfg"].feature_shape)
+        peer = procs.start("peer", [str(Path(__file__).parent / "runtime_bad_features.py"), str(bag), ego, cav,
+                                    shape, str(tmp_path / "seen.json")], dom)
+        assert peer.wait(timeout=60) == 0, procs.log("peer")
+        seen = read_json(tmp_path / "seen.json")
+        assert seen["seen"] == seen["stamps"], (seen, procs.log("ego"))  # a result for every scan
+        st = wait_for(lambda: (s := read_json(tmp_path / "ego.json")) and s["messages"]["rejected_total"] >= 8
+                      and s, 5)
+        assert st, read_json(tmp_path / "ego.json")
+        m = st["messages"]
+        for reason in ("wrong_shape", "wrong_dtype", "wrong_size", "nan_or_inf", "unknown_sender",
+                       "stale_stamp", "wrong_ego", "bad_codec"):
+            assert m[f"rejected_{reason}"] == 1, (reason, m)
+        assert m["accepted"] == 0
+        assert procs.procs[0][1].poll() is None   # still running
+    finally:
+        procs.stop()
+    assert "EGO_NODE_STATS" in procs.log("ego")
