@@ -79,9 +79,8 @@ test: setup
 	echo "+ pytest"; $(VPY) -m pytest || rc=1; \
 	exit $$rc
 
-demo:
-	@echo "make demo: the live demo (scene bag -> CAV nodes -> lossy V2V link -> ego detections)"
-	@echo "arrives with the runtime issue; until then run 'make test'."
+demo: setup
+	bench/demo.sh
 
 clean:
 	rm -rf build install log $(STAMPS) .pytest_cache .ruff_cache

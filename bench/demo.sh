@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# make demo: twin scene -> bag -> full graph (3 vehicles) over ideal, lossy (p ~ U[0,1]) and
+# packet channels, No Fusion offline, AP side by side, BEV picture, recorded MCAP in out/demo/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+V=.venv/bin/v2vlc
+PY=.venv/bin/python
+OUT=out/demo
+CK=v2vlc_core/checkpoints
+mkdir -p $OUT
+for c in cpu_v2vam_lcrn__lossy.pt cpu_none__ideal.pt; do
+  [ -f $CK/$c ] || { echo "demo: checkpoint $CK/$c missing (trained by the coordinator)"; exit 2; }
+done
+[ -d $OUT/test ] || $V scenes generate --out $OUT --split test --scenes 1 --frames 10 --cavs 3 --seed 7 >/dev/null
+SCENE=$(ls -d $OUT/test/*/ | head -1)
+$V scenes to-bag "$SCENE" --out $OUT/scene.mcap >/dev/null 2>&1 || true
+sed "s#^scene: .*#scene: $(realpath "$SCENE")#; s#^checkpoint: .*#checkpoint: $(realpath $CK/cpu_v2vam_lcrn__lossy.pt)#" \
+  scenarios/demo_3cav.yaml > $OUT/demo.yaml
+$V up $OUT/demo.yaml --json $OUT/ideal.json --record $OUT/ideal.mcap --quiet
+$V up $OUT/demo.yaml --channel lossy:p=-1 --json $OUT/lossy.json --record $OUT/lossy.mcap --quiet
+$V up $OUT/demo.yaml --channel packet:per=0.02,mtu=1200 --json $OUT/packet.json --record $OUT/packet.mcap --quiet
+$V eval $CK/cpu_none__ideal.pt --data $OUT/test --json $OUT/nofusion.json >/dev/null
+$PY - "$OUT" "$SCENE" <<'PY'
+import json, sys
+from pathlib import Path
+import numpy as np
+out, scene = Path(sys.argv[1]), sys.argv[2]
+rows = [("No Fusion (offline)", json.loads((out / "nofusion.json").read_text()))]
+for name in ("ideal", "lossy", "packet"):
+    d = json.loads((out / f"{name}.json").read_text())
+    rows.append((f"V2VAM+LCRN graph, {name}", {**d["ap"], "e2e": d["end_to_end_ms"].get("p50")}))
+print(f"{'method / channel':34s} AP@0.3  AP@0.5  AP@0.7  e2e p50 ms")
+for n, r in rows:
+    e = r.get("e2e")
+    print(f"{n:34s} {r['ap_30']:.4f}  {r['ap_50']:.4f}  {r['ap_70']:.4f}  {'' if e is None else f'{e:.0f}'}")
+from v2vlc_core.scenes.cooperative import build_cooperative_frame
+from v2vlc_core.scenes.opv2v import Scenario
+from v2vlc_core.viz.bev import draw_bev
+d = json.loads((out / "ideal.json").read_text())
+f0 = d["frames"][0]
+cf = build_cooperative_frame(Scenario(scene), f0["timestamp"])
+fig = draw_bev(cf.points_ego, gt_boxes=np.asarray(f0["gt_boxes"]).reshape(-1, 7),
+               pred_boxes=np.asarray(f0["pred_boxes"]).reshape(-1, 7), pred_scores=f0["pred_scores"],
+               title=f"{f0['scenario']} {f0['timestamp']} (ideal channel, ROS graph)")
+fig.savefig(out / "bev_frame0.png", dpi=110)
+print(f"BEV picture: {out / 'bev_frame0.png'}; recorded MCAP: {out / 'ideal.mcap'}")
+PY

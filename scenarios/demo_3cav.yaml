@@ -1,0 +1,13 @@
+# 3-vehicle demo: the twin test scene from `make demo` (bench/demo.sh), default checkpoint.
+# Override the channel on the command line, e.g. --channel lossy:p=-1 or --channel packet:per=0.2
+name: demo_3cav
+scene: ../out/demo/test/2021_08_16_08_06_28   # written by bench/demo.sh (seed 7)
+checkpoint: ../v2vlc_core/checkpoints/cpu_v2vam_lcrn__lossy.pt
+codec: raw
+channel: {mode: ideal}
+deadline_s: 0.1
+strict: true
+give_up_s: 20.0
+rate: 0.0          # as fast as the ego produces results (paced on its detections)
+domains: auto
+zenoh_port: auto
