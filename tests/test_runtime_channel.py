@@ -1,4 +1,5 @@
-"""The link's channel model (pure): fragment loss rates, burst lengths, ranges, scheduling."""
+"""The link's channel glue (pure) over the core's packet channel: fragment loss rates, burst
+lengths, reassembled bytes and missing ranges, scheduling."""
 
 import math
 import sys
@@ -12,13 +13,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "ros2_ws" / "src" /
 from v2vlc_ros.link_channel import (  # noqa: E402
     ChannelConfig,
     ChannelConfigError,
-    GilbertElliottLoss,
     LinkScheduler,
-    PacketChannel,
-    lost_ranges_from_mask,
-    ranges_inside,
-    wire_bytes,
+    PacketStream,
 )
+
+from v2vlc_core.channel.packet import HEADER_SIZE, GilbertElliottLoss  # noqa: E402
 
 
 def _bursts(lost: np.ndarray) -> list[int]:
@@ -34,10 +33,16 @@ def _bursts(lost: np.ndarray) -> list[int]:
     return out
 
 
+def _msg(n: int, seed: int = 0) -> bytes:
+    return np.random.default_rng(seed).integers(0, 256, n, dtype=np.uint8).tobytes()
+
+
 def test_bernoulli_fragment_loss_rate_and_message_survival():
-    cfg = ChannelConfig(mode="packet", per=0.1, mtu=1000).validate()
-    ch = PacketChannel(cfg, np.random.default_rng(1))
-    txs = [ch.transmit(10_000) for _ in range(3000)]   # 10 fragments each
+    mtu = 1000 + HEADER_SIZE   # 1000 payload bytes per fragment
+    cfg = ChannelConfig(mode="packet", per=0.1, mtu=mtu).validate()
+    ch = PacketStream(cfg, np.random.default_rng(1))
+    msg = _msg(10_000)
+    txs = [ch.transmit(msg, i) for i in range(3000)]   # 10 fragments each
     n = sum(t.n_fragments for t in txs)
     rate = sum(t.n_lost for t in txs) / n
     assert n == 30_000
@@ -45,14 +50,28 @@ def test_bernoulli_fragment_loss_rate_and_message_survival():
     survive = np.mean([t.complete for t in txs])
     expect = 0.9 ** 10
     assert abs(survive - expect) < 4 * math.sqrt(expect * (1 - expect) / len(txs))
+    # what the receiver holds: exactly the sent bytes outside the missing ranges, zeros inside
+    for t in txs[:200]:
+        if t.payload is None:
+            continue
+        got, want = np.frombuffer(t.payload, np.uint8), np.frombuffer(msg, np.uint8)
+        keep = np.ones(len(msg), bool)
+        for s, e in t.missing:
+            keep[s:e] = False
+            assert (s % 1000, e % 1000 if e < len(msg) else 0) == (0, 0)   # fragment-aligned
+        assert np.array_equal(got[keep], want[keep]) and not got[~keep].any()
+        assert (len(msg) - keep.sum()) == sum(min(1000, len(msg) - 1000 * i) for i in range(10)
+                                              if not keep[1000 * i])
+    assert txs[0].wire_bytes == 10_000 + 10 * HEADER_SIZE
 
 
 def test_gilbert_elliott_mean_loss_and_burst_length():
     p, r = 0.05, 0.25
     cfg = ChannelConfig(mode="packet", loss_model="gilbert_elliott", ge_p=p, ge_r=r, ge_k=1.0, ge_h=0.0)
-    assert cfg.mean_fragment_loss() == pytest.approx(p / (p + r))
-    m = GilbertElliottLoss(p, r, 1.0, 0.0, np.random.default_rng(2))
-    lost = np.concatenate([m.draw(1000) for _ in range(60)])   # state carries across calls
+    m = cfg.loss_model_for(np.random.default_rng(2))
+    assert isinstance(m, GilbertElliottLoss)
+    assert m.mean_loss() == pytest.approx(p / (p + r)) and m.mean_burst_length() == pytest.approx(1 / r)
+    lost = np.concatenate([m.lost(1000) for _ in range(60)])   # state carries across calls
     assert abs(lost.mean() - p / (p + r)) < 0.02
     bursts = _bursts(lost)
     assert abs(np.mean(bursts) - 1 / r) < 0.35   # geometric burst lengths, mean 1/r = 4
@@ -61,27 +80,35 @@ def test_gilbert_elliott_mean_loss_and_burst_length():
 def test_gilbert_elliott_partial_loss_states():
     cfg = ChannelConfig(mode="packet", loss_model="gilbert_elliott", ge_p=0.1, ge_r=0.4, ge_k=0.98, ge_h=0.3)
     want = 0.1 / 0.5 * 0.7 + 0.4 / 0.5 * 0.02
-    assert cfg.mean_fragment_loss() == pytest.approx(want)
-    ch = PacketChannel(cfg, np.random.default_rng(3))
-    txs = [ch.transmit(1400 * 50) for _ in range(1000)]
+    ch = PacketStream(cfg, np.random.default_rng(3))
+    assert ch.model.mean_loss() == pytest.approx(want)
+    msg = _msg(1400 * 50)
+    txs = [ch.transmit(msg, i) for i in range(1000)]
     rate = sum(t.n_lost for t in txs) / sum(t.n_fragments for t in txs)
     assert abs(rate - want) < 0.015
 
 
-def test_full_loss_and_ranges():
-    ch = PacketChannel(ChannelConfig(mode="packet", per=1.0, mtu=100), np.random.default_rng(0))
-    t = ch.transmit(1234)
-    assert t.n_fragments == 13 and t.n_lost == 13 and t.lost_ranges == [(0, 1234)]
-    rng = lost_ranges_from_mask(np.array([0, 1, 1, 0, 1], bool), 10, 45)
-    assert rng == [(10, 30), (40, 45)]
-    assert ranges_inside(rng, 10, 45) and not ranges_inside(rng, 11, 45)
-    assert PacketChannel(ChannelConfig(mode="packet", per=0.0), np.random.default_rng(0)).transmit(5000).complete
+def test_full_loss_no_loss_and_ranges():
+    ch = PacketStream(ChannelConfig(mode="packet", per=1.0, mtu=100), np.random.default_rng(0))
+    t = ch.transmit(_msg(1234), 0)
+    chunk = 100 - HEADER_SIZE
+    assert t.n_fragments == math.ceil(1234 / chunk) == t.n_lost
+    assert t.payload is None and t.missing == [(0, 1234)] and not t.complete
+    msg = _msg(5000, 1)
+    ok = PacketStream(ChannelConfig(mode="packet", per=0.0), np.random.default_rng(0)).transmit(msg, 7)
+    assert ok.complete and ok.missing == [] and ok.payload == msg   # bit-exact reassembly
+    # half the fragments lost: missing ranges are merged runs of whole fragments
+    half = PacketStream(ChannelConfig(mode="packet", per=0.5, mtu=100), np.random.default_rng(4))
+    t = half.transmit(msg, 1)
+    assert 0 < t.n_lost < t.n_fragments
+    assert sum(e - s for s, e in t.missing) <= t.n_lost * chunk
+    assert all(a[1] < b[0] for a, b in zip(t.missing, t.missing[1:]))   # sorted, merged
 
 
 def test_same_seed_same_losses():
     def run(seed):
-        ch = PacketChannel(ChannelConfig(mode="packet", per=0.3, mtu=64), np.random.default_rng(seed))
-        return [ch.transmit(4096).lost_ranges for _ in range(20)]
+        ch = PacketStream(ChannelConfig(mode="packet", per=0.3, mtu=64), np.random.default_rng(seed))
+        return [ch.transmit(_msg(4096), i).missing for i in range(20)]
 
     assert run(5) == run(5) and run(5) != run(6)
 
@@ -93,10 +120,9 @@ def test_scheduler_bandwidth_delay_backlog():
     assert s.schedule(0.0, 1_000_000) == pytest.approx(2.02)    # queued behind the first
     assert s.schedule(0.0, 1_000_000) is None                   # would wait 2 s > 1.5 s
     assert LinkScheduler(ChannelConfig(delay_ms=5)).schedule(1.0, 10**9) == pytest.approx(1.005)
-    assert wire_bytes(ChannelConfig(mode="packet", mtu=1000, fragment_overhead=28), 2500) == 2500 + 3 * 28
 
 
-@pytest.mark.parametrize("bad", [dict(mode="nope"), dict(per=1.5), dict(mtu=4), dict(partial="x"),
+@pytest.mark.parametrize("bad", [dict(mode="nope"), dict(per=1.5), dict(mtu=HEADER_SIZE), dict(partial="x"),
                                  dict(loss_model="markov"), dict(value_range="3"), dict(delay_ms=-1)])
 def test_config_validation(bad):
     with pytest.raises(ChannelConfigError):

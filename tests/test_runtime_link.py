@@ -3,10 +3,13 @@ malformed input rejected and counted (real processes, real Zenoh sessions on loo
 
 import hashlib
 import json
+import math
 
 import numpy as np
 import pytest
 from runtime_util import Procs, free_port, link_params, read_json, unique_domains, wait_for
+
+from v2vlc_core.channel.packet import HEADER_SIZE
 
 pytestmark = pytest.mark.ros
 FEAT = "v2vlc_msgs/msg/FeatureMap"
@@ -71,7 +74,10 @@ def test_packet_channel_full_loss_delivers_nothing_and_counts(tmp_path):
         rx = st["rx"]["1/cav_1/feature"]
         assert rx["lost"] == rx["received"] >= 5
         assert rx.get("delivered", 0) == 0
-        assert rx["fragments_lost"] == rx["fragments"] == rx["received"] * 39  # 38.4 KB data + header, 1000 B fragments
+        # 38.4 KB data + CDR header, 1000-byte fragments of which the core's header takes 26
+        size = rx["bytes_in"] / rx["received"]
+        assert size > 38_400 and size == int(size)
+        assert rx["fragments_lost"] == rx["fragments"] == rx["received"] * math.ceil(size / (1000 - HEADER_SIZE))
         assert not (tmp_path / "echo.txt").exists() or (tmp_path / "echo.txt").read_text() == ""
     finally:
         procs.stop()

@@ -31,7 +31,7 @@ from pathlib import Path
 from ..errors import ConfigError
 
 CHANNEL_KEYS = {"mode": str, "p": float, "value_range": str, "loss_model": str, "per": float, "ge_p": float,
-                "ge_r": float, "ge_k": float, "ge_h": float, "mtu": int, "fragment_overhead": int,
+                "ge_r": float, "ge_k": float, "ge_h": float, "mtu": int,
                 "partial": str, "delay_ms": float, "bandwidth_mbps": float, "max_backlog_s": float, "seed": int}
 CHANNEL_MODES = ("ideal", "lossy", "ch_lossy", "packet")
 KEYS = {"name": str, "bag": str, "scene": str, "ego": (str, int), "vehicles": (list, str),

@@ -1,21 +1,26 @@
-"""The V2V link's channel model, ROS-free: what happens to a message between two vehicles.
+"""The V2V link's channel configuration and glue, ROS-free: what happens to a message between
+two vehicles. The maths lives in ``v2vlc_core.channel`` (``packet``: fragmentation, Bernoulli /
+Gilbert-Elliott fragment loss, reassembly with missing ranges, token bucket, delay;
+``corruption``: the paper's Lossy / Ch-Lossy); this module only configures and combines it.
 
 Applied on the receive side of the Zenoh link (``zenoh_link``): the whole serialized message
 crosses Zenoh intact, and this model then decides, per message, which bytes were lost and when
 the message would have arrived on a real radio. Modes:
 
-* ``ideal``    - delivered unchanged (bit-exact CDR bytes).
-* ``lossy`` / ``ch_lossy`` - the paper's feature corruption (``v2vlc_core.channel.corruption``)
-  applied to the decoded tensor of a FeatureMap; done by the link, this module only holds the
-  configuration.
-* ``packet``   - the serialized message is cut into ``mtu``-byte fragments (sequence-numbered,
-  so the receiver knows which byte ranges are missing); each fragment is lost per a Bernoulli
-  (``per``) or Gilbert-Elliott (``ge_p, ge_r, ge_k, ge_h``) model whose state persists across
-  the messages of one stream. :meth:`PacketChannel.transmit` returns the lost byte ranges.
+* ``ideal``    - delivered unchanged (bit-exact CDR bytes; no fragmentation at all).
+* ``lossy`` / ``ch_lossy`` - the paper's feature corruption applied to the decoded tensor of a
+  FeatureMap; done by the link, this module only holds the configuration.
+* ``packet``   - :class:`PacketStream`: the serialized message is cut into ``mtu``-byte
+  fragments (``packet.fragment``: the core's 26-byte header included in ``mtu``); each fragment
+  is lost per a Bernoulli (``per``) or Gilbert-Elliott (``ge_p, ge_r, ge_k, ge_h``) model whose
+  state persists across the messages of one stream; the surviving fragments go through the
+  core's ``Reassembler``, which gives the received bytes (missing regions zero) and the missing
+  byte ranges.
 
 Every mode also has a one-way ``delay_ms`` and an optional ``bandwidth_mbps`` cap
-(:class:`LinkScheduler`: a serialising radio; fragment headers and lost fragments cost air
-time too; a message that would wait longer than ``max_backlog_s`` is dropped).
+(:class:`LinkScheduler`: a serialising radio = the core's ``TokenBucket`` with no burst, plus
+``Delay``; fragment headers and lost fragments cost air time too; a message that would wait
+longer than ``max_backlog_s`` is dropped).
 
 Randomness only from an explicit ``numpy.random.Generator``.
 """
@@ -26,6 +31,17 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from v2vlc_core.channel.packet import (
+    DEFAULT_MTU,
+    HEADER_SIZE,
+    BernoulliLoss,
+    Delay,
+    GilbertElliottLoss,
+    Reassembler,
+    TokenBucket,
+    fragment,
+)
 
 MODES = ("ideal", "lossy", "ch_lossy", "packet")
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
@@ -50,8 +66,7 @@ class ChannelConfig:
     ge_r: float = 1.0                  # P(bad -> good) per fragment
     ge_k: float = 1.0                  # P(fragment survives | good)
     ge_h: float = 0.0                  # P(fragment survives | bad)
-    mtu: int = 1400                    # payload bytes per fragment
-    fragment_overhead: int = 28        # header bytes per fragment (air time only)
+    mtu: int = DEFAULT_MTU             # bytes per fragment, the core's header included
     partial: str = "deliver"           # "deliver" (missing_ranges marked) | "drop"
     # timing
     delay_ms: float = 0.0
@@ -73,23 +88,20 @@ class ChannelConfig:
                 raise ChannelConfigError(f"{name} must be in [0, 1], got {v}")
         if self.p > 1.0:
             raise ChannelConfigError(f"p must be <= 1 (negative = U[0,1] per message), got {self.p}")
-        if self.mtu < 16:
-            raise ChannelConfigError(f"mtu must be >= 16 bytes, got {self.mtu}")
-        for name in ("delay_ms", "bandwidth_mbps", "max_backlog_s", "fragment_overhead"):
+        if self.mtu <= HEADER_SIZE:
+            raise ChannelConfigError(f"mtu must be > {HEADER_SIZE} bytes (the fragment header), got {self.mtu}")
+        for name in ("delay_ms", "bandwidth_mbps", "max_backlog_s"):
             if float(getattr(self, name)) < 0:
                 raise ChannelConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.value_range != "auto":
             parse_value_range(self.value_range)
         return self
 
-    def mean_fragment_loss(self) -> float:
-        """The configured long-run fragment loss rate."""
+    def loss_model_for(self, rng: np.random.Generator):
+        """The core fragment-loss model this configuration names (its own state, on ``rng``)."""
         if self.loss_model == "bernoulli":
-            return float(self.per)
-        s = self.ge_p + self.ge_r
-        if s == 0:
-            return 1.0 - self.ge_k
-        return self.ge_p / s * (1.0 - self.ge_h) + self.ge_r / s * (1.0 - self.ge_k)
+            return BernoulliLoss(self.per, rng)
+        return GilbertElliottLoss(self.ge_p, self.ge_r, self.ge_k, self.ge_h, rng)
 
 
 def parse_value_range(text: str):
@@ -105,112 +117,67 @@ def parse_value_range(text: str):
     return (lo, hi)
 
 
-class BernoulliLoss:
-    """Independent fragment loss with probability ``per``."""
-
-    def __init__(self, per: float, rng: np.random.Generator):
-        self.per = float(per)
-        self.rng = rng
-
-    def draw(self, n: int) -> np.ndarray:
-        """Lost mask for the next ``n`` fragments."""
-        return self.rng.random(n) < self.per
-
-
-class GilbertElliottLoss:
-    """Two-state Markov fragment loss; the state carries over between calls (one stream)."""
-
-    def __init__(self, p: float, r: float, k: float, h: float, rng: np.random.Generator):
-        self.p, self.r, self.k, self.h = float(p), float(r), float(k), float(h)
-        self.rng = rng
-        s = self.p + self.r
-        # start in the stationary distribution so short runs are unbiased
-        self.bad = bool(rng.random() < (self.p / s if s > 0 else 0.0))
-
-    def draw(self, n: int) -> np.ndarray:
-        u_loss = self.rng.random(n)
-        u_move = self.rng.random(n)
-        lost = np.empty(n, dtype=bool)
-        bad = self.bad
-        # a Python loop: n is at most a few thousand fragments per message
-        for i in range(n):
-            lost[i] = u_loss[i] >= (self.h if bad else self.k)
-            bad = (u_move[i] >= self.r) if bad else (u_move[i] < self.p)
-        self.bad = bad
-        return lost
-
-
-def lost_ranges_from_mask(lost: np.ndarray, mtu: int, nbytes: int) -> list[tuple[int, int]]:
-    """Merged ``[start, end)`` byte ranges of the lost fragments of an ``nbytes`` message."""
-    out: list[tuple[int, int]] = []
-    idx = np.flatnonzero(lost)
-    for i in idx:
-        s, e = int(i) * mtu, min((int(i) + 1) * mtu, nbytes)
-        if out and out[-1][1] == s:
-            out[-1] = (out[-1][0], e)
-        else:
-            out.append((s, e))
-    return out
-
-
 @dataclass
 class Transmission:
-    """What the packet channel did to one message."""
+    """What the packet channel did to one message: ``payload`` is what the receiver holds
+    (missing regions zero-filled; None when no fragment arrived), ``missing`` the lost
+    ``[start, end)`` byte ranges, ``wire_bytes`` the air time in bytes (headers and lost
+    fragments included)."""
 
     nbytes: int
     n_fragments: int
     n_lost: int
-    lost_ranges: list[tuple[int, int]] = field(default_factory=list)
+    wire_bytes: int
+    payload: bytes | None
+    missing: list[tuple[int, int]] = field(default_factory=list)
 
     @property
     def complete(self) -> bool:
         return self.n_lost == 0
 
 
-class PacketChannel:
-    """Fragmentation + fragment loss for one stream (one sender's topic)."""
+class PacketStream:
+    """Fragmentation + fragment loss + reassembly for one stream (one sender's topic)."""
 
     def __init__(self, cfg: ChannelConfig, rng: np.random.Generator):
-        self.cfg = cfg
-        if cfg.loss_model == "bernoulli":
-            self.model = BernoulliLoss(cfg.per, rng)
-        else:
-            self.model = GilbertElliottLoss(cfg.ge_p, cfg.ge_r, cfg.ge_k, cfg.ge_h, rng)
+        self.mtu = int(cfg.mtu)
+        self.model = cfg.loss_model_for(rng)
+        # always "mark": the link decides itself whether a partial message is delivered
+        self.reassembler = Reassembler(policy="mark")
 
-    def transmit(self, nbytes: int) -> Transmission:
-        """Cut ``nbytes`` into fragments, draw their losses, return the lost byte ranges."""
-        n = max(1, math.ceil(nbytes / self.cfg.mtu))
-        lost = self.model.draw(n)
-        return Transmission(nbytes, n, int(lost.sum()), lost_ranges_from_mask(lost, self.cfg.mtu, nbytes))
-
-
-def ranges_inside(ranges, lo: int, hi: int) -> bool:
-    """True when every ``[s, e)`` range lies within ``[lo, hi)``."""
-    return all(lo <= s and e <= hi for s, e in ranges)
+    def transmit(self, payload: bytes, message_id: int) -> Transmission:
+        """Send one serialized message through fragmentation, loss and reassembly."""
+        mid = int(message_id) & 0xFFFFFFFF
+        frags = fragment(payload, mid, self.mtu)
+        lost = self.model.lost(len(frags))
+        for buf, gone in zip(frags, lost):
+            if not gone:
+                self.reassembler.add(buf)
+        got = self.reassembler.pop(mid)
+        n = len(payload)
+        wire = sum(len(b) for b in frags)
+        if got is None:   # not one fragment arrived: the receiver never heard of the message
+            return Transmission(n, len(frags), len(frags), wire, None, [(0, n)] if n else [])
+        return Transmission(n, len(frags), int(lost.sum()), wire, got.payload, list(got.missing))
 
 
 class LinkScheduler:
-    """A serialising radio with a one-way delay: when does a message of n bytes arrive?"""
+    """A serialising radio with a one-way delay: when does a message of n bytes arrive?
+
+    The core's :class:`TokenBucket` with an empty bucket (no burst: every byte waits for the
+    line rate) and :class:`Delay`; messages queue FIFO behind each other."""
 
     def __init__(self, cfg: ChannelConfig):
-        self.delay_s = cfg.delay_ms / 1000.0
-        self.rate_bps = cfg.bandwidth_mbps * 1e6
+        self.delay = Delay(cfg.delay_ms / 1000.0)
+        self.bucket = TokenBucket(cfg.bandwidth_mbps * 1e6, 0.0) if cfg.bandwidth_mbps > 0 else None
         self.max_backlog_s = cfg.max_backlog_s
-        self.busy_until = 0.0
+        self.busy_until = -math.inf   # when the radio finished the previous message
 
     def schedule(self, now: float, wire_bytes: int) -> float | None:
         """Delivery time (same clock as ``now``) or None when the backlog limit drops it."""
-        if self.rate_bps <= 0:
-            return now + self.delay_s
-        start = max(now, self.busy_until)
-        if start - now > self.max_backlog_s:
-            return None
-        self.busy_until = start + wire_bytes * 8.0 / self.rate_bps
-        return self.busy_until + self.delay_s
-
-
-def wire_bytes(cfg: ChannelConfig, nbytes: int) -> int:
-    """Bytes on air for a message of ``nbytes`` (fragment headers included in packet mode)."""
-    if cfg.mode != "packet":
-        return nbytes
-    return nbytes + max(1, math.ceil(nbytes / cfg.mtu)) * cfg.fragment_overhead
+        if self.bucket is None:
+            return now + self.delay.sample()
+        if self.busy_until - now > self.max_backlog_s:
+            return None   # dropped before it reaches the shaper: the queue state is unchanged
+        self.busy_until = self.bucket.send(int(wire_bytes), now)
+        return self.busy_until + self.delay.sample()

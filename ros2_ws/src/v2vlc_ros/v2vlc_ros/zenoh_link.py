@@ -59,10 +59,8 @@ from v2vlc_ros.link_channel import (
     ChannelConfig,
     ChannelConfigError,
     LinkScheduler,
-    PacketChannel,
+    PacketStream,
     parse_value_range,
-    ranges_inside,
-    wire_bytes,
 )
 
 FEATURE_TYPE = "v2vlc_msgs/msg/FeatureMap"
@@ -139,7 +137,7 @@ class Stream:
     def __init__(self, cfg: ChannelConfig, rng: np.random.Generator):
         self.counts: dict[str, int] = defaultdict(int)
         self.latency_ms: list[float] = []
-        self.packet = PacketChannel(cfg, rng) if cfg.mode == "packet" else None
+        self.packet = PacketStream(cfg, rng) if cfg.mode == "packet" else None
         self.sched = LinkScheduler(cfg)
         self.last_seq: int | None = None
 
@@ -168,7 +166,7 @@ class V2VLink(Node):
             loss_model=dp("loss_model", "bernoulli").value, per=float(dp("per", 0.0).value),
             ge_p=float(dp("ge_p", 0.0).value), ge_r=float(dp("ge_r", 1.0).value),
             ge_k=float(dp("ge_k", 1.0).value), ge_h=float(dp("ge_h", 0.0).value),
-            mtu=int(dp("mtu", 1400).value), fragment_overhead=int(dp("fragment_overhead", 28).value),
+            mtu=int(dp("mtu", ChannelConfig.mtu).value),
             partial=dp("partial", "deliver").value, delay_ms=float(dp("delay_ms", 0.0).value),
             bandwidth_mbps=float(dp("bandwidth_mbps", 0.0).value),
             max_backlog_s=float(dp("max_backlog_s", 2.0).value), seed=int(dp("seed", 0).value),
@@ -373,21 +371,23 @@ class V2VLink(Node):
         stream.last_seq = att["seq"]
 
         data = payload
+        wire = len(payload)
         apply = type_name in self.channel_types and self.cfg.mode != "ideal"
         if apply and self.cfg.mode == "packet":
-            tx = stream.packet.transmit(len(payload))
+            tx = stream.packet.transmit(payload, att["seq"])
+            wire = tx.wire_bytes
             with self.lock:
                 stream.counts["fragments"] += tx.n_fragments
                 stream.counts["fragments_lost"] += tx.n_lost
             if not tx.complete:
-                data = self._partial(msg, payload, tx.lost_ranges, type_name, stream)
+                data = self._partial(msg, tx, type_name, stream)
         elif apply:
             data = self._corrupt(msg)
         if data is None:
             with self.lock:
                 stream.counts["lost"] += 1
             return None
-        deliver_at = stream.sched.schedule(time.monotonic(), wire_bytes(self.cfg, len(payload)))
+        deliver_at = stream.sched.schedule(time.monotonic(), wire)
         if deliver_at is None:
             with self.lock:
                 stream.counts["lost"] += 1
@@ -395,23 +395,21 @@ class V2VLink(Node):
             return None
         return deliver_at, topic, data, stream, t_send
 
-    def _partial(self, msg, payload: bytes, lost, type_name: str, stream: Stream) -> bytes | None:
-        """A message with lost fragments: deliver with missing_ranges marked, or None (dropped)."""
-        if self.cfg.partial == "drop" or type_name != FEATURE_TYPE:
+    def _partial(self, msg, tx, type_name: str, stream: Stream) -> bytes | None:
+        """A message with lost fragments: deliver what the receiver reassembled, its missing
+        ranges marked in ``missing_ranges`` (relative to ``data``), or None (dropped)."""
+        if self.cfg.partial == "drop" or type_name != FEATURE_TYPE or tx.payload is None:
             return None
         off = data_offset(msg)
-        if not ranges_inside(lost, off, off + len(msg.data)):
+        end = off + len(msg.data)
+        if not all(off <= s and e <= end for s, e in tx.missing):
             # header or trailer bytes lost: the message cannot be parsed by a real receiver
             with self.lock:
                 stream.counts["lost_header"] += 1
             return None
-        buf = bytearray(msg.data)
-        flat = []
-        for s, e in lost:
-            buf[s - off:e - off] = bytes(e - s)   # what a receiver has there: nothing (zeros)
-            flat += [s - off, e - off]
-        msg.data = bytes(buf)
-        msg.missing_ranges = flat
+        # the reassembled bytes (missing regions zero), parsed with the intact header/trailer
+        msg.data = tx.payload[off:end]
+        msg.missing_ranges = [v for s, e in tx.missing for v in (s - off, e - off)]
         with self.lock:
             stream.counts["partial"] += 1
         return serialize_message(msg)
