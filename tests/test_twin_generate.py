@@ -10,7 +10,8 @@ from v2vlc_core.errors import ConfigError
 from v2vlc_core.geometry.boxes import points_in_boxes, vehicle_to_box
 from v2vlc_core.geometry.poses import pose_to_matrix
 from v2vlc_core.scenes.opv2v import Scenario, list_scenarios
-from v2vlc_core.twin import LidarConfig, cooperation_share_from_frames, generate_split
+from v2vlc_core.scenes.stats import CPU_EVAL_RANGE
+from v2vlc_core.twin import EVAL_RANGES, LidarConfig, cooperation_share_from_frames, generate_split
 
 SMALL = LidarConfig(channels=16, azimuth_resolution=0.8)
 
@@ -120,12 +121,13 @@ def test_cooperation_share_counts():
     ego_pose = np.array([0.0, 0.0, 1.9, 0, 0, 0])
     frame = {
         1000: (ego_pose, {5: veh(10, 0), 1001: veh(30, 0)}),
-        1001: (np.array([30.0, 0, 1.9, 0, 180, 0]), {5: veh(10, 0), 6: veh(40, 20), 7: veh(47, 3),
+        1001: (np.array([30.0, 0, 1.9, 0, 180, 0]), {5: veh(10, 0), 6: veh(40, 20), 7: veh(56.5, 3),
                                                       1000: veh(0, 0)}),
         1002: (np.array([500.0, 0, 1.9, 0, 0, 0]), {8: veh(20, 0)}),  # out of comm range
     }
     r = cooperation_share_from_frames([frame])
     # paper range: 5, 1001 (ego sees), 6, 7 (coop only); the ego itself and far CAV's 8 not counted
     assert r["paper"] == {"share": 0.5, "coop_only": 2, "total": 4}
-    # CPU range (x +-48, y +-24): 6 at y=20 is in, 7 at x=47 has corners beyond 48 -> out
+    # CPU range (cpu_base.yaml: x +-57.6, y +-28.8): 6 at y=20 is in, 7 at x=56.5 has corners beyond 57.6
+    assert EVAL_RANGES["cpu"] == (CPU_EVAL_RANGE[0], CPU_EVAL_RANGE[2], CPU_EVAL_RANGE[1], CPU_EVAL_RANGE[3])
     assert r["cpu"] == {"share": 1 / 3, "coop_only": 1, "total": 3}

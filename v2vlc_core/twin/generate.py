@@ -11,19 +11,24 @@ import numpy as np
 import yaml
 
 from v2vlc_core.errors import ConfigError, SceneFormatError
+from v2vlc_core.scenes.stats import CPU_EVAL_RANGE
 from v2vlc_core.twin.lidar import BoxSet, LidarConfig, scan, sensor_pose
 from v2vlc_core.twin.town import MATERIAL, STYLES, build_town, sample_vehicle
 from v2vlc_core.twin.traffic import DIRS, Traffic, plan_route
 
 SPLITS = ("train", "validate", "test", "test_heldout")
 DEFAULT_STYLE = {"train": "grid", "validate": "grid", "test": "grid", "test_heldout": "suburb"}
-EVAL_RANGES = {"paper": (-140.0, 140.0, -40.0, 40.0), "cpu": (-48.0, 48.0, -24.0, 24.0)}
+# (x0, x1, y0, y1) here; the CPU range comes from the config via scenes.stats, which orders (x0, y0, x1, y1)
+EVAL_RANGES = {"paper": (-140.0, 140.0, -40.0, 40.0),
+               "cpu": (float(CPU_EVAL_RANGE[0]), float(CPU_EVAL_RANGE[2]),
+                       float(CPU_EVAL_RANGE[1]), float(CPU_EVAL_RANGE[3]))}
 DT = 0.1          # 10 Hz
 TS_STEP = 2       # CARLA frame ids of saved frames advance by 2 (20 Hz world, every 2nd saved)
 GPS_NOISE = (0.2, 0.2)  # predicted_ego_pos noise: metres, degrees
 # how further CAVs are placed relative to the first (see generate_scenario): the second one's slot,
 # then the probabilities of oncoming / cross / follower / departed for the others
-CAV_SLOTS = {"second": "cross", "p": (0.4, 0.4, 0.1, 0.1)}
+# (cross-street CAVs see what the corner buildings hide from the ego, as in OPV2V's intersection scenes)
+CAV_SLOTS = {"second": "cross", "p": (0.2, 0.55, 0.05, 0.2)}
 
 
 def _scene_seed(seed: int, split: str, index: int) -> np.random.SeedSequence:
@@ -118,6 +123,13 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
         i = int(np.clip(fi + rng.integers(-reach, reach + 1), 0, nxs - 1))
         j = int(np.clip(fj + rng.integers(-reach, reach + 1), 0, nys - 1))
         h = int(rng.integers(4))
+        if rng.random() < style.traffic_focus:
+            # on one of the two streets through the focus, driving along it: the cross street's queue
+            # is what a CAV there sees and the corner buildings hide from a CAV on the other street
+            if h % 2 == 0:
+                j = fj
+            else:
+                i = fi
         prev = (i - DIRS[h][0], j - DIRS[h][1])
         if not (0 <= prev[0] < nxs and 0 <= prev[1] < nys):
             continue

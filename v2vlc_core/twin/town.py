@@ -56,6 +56,13 @@ class TownStyle:
     n_moving: tuple[int, int] = (20, 30)
     speed: tuple[float, float] = (5.0, 11.0)
     traffic_near: float = 0.7  # share of moving vehicles spawned within one intersection of the focus
+    traffic_focus: float = 0.5  # share spawned on the two streets through the focus intersection
+    # off-street parking, seen from the street only through a gap in the front wall / hedge:
+    driveway_prob: float = 0.0   # a lot has a car in a front-yard driveway (needs a deep setback)
+    lot_parking: float = 0.0     # probability that an empty lot is a walled parking lot
+    lot_fill: tuple[float, float] = (0.5, 0.9)  # occupancy of a parking lot's bays
+    curb_mix: dict = field(default_factory=dict)  # class mix of curb parking (empty: ``type_mix``);
+    # delivery vans and trucks at the curb are what hides parked cars from a LiDAR at 1.9 m
 
 
 STYLES: dict[str, TownStyle] = {
@@ -65,14 +72,16 @@ STYLES: dict[str, TownStyle] = {
         building_height=(9.0, 45.0), building_fill=(0.85, 1.0), empty_lot=0.08, wall_prob=0.25,
         wall_height=(2.0, 3.0), tree_prob=0.05, parked_prob=(0.25, 0.45),
         type_mix={"car": 0.45, "suv": 0.2, "van": 0.18, "truck": 0.11, "bus": 0.06}, n_moving=(60, 80),
-        speed=(5.0, 10.0)),
+        speed=(5.0, 10.0), lot_parking=0.8,
+        curb_mix={"car": 0.38, "suv": 0.17, "van": 0.25, "truck": 0.15, "bus": 0.05}),
     "suburb": TownStyle(
         name="suburb", n_roads=(5, 6), block_pitch=(70.0, 110.0), lanes_per_dir=(1, 2), lane_width=3.5,
-        parking_width=2.6, sidewalk=3.5, lot_size=(20.0, 34.0), building_setback=(2.5, 6.0),
-        building_height=(3.5, 9.0), building_fill=(0.5, 0.8), empty_lot=0.1, wall_prob=0.7,
-        wall_height=(1.6, 2.6), tree_prob=0.45, parked_prob=(0.35, 0.55),
+        parking_width=2.6, sidewalk=3.5, lot_size=(20.0, 34.0), building_setback=(7.0, 10.0),
+        building_height=(3.5, 9.0), building_fill=(0.5, 0.8), empty_lot=0.1, wall_prob=0.85,
+        wall_height=(2.0, 2.8), tree_prob=0.45, parked_prob=(0.12, 0.25),
         type_mix={"car": 0.5, "suv": 0.22, "van": 0.15, "truck": 0.08, "bus": 0.05}, n_moving=(40, 55),
-        speed=(6.0, 13.0), traffic_near=0.85),
+        speed=(6.0, 13.0), traffic_near=0.85, driveway_prob=0.75, traffic_focus=0.9,
+        curb_mix={"car": 0.4, "suv": 0.2, "van": 0.25, "truck": 0.12, "bus": 0.03}),
 }
 
 MATERIAL = {"building": (0.45, 0.75), "wall": (0.35, 0.6), "tree": (0.15, 0.3), "vehicle": (0.55, 0.95)}
@@ -124,6 +133,7 @@ def build_town(style: TownStyle | str, rng: np.random.Generator) -> Town:
     lane_offsets = (np.arange(lanes) + 0.5) * style.lane_width
 
     centers, halves, yaws, refl = [], [], [], []
+    offstreet: list[dict] = []  # vehicles parked in driveways and parking lots
 
     def add(cx, cy, cz, hx, hy, hz, yaw, material):
         centers.append((cx, cy, cz))
@@ -142,11 +152,11 @@ def build_town(style: TownStyle | str, rng: np.random.Generator) -> Town:
             if x1 - x0 < 6 or y1 - y0 < 6:
                 continue
             for lot in _split_lots((x0, y0, x1, y1), style.lot_size, rng):
-                _fill_lot(lot, (x0, y0, x1, y1), style, rng, add)
+                _fill_lot(lot, (x0, y0, x1, y1), style, rng, add, offstreet)
     static = BoxSet(np.array(centers, float).reshape(-1, 3), np.array(halves, float).reshape(-1, 3),
                     np.array(yaws, float), np.array(refl, float), np.zeros(len(yaws), bool))
     town = Town(style, xs, ys, hw, lane_offsets, static, [])
-    town.parked = _park(town, rng)
+    town.parked = _park(town, rng) + offstreet
     return town
 
 
@@ -177,8 +187,39 @@ def _split_lots(rect, size, rng):
     return out
 
 
-def _fill_lot(lot, block, style, rng, add):
-    """A building (set back from the street side of the lot), maybe a front wall, maybe a tree."""
+def _side_frame(s, lot):
+    """Street side ``s`` of ``lot``: (point on the lot boundary at the side's start, unit vector along the
+    side, unit vector into the lot, side length)."""
+    x0, y0, x1, y1 = lot
+    if s == "x0":
+        return np.array([x0, y0]), np.array([0.0, 1.0]), np.array([1.0, 0.0]), y1 - y0
+    if s == "x1":
+        return np.array([x1, y0]), np.array([0.0, 1.0]), np.array([-1.0, 0.0]), y1 - y0
+    if s == "y0":
+        return np.array([x0, y0]), np.array([1.0, 0.0]), np.array([0.0, 1.0]), x1 - x0
+    return np.array([x0, y1]), np.array([1.0, 0.0]), np.array([0.0, -1.0]), x1 - x0
+
+
+def _wall(add, p0, along, inward, a, b, height):
+    """Front wall / hedge along a street side from ``a`` to ``b`` m (0.3 m inside the lot boundary)."""
+    if b - a < 0.5:
+        return
+    c = p0 + along * (a + b) / 2 + inward * 0.3
+    hx, hy = ((b - a) / 2, 0.15) if along[0] else (0.15, (b - a) / 2)
+    add(c[0], c[1], height / 2, hx, hy, height / 2, 0.0, "wall")
+
+
+def _parked_at(rng, mix, kind, centre, yaw):
+    v = sample_vehicle(rng, mix, kind)
+    v.update(x=float(centre[0]), y=float(centre[1]), yaw=float(yaw))
+    return v
+
+
+def _fill_lot(lot, block, style, rng, add, offstreet):
+    """A building (set back from the street side of the lot), maybe a front wall or hedge (with a gap
+    where a driveway car stands in the front yard), maybe a tree; an empty lot may be a walled parking
+    lot. Off-street vehicles go to ``offstreet``; they are visible from the street only through the
+    wall's gaps, i.e. mostly to a car passing right by (the cooperation the twin must exhibit)."""
     x0, y0, x1, y1 = lot
     bx0, by0, bx1, by1 = block
     # street sides of this lot (sides that touch the block boundary)
@@ -189,7 +230,9 @@ def _fill_lot(lot, block, style, rng, add):
     ix1 = x1 - (sb if "x1" in sides else 1.0)
     iy0 = y0 + (sb if "y0" in sides else 1.0)
     iy1 = y1 - (sb if "y1" in sides else 1.0)
-    if ix1 - ix0 > 3 and iy1 - iy0 > 3 and rng.random() >= style.empty_lot:
+    built = ix1 - ix0 > 3 and iy1 - iy0 > 3 and rng.random() >= style.empty_lot
+    gaps: dict = {}  # street side -> (a, b) opening in its wall
+    if built:
         fx, fy = rng.uniform(*style.building_fill, 2)
         w, h = (ix1 - ix0) * fx, (iy1 - iy0) * fy
         # keep the building against the street side so it occludes the corner
@@ -197,17 +240,48 @@ def _fill_lot(lot, block, style, rng, add):
         cy = iy0 + h / 2 if "y0" in sides else (iy1 - h / 2 if "y1" in sides else (iy0 + iy1) / 2)
         hz = rng.uniform(*style.building_height) / 2
         add(cx, cy, hz, w / 2, h / 2, hz, 0.0, "building")
+        if sides and sb >= 6.8 and rng.random() < style.driveway_prob:
+            # driveway car in the front yard, nose to the house, between wall line and building
+            s = sides[int(rng.integers(len(sides)))]
+            p0, along, inward, length = _side_frame(s, lot)
+            v = sample_vehicle(rng, style.type_mix, ["car", "suv", "suv", "van"][int(rng.integers(4))])
+            if length > v["w"] + 6.0 and v["l"] + 1.2 < sb - 0.3:
+                u = rng.uniform(2.5 + v["w"] / 2, length - 2.5 - v["w"] / 2)
+                c = p0 + along * u + inward * (0.9 + v["l"] / 2)
+                v.update(x=float(c[0]), y=float(c[1]), yaw=float(np.arctan2(inward[1], inward[0])))
+                offstreet.append(v)
+                gaps[s] = (u - v["w"] / 2 - 0.9, u + v["w"] / 2 + 0.9)
+    elif sides and x1 - x0 > 14 and y1 - y0 > 14 and rng.random() < style.lot_parking:
+        # walled parking lot: bays of 2.6 m x 5.5 m in rows parallel to the first street side, an
+        # entrance gap on that side, an aisle behind it
+        s = sides[0]
+        p0, along, inward, length = _side_frame(s, lot)
+        depth = abs(float(np.dot(np.array([x1 - x0, y1 - y0]), inward)))
+        occ = rng.uniform(*style.lot_fill)
+        ent = rng.uniform(3.0, length - 9.0)
+        gaps[s] = (ent, ent + 6.0)
+        yaw_bay = float(np.arctan2(inward[1], inward[0]))
+        row = 1.0
+        while row + 5.5 <= depth - 1.0:
+            for k in range(int((length - 2.0) // 2.7)):
+                if rng.random() >= occ:
+                    continue
+                kind = "van" if rng.random() < 0.15 else ("suv" if rng.random() < 0.3 else "car")
+                u = 1.0 + 2.7 * k + 1.35
+                if row < 7.0 and ent - 1.5 < u < ent + 7.5:
+                    continue  # keep the entrance drive clear
+                c = p0 + along * u + inward * (row + 2.75)
+                yaw = yaw_bay if rng.random() < 0.5 else yaw_bay + np.pi
+                offstreet.append(_parked_at(rng, style.type_mix, kind, c, yaw))
+            row += 5.5 + (6.5 if (row // 5.5) % 2 == 0 else 0.0)  # back-to-back rows, then an aisle
     for s in sides:  # garden walls / fences / hedges along the street sides of the lot
-        if rng.random() >= style.wall_prob:
+        if s not in gaps and rng.random() >= style.wall_prob:
             continue
-        wh = rng.uniform(*style.wall_height) / 2
-        th = 0.15
-        if s in ("x0", "x1"):
-            x = x0 + 0.3 if s == "x0" else x1 - 0.3
-            add(x, (y0 + y1) / 2, wh, th, (y1 - y0) / 2 - 0.5, wh, 0.0, "wall")
-        else:
-            y = y0 + 0.3 if s == "y0" else y1 - 0.3
-            add((x0 + x1) / 2, y, wh, (x1 - x0) / 2 - 0.5, th, wh, 0.0, "wall")
+        wh = rng.uniform(*style.wall_height)
+        p0, along, inward, length = _side_frame(s, lot)
+        g0, g1 = gaps.get(s, (length, length))
+        _wall(add, p0, along, inward, 0.5, min(g0, length - 0.5), wh)
+        _wall(add, p0, along, inward, max(g1, 0.5), length - 0.5, wh)
     if sides and rng.random() < style.tree_prob:
         # tree on the sidewalk edge of the lot: trunk + canopy
         s = sides[0]
@@ -237,7 +311,7 @@ def _park(town: Town, rng: np.random.Generator) -> list[dict]:
                 for side in (1.0, -1.0):
                     s = a + clear + rng.uniform(0, 3)
                     while True:
-                        v = sample_vehicle(rng, st.type_mix)
+                        v = sample_vehicle(rng, st.curb_mix or st.type_mix)
                         gap = rng.uniform(0.8, 2.5)
                         if s + v["l"] > b - clear:
                             break
