@@ -21,7 +21,9 @@ backbone:
   shrink_stride: 2
 fusion: {method: none, uncertainty: false}
 lcrn: {enabled: false, kernel_size: 5, base_channels: 32, uncertainty: true}
-head: {anchor_size: [3.9, 1.6, 1.56], anchor_yaws_deg: [0.0, 90.0], anchor_z: -1.0, pos_iou: 0.6, neg_iou: 0.45}
+# Anchors sized to the twin's cars; positives from IoU 0.45 because the 2.4 m anchor spacing of
+# the stride-4 grid at 0.6 m pillars leaves most cars without any anchor above 0.6 (measured).
+head: {anchor_size: [4.6, 1.9, 1.6], anchor_yaws_deg: [0.0, 90.0], anchor_z: -1.0, pos_iou: 0.45, neg_iou: 0.3}
 loss: {cls_weight: 1.0, reg_weight: 2.0, focal_alpha: 0.25, focal_gamma: 2.0, smooth_l1_beta: 0.1111111111, det_weight: 1.0, repair_weight: 0.1}
 channel: {train_mode: lossy, value_range: auto}
 train: {epochs: 12, batch_size: 2, lr: 0.001, weight_decay: 0.0001, lr_step_epochs: 8, lr_gamma: 0.1, seed: 0, num_workers: 0}
