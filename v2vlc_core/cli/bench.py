@@ -48,4 +48,7 @@ def _run(args):
         from ..rosenv import ros_env
 
         env = ros_env()
-    return subprocess.run([sys.executable, str(script), *args.args], env=env).returncode
+    rest = list(args.args)
+    if rest[:1] == ["--"]:   # `v2vlc bench NAME -- --opt`: the separator is not the script's
+        rest = rest[1:]
+    return subprocess.run([sys.executable, str(script), *rest], env=env).returncode

@@ -34,6 +34,7 @@ CHANNEL_KEYS = {"mode": str, "p": float, "value_range": str, "loss_model": str, 
                 "ge_r": float, "ge_k": float, "ge_h": float, "mtu": int,
                 "partial": str, "delay_ms": float, "bandwidth_mbps": float, "max_backlog_s": float, "seed": int}
 CHANNEL_MODES = ("ideal", "lossy", "ch_lossy", "packet")
+LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 KEYS = {"name": str, "bag": str, "scene": str, "ego": (str, int), "vehicles": (list, str),
         "checkpoint": str, "codec": str, "channel": dict, "deadline_s": float, "strict": bool,
         "give_up_s": float, "rate": float, "frames": int, "domains": (list, str), "zenoh_port": (int, str),
@@ -82,6 +83,31 @@ def parse_channel_override(text: str) -> dict:
         except ValueError:
             raise ConfigError(f"--channel: {k}={v!r} is not a {CHANNEL_KEYS[k].__name__}") from None
     return out
+
+
+def _check_channel(ch: dict, path) -> None:
+    """The link's own parameter checks, done here so a bad channel fails before anything starts."""
+    from ..channel.packet import HEADER_SIZE
+
+    if ch.get("loss_model", "bernoulli") not in LOSS_MODELS:
+        raise ConfigError(f"{path}: channel.loss_model must be one of {LOSS_MODELS}, got {ch['loss_model']!r}")
+    if ch.get("partial", "deliver") not in ("deliver", "drop"):
+        raise ConfigError(f"{path}: channel.partial must be 'deliver' or 'drop', got {ch['partial']!r}")
+    if "mtu" in ch and not HEADER_SIZE < ch["mtu"] <= 65535:
+        raise ConfigError(f"{path}: channel.mtu must be in ({HEADER_SIZE}, 65535] bytes (fragment header "
+                          f"included), got {ch['mtu']}")
+    for k in ("delay_ms", "bandwidth_mbps", "max_backlog_s"):
+        if ch.get(k, 0.0) < 0:
+            raise ConfigError(f"{path}: channel.{k} must be >= 0, got {ch[k]}")
+    vr = ch.get("value_range", "auto")
+    if vr != "auto":
+        try:
+            lo, hi = (float(v) for v in vr.split(","))
+            ok = lo <= hi
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ConfigError(f"{path}: channel.value_range must be 'auto' or 'lo,hi' with lo <= hi, got {vr!r}")
 
 
 def load_scenario(path, channel: str | None = None, frames: int | None = None) -> dict:
@@ -133,6 +159,7 @@ def load_scenario(path, channel: str | None = None, frames: int | None = None) -
             raise ConfigError(f"{path}: channel.{k} must be in [0, 1], got {ch[k]}")
     if ch.get("p", 0.0) > 1.0:
         raise ConfigError(f"{path}: channel.p must be <= 1 (negative: U[0,1]), got {ch['p']}")
+    _check_channel(ch, path)
     sc["channel"] = ch
     if frames is not None:
         sc["frames"] = int(frames)

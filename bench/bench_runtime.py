@@ -1,0 +1,263 @@
+"""Benchmark the ROS 2 graph (`v2vlc bench runtime`): per-stage and end-to-end latency, bytes per
+CAV per frame, and the runtime's overhead against the same frames run offline in one process.
+
+    v2vlc bench runtime [--scene DIR] [--frames 10] [--checkpoint CKPT] [--rate 0|1]
+        [--json out.json] [--out WORKDIR]
+
+Steps: (1) a digital-twin test scene (3 CAVs, default LiDAR, seed 7) unless --scene is given;
+(2) a checkpoint: --checkpoint, else v2vlc_core/checkpoints/cpu_v2vam_lcrn__lossy.pt when it
+exists, else a seeded random init of cpu_v2vam_lcrn (saved to the work dir; the output says
+which); (3) the full graph through the `v2vlc up` machinery (``cli.up.load_scenario`` +
+``v2vlc_ros.up.Supervisor``, strict mode, ideal channel, every node its own process with one
+torch thread); (4) the same frames offline in this process (``eval`` loader + ``run_inference``,
+one torch thread), after the graph has stopped.
+
+Definitions (all p50 over frames unless said otherwise):
+* e2e: bag_replay publishes the scan (wall clock) -> ego publishes the detections.
+* CAV compute: ``CavProcessor.process`` (project + pillarize + encode + codec), per CAV node.
+* ego compute: own feature (project + pillarize + encode) + validate + fuse + head + decode.
+* critical-path compute (per frame): max(slowest CAV's compute, ego own feature) + validate +
+  fuse + head + decode - what the ego must wait for if the runtime cost nothing.
+* runtime overhead = (e2e - critical-path compute) / critical-path compute: ROS/Zenoh transport,
+  (de)serialisation, scheduling and CPU contention between the nodes. Target <= 25 %.
+* offline per frame: read + project + pillarize every agent (loader) + batched model + decode,
+  serial in one process; vs offline = (e2e - offline) / offline. Target e2e p50 <= 100 ms.
+Needs the ROS environment (`v2vlc bench runtime` provides it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CKPT = ROOT / "v2vlc_core" / "checkpoints" / "cpu_v2vam_lcrn__lossy.pt"
+
+
+def make_scene(work: Path, frames: int, cavs: int) -> Path:
+    from v2vlc_core.cli.main import main as cli
+
+    rc = cli(["scenes", "generate", "--out", str(work / "scn"), "--split", "test", "--scenes", "1",
+              "--frames", str(frames), "--cavs", str(cavs), "--seed", "7"])
+    if rc != 0:
+        raise SystemExit(f"bench_runtime: scene generation failed (exit {rc})")
+    return next(p for p in sorted((work / "scn" / "test").iterdir()) if p.is_dir())
+
+
+def make_checkpoint(work: Path) -> Path:
+    """A seeded random cpu_v2vam_lcrn whose head fires on some anchors (decode + NMS exercised),
+    the recipe of tests/test_runtime_graph.py."""
+    import torch
+
+    from v2vlc_core.checkpoint import save_checkpoint
+    from v2vlc_core.config import load_config
+    from v2vlc_core.models.detector import CooperativeDetector
+
+    cfg = load_config("cpu_v2vam_lcrn")
+    torch.manual_seed(0)
+    model = CooperativeDetector(cfg).eval()
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        model.anchor_head.cls.weight.normal_(0, 1.0, generator=g)
+        model.anchor_head.cls.bias.fill_(-1.9)
+        model.anchor_head.reg.weight.normal_(0, 0.01, generator=g)
+    path = work / "random_cpu_v2vam_lcrn.pt"
+    save_checkpoint(path, model, cfg)
+    return path
+
+
+def run_graph(work: Path, scene: Path, ckpt: Path, frames: int, rate: float, codec: str) -> dict:
+    """The scenario through the `v2vlc up` machinery; returns its result summary."""
+    from v2vlc_ros.up import Supervisor
+
+    from v2vlc_core.cli.up import load_scenario
+
+    yml = work / "bench.yaml"
+    yml.write_text(json.dumps({"name": "bench_runtime", "scene": str(scene), "checkpoint": str(ckpt),
+                               "codec": codec, "channel": {"mode": "ideal"}, "strict": True,
+                               "give_up_s": 30.0, "rate": float(rate), "threads": 1}))
+    sc = load_scenario(yml, frames=frames)
+    out = work / "graph"
+    sc.update(json=str(out / "result.json"), record=str(out / "ego.mcap"), out_dir=str(out), progress=True)
+    out.mkdir(parents=True, exist_ok=True)
+    rc = Supervisor(sc).run()
+    res = json.loads(Path(sc["json"]).read_text()) if Path(sc["json"]).is_file() else None
+    if rc != 0 or res is None:
+        raise SystemExit(f"bench_runtime: the graph run failed (exit {rc}); logs in {out / 'logs'}")
+    return res
+
+
+def run_offline(scene: Path, ckpt: Path, frames: int) -> list[dict]:
+    """Per frame: loader ms (read + project + pillarize all agents) and model ms (forward + decode)."""
+    import torch
+
+    from v2vlc_core.checkpoint import load_model
+    from v2vlc_core.eval.evaluate import make_loader, run_inference
+
+    torch.set_num_threads(1)
+    model, cfg, _ = load_model(ckpt)
+    loader = make_loader(scene.parent, cfg, train=False, batch_size=1, max_frames=frames)
+    batches, prep = [], []
+    it = iter(loader)
+    while True:
+        t0 = time.perf_counter()
+        try:
+            b = next(it)
+        except StopIteration:
+            break
+        prep.append((time.perf_counter() - t0) * 1e3)
+        batches.append(b)
+    with torch.no_grad():
+        out = run_inference(model, batches, progress=False)
+    return [{"timestamp": f["timestamp"], "prep_ms": p, "model_ms": f["infer_ms"], "n_agents": len(f["cav_ids"])}
+            for f, p in zip(out, prep)]
+
+
+def pct(values) -> dict:
+    import numpy as np
+
+    v = [float(x) for x in values if x is not None]
+    if not v:
+        return {"n": 0}
+    return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)), "mean": float(np.mean(v)),
+            "n": len(v)}
+
+
+def analyse(res: dict, offline: list[dict]) -> dict:
+    """Stage table, critical path and overheads from the graph summary (what up.py and the nodes
+    recorded) and the offline frames."""
+    frames = res["frames"]
+    cav_nodes = {k: v for k, v in res["nodes"].items() if k.startswith("cav_node_")}
+    cav = {}
+    for name, st in cav_nodes.items():
+        t = st["timings_ms"]
+        cav[name] = {k: t.get(f"{k}_ms", {}) for k in ("project", "pillarize", "encode", "codec", "total", "publish")}
+        cav[name]["bytes_per_frame"] = st.get("bytes_per_frame")
+        cav[name]["published"] = st.get("published", 0)
+    slowest_cav = max((c["total"].get("p50", 0.0) for c in cav.values()), default=0.0)
+    ego_stage = ("project", "pillarize", "encode", "validate", "wait", "fuse", "head", "decode", "publish")
+    ego = {k: pct(f["timings_ms"].get(f"{k}_ms") for f in frames) for k in ego_stage}
+    crit, ego_compute = [], []
+    for f in frames:
+        t = f["timings_ms"]
+        own = t["project_ms"] + t["pillarize_ms"] + t["encode_ms"]
+        tail = t["validate_ms"] + t["fuse_ms"] + t["head_ms"] + t["decode_ms"]
+        crit.append(max(slowest_cav, own) + tail)
+        ego_compute.append(own + tail)
+    ego_link = res["links"][str(res["ego_id"])]["rx"]
+    transfer = {k: {"p50": v.get("latency_ms_p50"), "max": v.get("latency_ms_max"), "delivered": v.get("delivered")}
+                for k, v in ego_link.items()}
+    e2e = pct(f["timings_ms"].get("end_to_end_ms") for f in frames)
+    scan_to_pub = pct(f["timings_ms"].get("scan_to_publish_ms") for f in frames)
+    crit_p = pct(crit)
+    off_total = pct(o["prep_ms"] + o["model_ms"] for o in offline)
+    bytes_frames = [b for f in frames for b in f.get("bytes_received", {}).values()]
+    graph_compute_sum = sum(c["total"].get("p50", 0.0) for c in cav.values()) + pct(ego_compute)["p50"]
+
+    def rel(a, b):
+        return None if not b else (a - b) / b
+
+    return {
+        "cav": cav, "ego": ego, "link_transfer_ms": transfer, "end_to_end_ms": e2e,
+        "scan_rx_to_publish_ms": scan_to_pub, "critical_path_compute_ms": crit_p,
+        "ego_compute_ms": pct(ego_compute), "slowest_cav_compute_p50_ms": slowest_cav,
+        "graph_compute_sum_p50_ms": graph_compute_sum,
+        "offline_ms": {"prep": pct(o["prep_ms"] for o in offline), "model": pct(o["model_ms"] for o in offline),
+                       "total": off_total, "agents": [o["n_agents"] for o in offline]},
+        "bytes_per_cav_per_frame": pct(bytes_frames),
+        "runtime_overhead": rel(e2e["p50"], crit_p["p50"]),
+        "e2e_vs_offline": rel(e2e["p50"], off_total["p50"]),
+        "compute_inflation_vs_offline": rel(graph_compute_sum, off_total["p50"]),
+        "targets": {"e2e_p50_ms<=100": e2e["p50"] <= 100.0,
+                    "runtime_overhead<=0.25": rel(e2e["p50"], crit_p["p50"]) <= 0.25},
+    }
+
+
+def table(a: dict) -> str:
+    def f(d, k="p50"):
+        v = d.get(k) if isinstance(d, dict) else d
+        return "-" if v is None else f"{v:8.1f}"
+
+    rows = [f"{'stage':44s} {'p50 ms':>8s} {'p99 ms':>8s}"]
+    for name, c in sorted(a["cav"].items()):
+        for k in ("project", "pillarize", "encode", "codec", "total", "publish"):
+            rows.append(f"{name + ' ' + k:44s} {f(c[k])} {f(c[k], 'p99')}")
+    for k, v in a["link_transfer_ms"].items():
+        rows.append(f"{'link transfer ' + k + ' (p50, max)':44s} {f(v)} {f(v, 'max')}")
+    for k, v in a["ego"].items():
+        rows.append(f"{'ego ' + k:44s} {f(v)} {f(v, 'p99')}")
+    rows += [
+        f"{'ego compute (own + validate..decode)':44s} {f(a['ego_compute_ms'])} {f(a['ego_compute_ms'], 'p99')}",
+        f"{'critical-path compute':44s} {f(a['critical_path_compute_ms'])} {f(a['critical_path_compute_ms'], 'p99')}",
+        f"{'ego scan received -> detections published':44s} {f(a['scan_rx_to_publish_ms'])} "
+        f"{f(a['scan_rx_to_publish_ms'], 'p99')}",
+        f"{'END-TO-END scan published -> detections':44s} {f(a['end_to_end_ms'])} {f(a['end_to_end_ms'], 'p99')}",
+        f"{'offline prep (read+project+pillarize all)':44s} {f(a['offline_ms']['prep'])} "
+        f"{f(a['offline_ms']['prep'], 'p99')}",
+        f"{'offline model (encode all+fuse+head+decode)':44s} {f(a['offline_ms']['model'])} "
+        f"{f(a['offline_ms']['model'], 'p99')}",
+        f"{'offline per frame':44s} {f(a['offline_ms']['total'])} {f(a['offline_ms']['total'], 'p99')}",
+        f"bytes per CAV per frame: p50 {a['bytes_per_cav_per_frame'].get('p50', 0):.0f}",
+        f"runtime overhead (e2e - critical compute) / critical compute: {a['runtime_overhead']:+.1%} "
+        f"(target <= 25 %: {'met' if a['targets']['runtime_overhead<=0.25'] else 'NOT met'})",
+        f"e2e p50 {a['end_to_end_ms']['p50']:.1f} ms (target <= 100 ms: "
+        f"{'met' if a['targets']['e2e_p50_ms<=100'] else 'NOT met'}); vs offline per frame "
+        f"{a['e2e_vs_offline']:+.1%}; graph compute sum vs offline {a['compute_inflation_vs_offline']:+.1%}",
+    ]
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default=None, help="an OPV2V-layout scenario folder (default: generate one)")
+    ap.add_argument("--frames", type=int, default=10, help="frames to generate / run (default 10)")
+    ap.add_argument("--cavs", type=int, default=3, help="vehicles in a generated scene (default 3)")
+    ap.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped V2VAM+LCRN, else random)")
+    ap.add_argument("--rate", type=float, default=0.0,
+                    help="replay rate: 1 = recorded 10 Hz, 0 = as fast as the ego consumes (default 0)")
+    ap.add_argument("--codec", default="raw", help="feature codec of the CAV nodes (default raw)")
+    ap.add_argument("--out", default=None, help="work folder (default: a new temporary folder)")
+    ap.add_argument("--json", default=None, help="write the numbers here")
+    args = ap.parse_args(argv)
+
+    work = Path(args.out or tempfile.mkdtemp(prefix="bench_runtime_")).resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if args.scene:
+        scene = Path(args.scene).resolve()
+        scene_src = f"given: {scene}"
+    else:
+        scene = make_scene(work, args.frames, args.cavs)
+        scene_src = f"generated (seed 7, {args.cavs} CAVs, default LiDAR) in {time.perf_counter() - t0:.1f} s: {scene}"
+    if args.checkpoint:
+        ckpt, ckpt_src = Path(args.checkpoint).resolve(), f"given: {args.checkpoint}"
+    elif DEFAULT_CKPT.is_file():
+        ckpt, ckpt_src = DEFAULT_CKPT, f"default trained checkpoint {DEFAULT_CKPT}"
+    else:
+        ckpt = make_checkpoint(work)
+        ckpt_src = f"{DEFAULT_CKPT.name} not found: seeded random init of cpu_v2vam_lcrn ({ckpt})"
+    print(f"[bench runtime] scene {scene_src}", flush=True)
+    print(f"[bench runtime] checkpoint {ckpt_src}", flush=True)
+    print(f"[bench runtime] machine: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}", flush=True)
+    res = run_graph(work, scene, ckpt, args.frames, args.rate, args.codec)
+    offline = run_offline(scene, ckpt, args.frames)
+    a = analyse(res, offline)
+    print(table(a), flush=True)
+    report = {"scene": str(scene), "scene_source": scene_src, "checkpoint": str(ckpt), "checkpoint_source": ckpt_src,
+              "frames": res["frames_out"], "rate": args.rate, "codec": args.codec, "strict": True,
+              "channel": res["channel"], "cpus": os.cpu_count(), "load_avg_1m": os.getloadavg()[0],
+              "graph_run_s": res["run_s"], "ap": res.get("ap"), **a}
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+        print(f"[bench runtime] wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

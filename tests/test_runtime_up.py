@@ -1,0 +1,208 @@
+"""`v2vlc up` front end and supervisor life cycle: bad scenario files are refused with a clear
+error before anything starts; after a normal run and after SIGINT mid-run no process the
+supervisor started (pids.json) is left."""
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+from runtime_util import ROOT, free_port, read_json, ros_env_or_skip, unique_domains, wait_for
+
+from v2vlc_core.cli.up import load_scenario
+from v2vlc_core.errors import ConfigError
+
+
+@pytest.fixture()
+def files(tmp_path):
+    bag = tmp_path / "scene.mcap"
+    bag.write_bytes(b"not read by the front end")
+    ckpt = tmp_path / "model.pt"
+    ckpt.write_bytes(b"x")
+    return tmp_path, bag, ckpt
+
+
+def _write(tmp, text: str):
+    p = tmp / "sc.yaml"
+    p.write_text(text)
+    return p
+
+
+BAD = [
+    ("typo_key", "bag: scene.mcap\ncheckpoint: model.pt\ndeadline: 0.1\n", "unknown key(s) ['deadline']"),
+    ("no_source", "checkpoint: model.pt\n", "exactly one of 'bag'"),
+    ("both_sources", "bag: scene.mcap\nscene: .\ncheckpoint: model.pt\n", "exactly one of 'bag'"),
+    ("missing_bag", "bag: nope.mcap\ncheckpoint: model.pt\n", "bag: file 'nope.mcap' not found"),
+    ("missing_scene", "scene: no_such_dir\ncheckpoint: model.pt\n", "scene: folder 'no_such_dir' not found"),
+    ("missing_ckpt", "bag: scene.mcap\n", "'checkpoint' is required"),
+    ("bad_mode", "bag: scene.mcap\ncheckpoint: model.pt\nchannel: {mode: lossless}\n", "channel.mode must be"),
+    ("bad_channel_key", "bag: scene.mcap\ncheckpoint: model.pt\nchannel: {mode: packet, loss: 0.1}\n",
+     "channel.loss: unknown key"),
+    ("bad_per", "bag: scene.mcap\ncheckpoint: model.pt\nchannel: {mode: packet, per: 1.5}\n",
+     "channel.per must be in [0, 1]"),
+    ("bad_loss_model", "bag: scene.mcap\ncheckpoint: model.pt\nchannel: {mode: packet, loss_model: markov}\n",
+     "channel.loss_model must be one of"),
+    ("bad_mtu", "bag: scene.mcap\ncheckpoint: model.pt\nchannel: {mode: packet, mtu: 10}\n", "channel.mtu must be"),
+    ("bad_partial", "bag: scene.mcap\ncheckpoint: model.pt\nchannel: {mode: packet, partial: keep}\n",
+     "channel.partial must be"),
+    ("bad_delay", "bag: scene.mcap\ncheckpoint: model.pt\nchannel: {mode: ideal, delay_ms: -5}\n",
+     "channel.delay_ms must be >= 0"),
+    ("channel_not_map", "bag: scene.mcap\ncheckpoint: model.pt\nchannel: ideal\n", "channel: expected dict"),
+    ("per_as_text", "bag: scene.mcap\ncheckpoint: model.pt\nchannel: {mode: packet, per: lots}\n",
+     "channel.per: expected float"),
+    ("strict_as_text", "bag: scene.mcap\ncheckpoint: model.pt\nstrict: maybe\n", "strict: expected bool"),
+    ("frames_float", "bag: scene.mcap\ncheckpoint: model.pt\nframes: 2.5\n", "frames: expected int"),
+    ("rate_bool", "bag: scene.mcap\ncheckpoint: model.pt\nrate: true\n", "rate: expected float, got a boolean"),
+    ("bad_domains", "bag: scene.mcap\ncheckpoint: model.pt\ndomains: [1, 500]\n", "domains must be integers"),
+    ("negative_deadline", "bag: scene.mcap\ncheckpoint: model.pt\ndeadline_s: -1\n", "deadline_s must be >= 0"),
+    ("bad_codec", "bag: scene.mcap\ncheckpoint: model.pt\ncodec: jpeg\n", "codec must be one of"),
+    ("not_mapping", "- bag: scene.mcap\n", "must be a mapping"),
+    ("bad_yaml", "bag: [unclosed\n", "not valid YAML"),
+]
+
+
+@pytest.mark.parametrize("name,text,msg", BAD, ids=[b[0] for b in BAD])
+def test_bad_scenario_rejected_with_named_key(files, name, text, msg):
+    tmp, _, _ = files
+    path = _write(tmp, text)
+    with pytest.raises(ConfigError) as err:
+        load_scenario(path)
+    assert msg in str(err.value) and str(path) in str(err.value)
+
+
+def test_channel_override_checked_too(files):
+    tmp, _, _ = files
+    path = _write(tmp, "bag: scene.mcap\ncheckpoint: model.pt\n")
+    assert load_scenario(path)["channel"] == {"mode": "ideal"}
+    assert load_scenario(path, channel="packet:per=0.2,mtu=1200")["channel"] == {"mode": "packet", "per": 0.2,
+                                                                                "mtu": 1200}
+    for bad, msg in (("packet:per=2", "channel.per"), ("packet:mtu=abc", "not a int"),
+                     ("packet:fragment_overhead=28", "unknown key"), ("radio", "channel.mode")):
+        with pytest.raises(ConfigError, match=msg):
+            load_scenario(path, channel=bad)
+
+
+def test_cli_refuses_before_starting_anything(files, monkeypatch, capsys):
+    from v2vlc_core.cli.main import main as cli
+
+    tmp, _, _ = files
+    path = _write(tmp, "bag: scene.mcap\ncheckpoint: model.pt\nchannel: {mode: packet, per: -0.1}\n")
+
+    def no_process(*a, **k):
+        raise AssertionError("a process was started for a bad scenario")
+
+    monkeypatch.setattr(subprocess, "Popen", no_process)
+    out = tmp / "run" / "result.json"
+    rc = cli(["up", str(path), "--json", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "channel.per must be in [0, 1]" in err and str(path) in err
+    assert not out.parent.exists()   # not even the output folder
+
+
+# ---------------------------------------------------------------------------- the real graph
+
+@pytest.fixture(scope="module")
+def small_world(tmp_path_factory):
+    """A 4-frame, 2-vehicle twin scene (16 beams) as a bag, and a seeded random checkpoint."""
+    import torch
+
+    from v2vlc_core.checkpoint import save_checkpoint
+    from v2vlc_core.cli.main import main as cli
+    from v2vlc_core.config import load_config
+    from v2vlc_core.models.detector import CooperativeDetector
+    from v2vlc_core.scenes.bag import scene_to_bag
+
+    tmp = tmp_path_factory.mktemp("up")
+    assert cli(["scenes", "generate", "--out", str(tmp / "scn"), "--split", "test", "--scenes", "1",
+                "--frames", "4", "--cavs", "2", "--seed", "7", "--beams", "16", "--azimuth-resolution", "0.8"]) == 0
+    scene = next(p for p in (tmp / "scn" / "test").iterdir() if p.is_dir())
+    cfg = load_config("cpu_v2vam_lcrn")
+    torch.manual_seed(0)
+    save_checkpoint(tmp / "rand.pt", CooperativeDetector(cfg).eval(), cfg)
+    scene_to_bag(scene, tmp / "scene.mcap")
+    return {"tmp": tmp, "bag": tmp / "scene.mcap", "ckpt": tmp / "rand.pt"}
+
+
+def _start(world, name, rate):
+    tmp = world["tmp"]
+    doms = unique_domains(2)
+    assert max(doms) <= 101
+    yml = tmp / f"{name}.yaml"
+    yml.write_text(json.dumps({"bag": str(world["bag"]), "checkpoint": str(world["ckpt"]), "strict": True,
+                               "give_up_s": 10.0, "rate": rate, "domains": doms, "zenoh_port": free_port()}))
+    sc = load_scenario(yml)
+    out = tmp / name
+    out.mkdir()
+    sc.update(json=str(out / "result.json"), record=str(out / "ego.mcap"), out_dir=str(out), progress=True)
+    (out / "resolved.json").write_text(json.dumps(sc))
+    env = ros_env_or_skip(doms[0])
+    log = open(out / "up.log", "w")
+    p = subprocess.Popen([str(ROOT / ".venv" / "bin" / "python"), "-m", "v2vlc_ros.up", "--resolved",
+                          str(out / "resolved.json")], env=env, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT))
+    return p, out
+
+
+def _alive(pid: int) -> bool:
+    """The process or anything left in its process group (each node is a group leader)."""
+    for fn in (os.kill, os.killpg):
+        try:
+            fn(pid, 0)
+            return True
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            return True
+    return False
+
+
+def _finish(p, timeout):
+    try:
+        return p.wait(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            p.wait(timeout=20)
+
+
+@pytest.mark.ros
+def test_normal_run_leaves_no_processes(small_world):
+    p, out = _start(small_world, "normal", rate=0.0)
+    rc = _finish(p, 40)
+    log = (out / "up.log").read_text()
+    assert rc == 0, log
+    pids = read_json(out / "pids.json")
+    kinds = sorted(n.rsplit("_", 1)[0] if n.startswith(("v2v_link_", "cav_node_", "ego_node_")) else n
+                   for n in pids)
+    # per vehicle a link and a node, plus recorder and replay
+    assert kinds == ["bag_replay", "cav_node", "ego_node", "recorder", "v2v_link", "v2v_link"], pids
+    assert not [n for n, pid in pids.items() if _alive(pid)]
+    assert read_json(out / "result.json")["frames_out"] == 4
+
+
+@pytest.mark.ros
+def test_sigint_mid_run_stops_every_process(small_world):
+    # 0.2 x recorded rate: a frame every 0.5 s, so the run is surely still going after frame 1
+    p, out = _start(small_world, "interrupted", rate=0.2)
+    try:
+        res = out / "ego_results.jsonl"
+        assert wait_for(lambda: res.exists() and res.read_text().strip(), 35, 0.05), (out / "up.log").read_text()
+        pids = read_json(out / "pids.json")
+        assert "bag_replay" in pids and all(_alive(pid) for pid in pids.values())
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        rc = p.wait(timeout=25)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    log = (out / "up.log").read_text()
+    assert rc == 130, log
+    assert "interrupted: shutting down" in log
+    assert time.monotonic() - t0 < 15
+    left = [n for n, pid in read_json(out / "pids.json").items() if _alive(pid)]
+    assert not left, (left, log)
+    # what was produced before the interrupt is still written
+    assert 1 <= read_json(out / "result.json")["frames_out"] < 4
