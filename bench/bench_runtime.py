@@ -87,8 +87,11 @@ def run_graph(work: Path, scene: Path, ckpt: Path, frames: int, rate: float, cod
     out.mkdir(parents=True, exist_ok=True)
     rc = Supervisor(sc).run()
     res = json.loads(Path(sc["json"]).read_text()) if Path(sc["json"]).is_file() else None
-    if rc != 0 or res is None:
+    if res is None or not res.get("frames"):
         raise SystemExit(f"bench_runtime: the graph run failed (exit {rc}); logs in {out / 'logs'}")
+    if rc != 0:   # measure what was produced, and say that frames are missing
+        print(f"[bench runtime] WARNING: graph exit {rc}: {res['frames_out']} of {res['frames_expected']} frames "
+              f"produced; logs in {out / 'logs'}", flush=True)
     return res
 
 
