@@ -166,7 +166,7 @@ def test_stats_and_show_commands(scene, tmp_path, capsys):
     assert cli_main(["scenes", "stats", str(sc.path), "--json"]) == 0
     st = json.loads(capsys.readouterr().out)
     assert st["frames"] == 3 and st["cavs_per_frame"]["mean"] == 3
-    assert st["ranges"]["eval"]["range"] == [-48.0, -24.0, 48.0, 24.0]
+    assert st["ranges"]["eval"]["range"] == [-57.6, -28.8, 57.6, 28.8]
     a = st["ranges"]["paper"]
     assert a["ego_visible"] + a["hidden_seen_by_other"] + a["unseen_by_all"] == a["gt"]
     out = tmp_path / "f.png"
