@@ -26,5 +26,5 @@ lcrn: {enabled: false, kernel_size: 5, base_channels: 32, uncertainty: true}
 head: {anchor_size: [4.6, 1.9, 1.6], anchor_yaws_deg: [0.0, 90.0], anchor_z: -1.0, pos_iou: 0.45, neg_iou: 0.3}
 loss: {cls_weight: 1.0, reg_weight: 2.0, focal_alpha: 0.25, focal_gamma: 2.0, smooth_l1_beta: 0.1111111111, det_weight: 1.0, repair_weight: 0.1}
 channel: {train_mode: lossy, value_range: auto}
-train: {epochs: 12, batch_size: 2, lr: 0.001, weight_decay: 0.0001, lr_step_epochs: 8, lr_gamma: 0.1, seed: 0, num_workers: 0}
+train: {epochs: 14, batch_size: 2, lr: 0.001, weight_decay: 0.0001, lr_step_epochs: 10, lr_gamma: 0.1, seed: 0, num_workers: 0}
 postprocess: {score_threshold: 0.2, nms_iou: 0.15, max_boxes: 100}
