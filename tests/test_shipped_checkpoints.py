@@ -1,0 +1,32 @@
+"""The shipped checkpoints load and reproduce the AP recorded next to them (bench/ship_checkpoints.py)
+on the shipped small digital-twin test scene, within 0.01."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from v2vlc_core.checkpoint import load_model
+from v2vlc_core.eval.evaluate import evaluate_checkpoint
+
+REPO = Path(__file__).resolve().parents[1]
+RECORDED = json.loads((REPO / "v2vlc_core" / "checkpoints" / "recorded_ap.json").read_text())
+FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
+
+
+def test_the_default_and_the_demo_baselines_are_shipped():
+    assert {"cpu_v2vam_lcrn__lossy", "cpu_none__ideal", "cpu_v2vam__ideal"} <= set(RECORDED)
+
+
+@pytest.mark.parametrize("name", sorted(RECORDED))
+@pytest.mark.parametrize("channel", ["ideal", "lossy"])
+def test_shipped_checkpoint_reproduces_recorded_ap(name, channel):
+    entry = RECORDED[name]
+    model, cfg, state = load_model(REPO / entry["checkpoint"])
+    assert (cfg.name, state["scheme"]) == (entry["config"], entry["scheme"])
+    result, frames = evaluate_checkpoint(REPO / entry["checkpoint"], FIXTURE, channel=channel, p=None, seed=0,
+                                         progress=False)
+    want = entry[f"fixture_{channel}"]
+    assert result["frames"] == want["frames"] == len(frames)
+    for key in ("ap_30", "ap_50", "ap_70"):
+        assert abs(result[key] - want[key]) <= 0.01, (name, channel, key, result[key], want[key])
