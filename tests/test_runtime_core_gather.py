@@ -125,3 +125,38 @@ def test_bad_arguments():
         FrameGatherer(["3", "3"], deadline_s=0.1)
     with pytest.raises(RuntimeInputError):
         FrameGatherer(["3"], deadline_s=-1)
+
+
+def test_late_ego_scan_after_orphan_eviction_still_gets_a_frame():
+    # CAV features arrive > orphan_s before the ego's own scan (e.g. the ego's pose was delayed):
+    # the ego-less frame is closed, yet the ego scan must still yield a frame with what is held
+    g = FrameGatherer(["3", "7"], deadline_s=0.1, orphan_s=2.0)
+    assert g.add_cav(1 * S, "3", "f3", "m3", now_s=0.0) == "ok"
+    assert g.add_cav(1 * S, "7", "f7", None, now_s=0.01) == "ok"
+    assert g.pop_ready(2.5) == [] and g.stats["dropped_no_ego"] == 1 and g.pending == []
+    assert g.add_ego(1 * S, now_s=3.0, item="ego")  # not refused as late
+    (fr,) = g.pop_ready(3.0)  # both parked features are back: complete at once
+    assert fr.reason == "complete" and fr.ego == "ego" and fr.fused_ids == ["3", "7"]
+    assert fr.cavs == [("3", "f3", "m3"), ("7", "f7", None)]
+    assert g.stats["reopened"] == 1 and g.stats["late"] == 0
+    assert not g.add_ego(1 * S, now_s=3.1)  # a second ego scan of that stamp is a duplicate
+    assert g.stats["duplicate"] == 1 and g.pop_ready(10.0) == []
+
+
+def test_late_ego_scan_strict_mode_and_bounded_parking():
+    # strict: a reopened frame waits for the missing CAV, which is accepted again; the parked
+    # store is bounded (max_pending), so a very old evicted stamp comes back with no CAVs
+    g = FrameGatherer(["3", "7"], deadline_s=0.1, strict=True, give_up_s=5.0, max_pending=2, orphan_s=2.0)
+    for k in range(4):
+        assert g.add_cav(k * S, "3", f"f{k}", None, now_s=0.0) in ("ok", "dropped")
+    g.pop_ready(2.5)
+    assert g.pending == [] and g.stats["dropped_no_ego"] == 4
+    assert g.add_ego(3 * S, now_s=3.0, item="e3")
+    assert g.pop_ready(3.0) == []  # strict: waits for CAV 7
+    assert g.add_cav(3 * S, "7", "g3", None, now_s=3.1) == "ok"
+    (fr,) = g.pop_ready(3.1)
+    assert fr.reason == "complete" and fr.fused_ids == ["3", "7"] and fr.cavs[0] == ("3", "f3", None)
+    assert g.add_ego(0, now_s=3.2, item="e0")  # its parked features were pushed out: none left
+    (fr0,) = g.pop_ready(3.2 + 5.0)
+    assert fr0.reason == "give_up" and fr0.ego == "e0" and fr0.fused_ids == [] and fr0.missing_ids == ["3", "7"]
+    assert g.stats["reopened"] == 2 and g.stats["late"] == 0

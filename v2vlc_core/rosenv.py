@@ -43,6 +43,11 @@ MARKER = "V2VLC_ROS_ENV"
 #: The guard variable of the ros-wheels-bootstrapper: when set it does not re-exec python.
 BOOTSTRAP_GUARD = "_ROS_WHEELS_BOOTSTRAP_COMPLETE"
 DEFAULT_RMW = "rmw_fastrtps_cpp"
+#: The Fast DDS XML profile shipped with the node package (larger SHM segment, 50 ms heartbeat):
+#: without it a pose written just before a ~1 MB scan can be lost and is repaired only by the
+#: writer's next heartbeat, 3 s later. Relative to ``install/<pkg>`` and to the source package.
+FASTDDS_PROFILE = Path("share") / NODE_PACKAGE / "config" / "fastdds_profiles.xml"
+FASTDDS_PROFILE_SRC = Path("ros2_ws") / "src" / NODE_PACKAGE / "config" / "fastdds_profiles.xml"
 
 _PY = f"python{sys.version_info.major}.{sys.version_info.minor}"
 
@@ -152,6 +157,8 @@ def ros_env(base: Mapping[str, str] | None = None, *, layout: RosLayout | None =
     ``domain_id`` sets ``ROS_DOMAIN_ID``. Discovery is confined to this host
     (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless ``base`` already chooses a range or
     ``localhost_only=False``; vehicles talk across hosts over Zenoh, not DDS.
+    With rmw_fastrtps_cpp, ``FASTRTPS_DEFAULT_PROFILES_FILE`` names the shipped Fast DDS profile
+    (:func:`fastdds_profile`) unless ``base`` already names one.
     Raises :class:`WorkspaceNotBuiltError` when the venv or (with ``require_workspace``) the
     colcon install tree is missing.
     """
@@ -175,10 +182,22 @@ def ros_env(base: Mapping[str, str] | None = None, *, layout: RosLayout | None =
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    profile = fastdds_profile(layout)
+    if (profile is not None and env["RMW_IMPLEMENTATION"] == DEFAULT_RMW
+            and "FASTRTPS_DEFAULT_PROFILES_FILE" not in env and "FASTDDS_DEFAULT_PROFILES_FILE" not in env):
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)
     # LD_LIBRARY_PATH is already right, so the bootstrapper's re-exec would only cost time.
     env[BOOTSTRAP_GUARD] = "1"
     env[MARKER] = "1"
     return env
+
+
+def fastdds_profile(layout: RosLayout) -> Path | None:
+    """The shipped Fast DDS profile: the installed copy, else the source tree's, else None."""
+    for p in (layout.package_prefix(NODE_PACKAGE) / FASTDDS_PROFILE, layout.root / FASTDDS_PROFILE_SRC):
+        if p.is_file():
+            return p
+    return None
 
 
 def ros_python_cmd(module: str, args: Sequence[str] = (), *, layout: RosLayout | None = None) -> list[str]:
@@ -253,7 +272,8 @@ def shell_exports(env: Mapping[str, str], keys: Sequence[str] | None = None) -> 
     """``export K=V`` lines (shell-quoted) for the variables :func:`ros_env` sets."""
     keys = keys or ("LD_LIBRARY_PATH", "AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH", "PYTHONPATH", "PATH",
                     "RMW_IMPLEMENTATION", "ROS_DISTRO", "ROS_VERSION", "ROS_PYTHON_VERSION",
-                    "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", BOOTSTRAP_GUARD, MARKER)
+                    "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                    BOOTSTRAP_GUARD, MARKER)
     return "\n".join(f"export {k}={shlex.quote(env[k])}" for k in keys if k in env)
 
 

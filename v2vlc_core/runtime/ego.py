@@ -95,14 +95,19 @@ class FrameGatherer:
         give_up_s: strict mode's timeout since the ego's scan arrived.
         max_pending: most frames held. Beyond it one is evicted: an ego-less frame if there is
             one (dropped), else the oldest stamp, emitted as ``"evicted"`` (a result per scan).
-        orphan_s: a frame whose ego scan never arrives is dropped this long after its first CAV
-            feature arrived.
+        orphan_s: a frame whose ego scan has not arrived this long after its first CAV feature
+            is closed as ego-less (``dropped_no_ego``); its CAV features are parked (at most
+            ``max_pending`` parked frames, oldest out) in case the ego scan still comes.
         sort: order ``expected_cavs`` with :func:`sort_cav_ids` (offline order).
 
     Frames are independent: :meth:`pop_ready` returns every ready frame, oldest stamp first.
-    A feature for a stamp already emitted or dropped is refused (``"late"``); the last
-    ``closed_memory`` closed stamps are remembered, and below them every stamp at or under the
-    newest forgotten emitted one counts as late. Counters are in :attr:`stats`.
+    The ego's own scan is never refused as late (a result for every scan): an ego scan for a
+    stamp closed ego-less (orphan timeout or memory bound) reopens it with the parked CAV
+    features still held (or none) - counted as ``reopened`` - and then waits as usual; only a
+    second ego scan for the same stamp is refused (``duplicate``). A CAV feature for a stamp
+    already emitted or dropped is refused (``"late"``); the last ``closed_memory`` closed stamps
+    are remembered, and below them every stamp at or under the newest forgotten emitted one
+    counts as late for CAV features. Counters are in :attr:`stats`.
     """
 
     def __init__(self, expected_cavs, deadline_s: float, strict: bool = False, give_up_s: float | None = None,
@@ -124,8 +129,10 @@ class FrameGatherer:
         self._closed_memory = int(closed_memory)
         self._floor: int | None = None  # every stamp <= floor counts as closed
         self._evicted: list[ReadyFrame] = []
+        # CAV features of frames closed ego-less, kept for a late ego scan (insertion order, bounded)
+        self._parked: dict[int, dict] = {}
         self.stats = {"frames_ready": 0, "complete": 0, "deadline": 0, "give_up": 0, "evicted": 0,
-                      "dropped_no_ego": 0, "late": 0, "duplicate": 0, "unexpected": 0}
+                      "dropped_no_ego": 0, "reopened": 0, "late": 0, "duplicate": 0, "unexpected": 0}
 
     # -- bookkeeping ---------------------------------------------------------------------
     def _is_closed(self, stamp: int) -> bool:
@@ -134,6 +141,10 @@ class FrameGatherer:
     def _close(self, stamp: int) -> None:
         fr = self._pending.pop(stamp, None)
         self._closed[stamp] = fr is not None and fr.ego_arrival is not None
+        if fr is not None and fr.ego_arrival is None and fr.cavs:
+            self._parked[stamp] = fr.cavs
+            while len(self._parked) > self.max_pending:
+                self._parked.pop(next(iter(self._parked)))
         while len(self._closed) > self._closed_memory:
             old = next(iter(self._closed))
             had_ego = self._closed.pop(old)
@@ -181,13 +192,21 @@ class FrameGatherer:
     def add_ego(self, stamp_ns: int, now_s: float, item=None, expected=None) -> bool:
         """The ego's own scan for ``stamp_ns`` arrived at ``now_s``; ``item`` is carried to the
         :class:`ReadyFrame` (e.g. the ego feature). ``expected`` overrides the expected CAVs for
-        this frame only (a subset of ``expected_cavs``, e.g. the CAVs in range now). False if the stamp was
-        already emitted or dropped, or the ego scan was already added."""
+        this frame only (a subset of ``expected_cavs``, e.g. the CAVs in range now). False only
+        if this stamp's ego scan was already added (pending or emitted); a stamp closed without
+        its ego scan is reopened with its parked CAV features (see the class)."""
         stamp = int(stamp_ns)
-        if self._is_closed(stamp):
-            self.stats["late"] += 1
+        if self._closed.get(stamp):
+            self.stats["duplicate"] += 1
             return False
-        fr = self._frame(stamp, now_s)
+        if self._is_closed(stamp):
+            # closed ego-less (or forgotten below the floor): reopen, never refuse the ego's scan
+            self._closed.pop(stamp, None)
+            self.stats["reopened"] += 1
+            fr = self._frame(stamp, now_s)
+            fr.cavs.update(self._parked.pop(stamp, {}))
+        else:
+            fr = self._frame(stamp, now_s)
         if fr.ego_arrival is not None:
             self.stats["duplicate"] += 1
             return False

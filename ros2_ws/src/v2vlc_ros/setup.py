@@ -12,6 +12,8 @@ setup(
         # the ament index marker makes `ros2 run` / ament_index find the package
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
+        # Fast DDS profile (SHM segment, heartbeat); rosenv points FASTRTPS_DEFAULT_PROFILES_FILE here
+        (f"share/{PACKAGE}/config", ["config/fastdds_profiles.xml"]),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
