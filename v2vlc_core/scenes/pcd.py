@@ -150,6 +150,243 @@ def _pack_grey(intensity: np.ndarray) -> np.ndarray:
     return ((v << 16) | (v << 8) | v).view(np.float32)
 
 
+# --- fast ascii body -------------------------------------------------------------------------
+# `"%.10g" % float(v)` per value costs ~0.5 us in Python, ~100 ms for a 54k-point scan. Instead
+# each value becomes a left-aligned string of at most 16 bytes held in two little-endian uint64
+# words, built by vectorised word arithmetic and table look-ups; rows of words are dumped and the
+# NUL padding is dropped by one C-level `bytes.translate`.
+# Digits: %.10g prints fixed notation with 10 significant digits when the decimal exponent X of
+# the rounded value is in [-4, 9]. The float64 |v| * 10**(9 - X) has at most two roundings (error
+# < 3e-6 on a value below 1e10), so rint() of it is the correctly rounded significand unless it
+# lies within 1e-5 of a half or next to 1e9 / 1e10; those few values are redone with exact int64
+# arithmetic on v = m * 2**e (half-even on the exact remainder, as Python's correctly rounded
+# formatter does). Anything else (exponent form, NaN/inf, subnormals) is formatted by Python
+# itself, so every byte matches "%.10g".
+
+_U = np.uint64
+_POW5 = 5 ** np.arange(14, dtype=np.int64)
+
+
+def _build_static_tables() -> dict:
+    t = {}
+    # first k bytes of a 16-byte string (k = 0..16), low and high word; their complements
+    t["mlo"] = np.array([(1 << (8 * min(k, 8))) - 1 for k in range(17)], dtype=_U)
+    t["mhi"] = np.array([(1 << (8 * max(k - 8, 0))) - 1 for k in range(17)], dtype=_U)
+    t["nmlo"], t["nmhi"] = ~t["mlo"], ~t["mhi"]
+    # a '.' (decimal point) or ' ' (separator) at byte k; nothing at k = 16
+    for name, ch in (("dot", 0x2E), ("sp", 0x20)):
+        t[name + "lo"] = np.array([ch << (8 * k) if k < 8 else 0 for k in range(17)], dtype=_U)
+        t[name + "hi"] = np.array([ch << (8 * (k - 8)) if 8 <= k < 16 else 0
+                                   for k in range(17)], dtype=_U)
+    t["has_dot"] = (np.arange(17) < 16).astype(np.intp)
+    # per float32 sign+exponent t = bits >> 23: with the power of ten XG <= |v| (|v| in
+    # [2**E, 2**(E+1)) holds at most one power of ten, so X is XG or XG + 1) the scale
+    # 10**(9 - XG); NaN where no fixed-notation X is possible.
+    scale = np.full(512, np.nan)
+    xg = np.zeros(512, np.int64)
+    for ti in range(512):
+        ex = ti & 0xFF
+        if 0 < ex < 255:
+            e2 = ex - 127
+            # 10**k <= 2**e2 < 10**(k+1); for e2 < 0, 2**e2 = 5**-e2 / 10**-e2
+            k = len(str(2 ** e2)) - 1 if e2 >= 0 else len(str(5 ** -e2)) - 1 + e2
+            xg[ti] = k
+            if -5 <= k <= 9:
+                scale[ti] = 10.0 ** (9 - k)
+    t["scale"], t["xg"] = scale, xg
+    # key2 = 2 * t + (scaled >= 1e10) -> multiplier (1, 0.1 or NaN) and key = sign * 14 + X + 4
+    big = np.arange(1024) & 1
+    ti = np.arange(1024) >> 1
+    x = xg[ti] + big
+    valid = np.isfinite(scale[ti]) & (x >= -4) & (x <= 9)
+    t["mult"] = np.where(valid, np.where(big == 1, 0.1, 1.0), np.nan)
+    t["key"] = np.where(valid, (ti >> 8) * 14 + x + 4, 0).astype(np.intp)
+    t["key_valid"] = valid
+    # per key: X + 1, the point position (16 when X < 0: no point), prefix "-" / "0.00..."
+    keys = np.arange(28)
+    kx = keys % 14 - 4
+    t["x1"] = (kx + 1).astype(np.intp)
+    t["jx"] = np.where(kx >= 0, kx + 1, 16).astype(np.intp)
+    pre = [("-" if k >= 14 else "") + ("0." + "0" * (-x - 1) if x < 0 else "")
+           for k, x in zip(keys, kx)]
+    t["pre"] = np.array([int.from_bytes(p.encode(), "little") for p in pre], dtype=_U)
+    t["plen"] = np.array([len(p) for p in pre], dtype=np.intp)
+    t["sh"] = (8 * t["plen"]).astype(_U)
+    t["shc"] = (63 - 8 * t["plen"]).astype(_U)
+    return t
+
+
+_T = _build_static_tables()
+_TABLES: dict = {}
+
+
+def _tables() -> dict:
+    """Lazily built: 4 ascii digits of 0..9999 as a word, significant digits per group, rgb."""
+    if not _TABLES:
+        k = np.arange(10000, dtype=np.int64)
+        words = np.zeros(10000, _U)
+        tz = np.zeros(10000, np.int64)
+        seen = np.zeros(10000, bool)
+        for j in range(3, -1, -1):
+            k, r = np.divmod(k, 10)
+            words |= (r + 48).astype(_U) << _U(8 * j)
+            seen |= r != 0
+            tz += ~seen
+        nz = np.arange(10000) != 0
+        rgb = np.zeros((256, 2), "<u8")
+        for r in range(256):
+            txt = _g10_python(np.array([r * 0x010101], np.uint32).view(np.float32)[0]) + b"\n"
+            rgb[r] = np.frombuffer(txt.ljust(16, b"\0"), "<u8")  # at most "2.350988562e-38\n"
+        _TABLES.update(dig=words, dig2=words >> _U(16), dig16=words << _U(16),
+                       # significant digits of the 10 digits g0 g1 g2 (2 + 4 + 4): the max
+                       # over the groups of where the group's last non-zero digit sits
+                       # (a zero significand prints "0")
+                       nsig0=np.where(nz, 2 - tz, 1).astype(np.uint8),
+                       nsig1=np.where(nz, 6 - tz, 0).astype(np.uint8),
+                       nsig2=np.where(nz, 10 - tz, 0).astype(np.uint8), rgb=rgb)
+    return _TABLES
+
+
+def _g10_python(value) -> bytes:
+    return ("%.10g" % float(value)).encode("ascii")  # noqa: UP031 (as the reference prints)
+
+
+def _scaled(m, e, x):
+    """floor and half-even rounding of m * 2**e * 10**(9 - x), exactly, in int64."""
+    d = 9 - x
+    q = m * _POW5[d]  # < 2**24 * 5**13 < 2**55
+    s = -(d + e)
+    sp = np.maximum(s, 0)
+    fl = q >> sp
+    rem = q - (fl << sp)
+    half = (np.int64(1) << sp) >> 1
+    up = (sp > 0) & ((rem > half) | ((rem == half) & ((fl & 1) == 1)))
+    fl = fl << np.maximum(-s, 0)
+    return fl, fl + up
+
+
+def _exact(bits, key2):
+    """(ok, significand, key) by exact arithmetic for the values the float path is unsure of."""
+    sign = (bits >> 31).astype(np.int64)
+    x = _T["xg"][key2 >> 1] + (key2 & 1)
+    ok = _T["key_valid"][key2]
+    m = ((bits & 0x7FFFFF) | 0x800000).astype(np.int64)
+    e = ((bits >> 23) & 0xFF).astype(np.int64) - 150
+    x = np.where(ok, x, 0)
+    fl, _ = _scaled(m, e, x)
+    x = np.where(fl < 10**9, x - 1, np.where(fl >= 10**10, x + 1, x))  # guess off by one
+    ok &= (x >= -4) & (x <= 9)
+    x = np.where(ok, x, 0)
+    fl, sig = _scaled(m, e, x)
+    ok &= (fl >= 10**9) & (fl < 10**10)
+    carry = sig == 10**10  # rounding reached an 11th digit: one power of ten more
+    sig[carry] = 10**9
+    x[carry] += 1
+    ok &= x <= 9
+    zero = (bits & 0x7FFFFFFF) == 0  # +-0 print as "0" / "-0"
+    ok |= zero
+    sig[zero | ~ok] = 0
+    x[zero | ~ok] = 0
+    return ok, sig.astype(np.float64), (sign * 14 + x + 4).astype(np.intp)
+
+
+def _g10_words(v: np.ndarray, chunk: int = 12288):
+    """"%.10g" of each float32 of `v`, left-aligned in 16 bytes: (low word, high word, length)."""
+    t, tb = _T, _tables()
+    bits = v.view(np.uint32)
+    key2 = (bits >> np.uint32(23)).astype(np.intp)
+    with np.errstate(invalid="ignore"):  # signalling NaNs
+        y = np.abs(v).astype(np.float64) * np.take(t["scale"], key2)
+    key2 += key2
+    key2 += y >= 1e10
+    y *= np.take(t["mult"], key2)
+    key = np.take(t["key"], key2)
+    sig = np.rint(y)
+    sure = np.abs(y - sig) < 0.49999  # float error < 3e-6
+    sure &= np.abs(y - 5.5e9) < 4.5e9 - 2  # NaN (no fixed notation) is unsure too
+    u = np.flatnonzero(~sure)
+    slow = ()
+    if len(u):
+        ok, sig[u], key[u] = _exact(bits[u], key2[u])
+        slow = u[~ok]
+    n = len(v)
+    a_all, b_all = np.empty(n, _U), np.empty(n, _U)
+    len_all = np.empty(n, np.intp)
+    # the word arithmetic runs on chunks whose temporaries stay in cache
+    for c0 in range(0, n, chunk):
+        s, k = sig[c0:c0 + chunk], key[c0:c0 + chunk]
+        g0 = np.floor(s / 1e8)
+        s = s - g0 * 1e8
+        g1 = np.floor(s / 1e4)
+        g2 = (s - g1 * 1e4).astype(np.intp)
+        g0, g1 = g0.astype(np.intp), g1.astype(np.intp)
+        x1 = np.take(t["x1"], k)
+        ndig = np.maximum(np.take(tb["nsig2"], g2), np.take(tb["nsig1"], g1))
+        np.maximum(ndig, np.take(tb["nsig0"], g0), out=ndig)
+        ndig = np.maximum(ndig, x1)  # trailing zeros go, integer digits stay
+        a = np.take(tb["dig2"], g0)
+        a |= np.take(tb["dig16"], g1)
+        d2 = np.take(tb["dig"], g2)
+        a |= d2 << _U(48)
+        a &= np.take(t["mlo"], ndig)
+        b = (d2 >> _U(16)) & np.take(t["mhi"], ndig)
+        # the point goes after digit X + 1 when fraction digits remain (j = 16: no point)
+        j = np.where(ndig > x1, np.take(t["jx"], k), 16)
+        rest = a & np.take(t["nmlo"], j)
+        b = ((b & np.take(t["mhi"], j)) | ((b & np.take(t["nmhi"], j)) << _U(8))
+             | (rest >> _U(56)) | np.take(t["dothi"], j))
+        a &= np.take(t["mlo"], j)
+        a |= rest << _U(8)
+        a |= np.take(t["dotlo"], j)
+        sh = np.take(t["sh"], k)
+        b <<= sh
+        b |= (a >> _U(1)) >> np.take(t["shc"], k)
+        a <<= sh
+        a |= np.take(t["pre"], k)
+        a_all[c0:c0 + chunk], b_all[c0:c0 + chunk] = a, b
+        len_all[c0:c0 + chunk] = np.take(t["plen"], k) + ndig + np.take(t["has_dot"], j)
+    for i in slow:
+        txt = _g10_python(v[i])
+        a_all[i], b_all[i] = np.frombuffer(txt.ljust(16, b"\0"), "<u8")
+        len_all[i] = len(txt)
+    return a_all, b_all, len_all
+
+
+def _format_rows(table: np.ndarray) -> bytes:
+    """Ascii PCD body of a `(N, 4) float32` table, byte-identical to `_format_rows_reference`."""
+    n = len(table)
+    table = np.ascontiguousarray(table, dtype=np.float32)
+    a, b, length = _g10_words(table[:, :3].ravel())
+    wide = bool((length >= 16).any())  # no room for the space inside the 16 bytes
+    if not wide:
+        a |= np.take(_T["splo"], length)
+        b |= np.take(_T["sphi"], length)
+    w = 3 if wide else 2
+    rgb = table[:, 3].view(np.uint32)
+    r = (rgb & 0xFF).astype(np.intp)
+    odd = np.flatnonzero(rgb != r.astype(np.uint32) * 0x010101)  # not a grey colour
+    odd_txt = [_g10_python(table[i, 3]) + b"\n" for i in odd]
+    rw = 3 if any(len(txt) > 16 for txt in odd_txt) else 2
+    rows = np.zeros((n, 3 * w + rw), "<u8")
+    for f in range(3):
+        rows[:, w * f] = a[f::3]
+        rows[:, w * f + 1] = b[f::3]
+        if wide:
+            rows[:, w * f + 2] = 0x20
+    rows[:, 3 * w:3 * w + 2] = np.take(_tables()["rgb"], r, axis=0)
+    for i, txt in zip(odd, odd_txt):
+        rows[i, 3 * w:] = 0
+        rows[i, 3 * w:].view(np.uint8)[:len(txt)] = np.frombuffer(txt, np.uint8)
+    return rows.tobytes().translate(None, b"\0")
+
+
+def _format_rows_reference(table: np.ndarray) -> bytes:
+    """Straightforward ascii PCD body: "%.10g" of every value, space-separated rows."""
+    n = len(table)
+    return (("%.10g %.10g %.10g %.10g\n" * n) % tuple(table.astype(np.float64).ravel().tolist())
+            ).encode("ascii")
+
+
 def write_pcd(path, points: np.ndarray, binary: bool = False) -> None:
     """Write `(N, 4) [x, y, z, intensity]` points as an Open3D-style PCD (`FIELDS x y z rgb`).
 
@@ -174,6 +411,4 @@ def write_pcd(path, points: np.ndarray, binary: bool = False) -> None:
         if binary:
             f.write(table.astype("<f4").tobytes())
         elif n:
-            # One C-level format call for the whole body (fast; %.10g as Open3D prints it).
-            f.write((("%.10g %.10g %.10g %.10g\n" * n) % tuple(table.astype(np.float64).ravel()
-                                                               .tolist())).encode("ascii"))
+            f.write(_format_rows(table))
