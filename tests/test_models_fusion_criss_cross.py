@@ -147,3 +147,25 @@ def test_shape_errors():
         block(torch.zeros(1, 4, 3, 3), torch.zeros(1, 4, 3, 3), logit_bias=torch.zeros(1, 2, 3, 3))
     with pytest.raises(AttentionInputError):
         block(torch.zeros(1, 3, 3, 3), torch.zeros(1, 3, 3, 3))
+
+
+def test_residual_form_starts_as_pass_through_and_keeps_full_context():
+    """CCNet's module form kv + gamma * attention: identity at gamma = 0, full context after two
+    passes once gamma is non-zero, and the pass-through is gated by the key uncertainty."""
+    from v2vlc_core.models.attention import RecurrentCrissCross
+
+    g = torch.Generator().manual_seed(3)
+    q, kv = torch.randn(1, 8, 5, 6, generator=g), torch.randn(1, 8, 5, 6, generator=g)
+    rcc = RecurrentCrissCross(8, 4, passes=2, residual=True)
+    assert torch.equal(rcc(q, kv), kv) and torch.equal(rcc(q), q)
+    with torch.no_grad():
+        rcc.gammas.fill_(0.5)
+    kv_req = kv.clone().requires_grad_(True)
+    rcc(q, kv_req)[0, :, 0, 0].sum().backward()
+    assert (kv_req.grad.abs().sum(1)[0] > 0).all()  # every key location reaches the corner
+    u = torch.zeros(1, 1, 5, 6)
+    u[0, 0, 2, 3] = 1e4  # one hopeless location
+    with torch.no_grad():
+        rcc.gammas.zero_()
+    out = rcc(q, kv, key_log_scale=u, uncertainty_weight=1.0)
+    assert torch.all(out[0, :, 2, 3] == 0) and torch.equal(out[0, :, 0, 0], kv[0, :, 0, 0])

@@ -110,6 +110,7 @@ class FusionConfig:
     inter: bool = True  # V2VAM: inter-vehicle attention branch
     uncertainty: bool = False  # V2VAM: LCRN's repair uncertainty down-weights inter-attention logits
     passes: int = 2  # consecutive criss-cross attention passes
+    residual: bool = True  # V2VAM: CCNet form kv + gamma * attention per pass (gamma from 0)
 
     def validate(self, where):
         _check(self.method in FUSION_METHODS, where, "method", f"must be one of {FUSION_METHODS}")

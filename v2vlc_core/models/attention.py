@@ -7,7 +7,8 @@ row and column keys together. Nothing of size (HW)^2 is ever built: the row logi
 (N, H, W, W) tensor and the column logits an (N, H, W, H) tensor.
 
 Design decisions (paper: LCRN + V2VAM, Eq. intra / inter attention):
-- No residual and no learnable gamma: the paper's A_intra and A_inter are plain attention
+- CrissCrossAttention itself has no residual and no learnable gamma: the paper's A_intra and
+  A_inter are plain attention
   outputs, and V2VAM sums them before its pooling + conv head, so the module returns just
   the attended value. (CCNet adds ``gamma * out + x``; the paper does not.)
 - ``logit_bias`` is a per-KEY-location additive bias (N, 1, H, W); V2VAM uses it to
@@ -157,12 +158,17 @@ class RecurrentCrissCross(nn.Module):
     feature at its own criss-cross (V2VAM's intra branch supplies the full ego context).
     """
 
-    def __init__(self, channels: int, qk_channels: int | None = None, passes: int = 2):
+    def __init__(self, channels: int, qk_channels: int | None = None, passes: int = 2, residual: bool = False):
         super().__init__()
         if passes < 1:
             raise AttentionInputError(f"RecurrentCrissCross: passes must be >= 1, got {passes}")
         self.passes = passes
+        self.residual = bool(residual)
         self.blocks = nn.ModuleList(CrissCrossAttention(channels, qk_channels) for _ in range(passes))
+        # CCNet's module form: out = kv + gamma * attention(q, kv), gamma learned from 0, so an
+        # untrained module passes its key/value source through instead of mixing every location
+        # with its whole row and column (which erases localisation and stalls detector training).
+        self.gammas = nn.Parameter(torch.zeros(passes)) if self.residual else None
 
     def forward(
         self,
@@ -181,10 +187,19 @@ class RecurrentCrissCross(nn.Module):
             last = i == len(self.blocks) - 1
             if u is None:
                 out = block(x_q, x_kv)
-            elif last:
+            elif last or self.residual:
+                # With the residual every location keeps its identity, so its uncertainty stays
+                # its own (no carry); without it the next pass's keys are mixtures (carry).
                 out = block(x_q, x_kv, logit_bias=-uncertainty_weight * u)
             else:
                 out, u = block(x_q, x_kv, logit_bias=-uncertainty_weight * u, carry=u)
+            if self.residual:
+                skip = x_kv
+                if u is not None:
+                    # precision gate of the pass-through: min(1, b^-s); confident locations
+                    # (b <= 1) pass unchanged, a location with huge b contributes nothing
+                    skip = skip * torch.exp(-uncertainty_weight * torch.relu(u))
+                out = skip + self.gammas[i] * out
             x_kv = out
             if self_mode:
                 x_q = out

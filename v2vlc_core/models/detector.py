@@ -170,4 +170,5 @@ def _fusion_options(cfg: ExperimentConfig) -> dict:
     if cfg.fusion.method != "v2vam":
         return {}
     return {"intra": cfg.fusion.intra, "inter": cfg.fusion.inter,
-            "uncertainty": cfg.fusion.uncertainty, "passes": cfg.fusion.passes}
+            "uncertainty": cfg.fusion.uncertainty, "passes": cfg.fusion.passes,
+            "residual": cfg.fusion.residual}

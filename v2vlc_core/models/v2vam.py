@@ -57,6 +57,11 @@ class V2VAM(nn.Module):
         pool_kernel: window of the stride-1 max and average pooling of F.
         out_kernel: kernel of F's conv (2C -> C) followed by ReLU.
         uncertainty_init: initial s of the uncertainty bias (> 0).
+        residual: CCNet's module form for each criss-cross pass, ``kv + gamma * attention`` with
+            gamma learned from 0 (the paper adopts CCNet's CC modules; its formulas show the
+            attention only). In the inter branch the pass-through of CAV i is gated by
+            min(1, b_i^-s), so uncertain repaired locations are down-weighted there too.
+            ``residual=False`` is the bare formula.
     """
 
     def __init__(
@@ -72,6 +77,7 @@ class V2VAM(nn.Module):
         pool_kernel: int = 3,
         out_kernel: int = 3,
         uncertainty_init: float = 1.0,
+        residual: bool = True,
     ):
         super().__init__()
         for key, val in (("intra_off", intra_off), ("inter_off", inter_off)):
@@ -89,8 +95,8 @@ class V2VAM(nn.Module):
         self.intra_off = intra_off
         self.inter_off = inter_off
         self.pool_kernel = pool_kernel
-        self.intra_att = RecurrentCrissCross(channels, qk_channels, passes) if self.use_intra else None
-        self.inter_att = RecurrentCrissCross(channels, qk_channels, passes) if self.use_inter else None
+        self.intra_att = RecurrentCrissCross(channels, qk_channels, passes, residual) if self.use_intra else None
+        self.inter_att = RecurrentCrissCross(channels, qk_channels, passes, residual) if self.use_inter else None
         if self.use_inter and self.use_uncertainty:
             # softplus^-1(init): s = softplus(alpha) stays positive while training
             self.uncertainty_alpha = nn.Parameter(torch.tensor(math.log(math.expm1(uncertainty_init))))
