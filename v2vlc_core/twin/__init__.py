@@ -27,8 +27,9 @@ buildings at the sidewalk, dense traffic with traffic lights) and ``suburb`` (st
 sparser parking). Every scene draws its own numbers inside the style's ranges. Vehicles: cars
 4.2-4.9 x 1.8-2.0 x 1.4-1.6, SUVs 4.6-5.0 x 1.9-2.0 x 1.7-1.85, vans 5.0-5.5 x 2.0-2.2 x 2.0-2.4, trucks
 7.5-10 x 2.4-2.55 x 3.0-3.5, buses 11-12 x 2.5 x 3.1-3.3; CAVs are cars. 2-5 CAVs start around one
-intersection (the first approaching it, the second on a cross street, others oncoming, following, on
-other cross streets or just past it), all drive lane-following routes with random turns at 10 Hz,
+intersection, each on its own approach and within 60 m of the ego (the ego, the smallest id since CAV
+ids ascend in spawn order, approaching it 18-45 m back, the second on a cross street 4-24 m from it,
+others on the other cross street, oncoming or just past it; ``generate.CAV_SLOTS``), all drive lane-following routes with random turns at 10 Hz,
 stop at red lights and never overlap another vehicle.
 
 Conventions and choices:

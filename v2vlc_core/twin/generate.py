@@ -25,10 +25,14 @@ EVAL_RANGES = {"paper": (-140.0, 140.0, -40.0, 40.0),
 DT = 0.1          # 10 Hz
 TS_STEP = 2       # CARLA frame ids of saved frames advance by 2 (20 Hz world, every 2nd saved)
 GPS_NOISE = (0.2, 0.2)  # predicted_ego_pos noise: metres, degrees
-# how further CAVs are placed relative to the first (see generate_scenario): the second one's slot,
-# then the probabilities of oncoming / cross / follower / departed for the others
-# (cross-street CAVs see what the corner buildings hide from the ego, as in OPV2V's intersection scenes)
-CAV_SLOTS = {"second": "cross", "p": (0.2, 0.55, 0.05, 0.2)}
+# CAV slots around the focus intersection (see generate_scenario): distance ranges (m before the entry
+# line of the focus for approach / cross / oncoming, m past its exit for departed), the mix of slots for
+# the third and further CAVs, the least gap between two CAVs and the farthest a CAV starts from the ego.
+# The ego (first CAV) starts far enough back that the corner buildings hide the cross street from it;
+# cross-street CAVs start close to the focus, inside the ego's lateral evaluation band (|y| < 28.8 m),
+# where they see the cross street (as in OPV2V's intersection scenes, CAVs within 70 m of the ego).
+CAV_SLOTS = {"approach": (18.0, 45.0), "cross": (4.0, 24.0), "oncoming": (6.0, 35.0), "departed": (4.0, 25.0),
+             "p": {"cross": 0.45, "oncoming": 0.3, "departed": 0.25}, "min_gap": 12.0, "max_dist": 60.0}
 
 
 def _scene_seed(seed: int, split: str, index: int) -> np.random.SeedSequence:
@@ -65,51 +69,60 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
     is_cav = []
     route_len = n_frames * DT * style.speed[1] + 40.0
 
-    # CAV slots around the focus intersection, as in OPV2V scenes (CAVs on the same road or at the
-    # same intersection): the first approaches the focus, the second comes from a cross street; each
-    # further one is, at random, the oncoming car on the first one's street, a car on a cross street,
-    # a follower behind an earlier CAV, or a car that already crossed the focus. Each sees what the
-    # others' occluders hide.
+    # CAV slots around the focus intersection, as in OPV2V scenes (CAVs at the same intersection): the
+    # first (the ego: CAV ids ascend in spawn order, like CARLA actor ids) approaches the focus, the
+    # second comes from a cross street; each further one is, at random, on the other cross street, the
+    # oncoming car on the ego's street, or a car that already crossed the focus. Every CAV has its own
+    # approach (node, heading), so no two drive in a line seeing the same things; each sees what the
+    # others' occluders (corner buildings, trucks, walls) hide.
     def seg_len(node, h):
         prev = (node[0] - DIRS[h][0], node[1] - DIRS[h][1])
         return abs(town.xs[node[0]] - town.xs[prev[0]]) + abs(town.ys[node[1]] - town.ys[prev[1]]) - \
             2 * town.half_width
 
     h0 = int(rng.integers(4))
-    placed = []  # (node, heading, lane, back) of the CAVs
+    mix = CAV_SLOTS["p"]
+    placed = []  # (node, heading) of the CAVs
+    kinds = []  # slot kind of each placed CAV
     tries = 0
     while len(placed) < n_cavs and tries < 300:
         tries += 1
         lane = int(rng.integers(len(town.lane_offsets)))
         if not placed:
             kind = "approach"
-        elif len(placed) == 1 and CAV_SLOTS["second"]:
-            kind = CAV_SLOTS["second"]
+        elif len(placed) == 1:
+            kind = "cross"
         else:
-            kind = ["oncoming", "cross", "follower", "departed"][int(rng.choice(4, p=CAV_SLOTS["p"]))]
+            kind = list(mix)[int(rng.choice(len(mix), p=np.array(list(mix.values())) / sum(mix.values())))]
         node, h = (fi, fj), h0
-        if kind == "approach":
-            back = rng.uniform(6.0, 40.0)
-        elif kind == "oncoming":
-            h, back = (h0 + 2) % 4, rng.uniform(6.0, 40.0)
+        if kind == "oncoming":
+            h = (h0 + 2) % 4
         elif kind == "cross":
-            h, back = (h0 + (1 if rng.random() < 0.5 else 3)) % 4, rng.uniform(6.0, 40.0)
-        elif kind == "follower":
-            node, h, lane, b = placed[int(rng.integers(len(placed)))]
-            back = b + rng.uniform(9.0, 25.0)
-        else:  # departed: beyond the focus, on a far segment, heading away from it
+            h = (h0 + (1 if rng.random() < 0.5 else 3)) % 4
+        elif kind == "departed":  # beyond the focus, heading away from it
             h = int(rng.integers(4))
             node = (fi + DIRS[h][0], fj + DIRS[h][1])
-            back = seg_len(node, h) - rng.uniform(4.0, 30.0)
+        if (node, h) in placed and tries < 150:  # late on (a crowded town): a follower on a slot
+            continue
         seg = seg_len(node, h)
+        lo, hi = CAV_SLOTS[kind]
+        d = rng.uniform(min(lo, seg - 4.0), min(hi, seg - 3.0))
+        back = seg - d if kind == "departed" else d
         if not (3.0 <= back <= seg - 3.0):
             continue
         spec = sample_vehicle(rng, style.type_mix, "car")
         route = plan_route(town, node, h, lane, float(back), route_len, rng)
+        x, y, _ = route.pose(0.0)
+        if traffic.routes:
+            cav_xy = traffic.boxes()[:len(placed), :2]
+            gaps = np.hypot(cav_xy[:, 0] - x, cav_xy[:, 1] - y)
+            if gaps.min() < CAV_SLOTS["min_gap"] or gaps[0] > CAV_SLOTS["max_dist"]:
+                continue
         if traffic.try_add(route, 0.0, float(rng.uniform(4.0, 9.0)), spec["l"], spec["w"]):
             specs.append(spec)
             is_cav.append(True)
-            placed.append((node, h, lane, float(back)))
+            placed.append((node, h))
+            kinds.append(kind)
     if sum(is_cav) < n_cavs:
         raise ConfigError(f"could not place {n_cavs} CAVs in scenario {scenario_dir}")
 
@@ -126,6 +139,9 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
         if rng.random() < style.traffic_focus:
             # on one of the two streets through the focus, driving along it: the cross street's queue
             # is what a CAV there sees and the corner buildings hide from a CAV on the other street
+            # (style.traffic_cross: biased to the cross street, which the corner houses hide from the ego)
+            if style.traffic_cross > 0 and rng.random() < style.traffic_cross:
+                h = (h0 + 1 + 2 * int(rng.integers(2))) % 4
             if h % 2 == 0:
                 j = fj
             else:
@@ -146,6 +162,9 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
     n_actors = len(specs) + len(parked)
     ids = rng.choice(np.arange(1000, 9999), size=n_actors, replace=False)
     moving_ids = [int(v) for v in ids[:len(specs)]]
+    # the CAVs are the first moving vehicles; they get ascending ids in spawn order, so the ego (the
+    # smallest id, the OpenCOOD rule) is the first CAV
+    moving_ids[:n_cavs] = sorted(moving_ids[:n_cavs])
     parked_ids = [int(v) for v in ids[len(specs):]]
     cav_idx = [m for m in range(len(specs)) if is_cav[m]]
     cav_ids = [moving_ids[m] for m in cav_idx]
@@ -169,7 +188,8 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
         "generator": "v2vlc_core.twin", "town_style": town_style, "fixed_delta_seconds": DT,
         "cav_ids": cav_ids, "lidar": lidar.to_dict(), **(info or {})})
 
-    stats = {"frames": 0, "cav_frames": 0, "boxes": 0, "points": 0, "cav_ids": sorted(cav_ids)}
+    stats = {"frames": 0, "cav_frames": 0, "boxes": 0, "points": 0, "cav_ids": sorted(cav_ids),
+             "cav_slots": {cid: k for cid, k in zip(cav_ids, kinds)}}
     for f in range(n_frames):
         ts = t0 + TS_STEP * f
         mb = traffic.boxes()   # [x, y, l, w, yaw]

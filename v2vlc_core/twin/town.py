@@ -57,6 +57,7 @@ class TownStyle:
     speed: tuple[float, float] = (5.0, 11.0)
     traffic_near: float = 0.7  # share of moving vehicles spawned within one intersection of the focus
     traffic_focus: float = 0.5  # share spawned on the two streets through the focus intersection
+    traffic_cross: float = 0.0  # of those, extra share put on the street crossing the ego's
     # off-street parking, seen from the street only through a gap in the front wall / hedge:
     driveway_prob: float = 0.0   # a lot has a car in a front-yard driveway (needs a deep setback)
     lot_parking: float = 0.0     # probability that an empty lot is a walled parking lot
@@ -80,7 +81,7 @@ STYLES: dict[str, TownStyle] = {
         building_height=(3.5, 9.0), building_fill=(0.5, 0.8), empty_lot=0.1, wall_prob=0.85,
         wall_height=(2.0, 2.8), tree_prob=0.45, parked_prob=(0.12, 0.25),
         type_mix={"car": 0.5, "suv": 0.22, "van": 0.15, "truck": 0.08, "bus": 0.05}, n_moving=(40, 55),
-        speed=(6.0, 13.0), traffic_near=0.85, driveway_prob=0.75, traffic_focus=0.9,
+        speed=(6.0, 13.0), traffic_near=0.85, driveway_prob=0.75, traffic_focus=0.9, traffic_cross=0.5,
         curb_mix={"car": 0.4, "suv": 0.2, "van": 0.25, "truck": 0.12, "bus": 0.03}),
 }
 
