@@ -36,8 +36,8 @@ def test_short_training_lowers_loss():
     torch.manual_seed(0)  # test-side only: weight initialisation
     # the CPU-scale family's numbers on a smaller crop (half the cells): keeps the test fast
     raw = load_config("cpu_none").to_dict()
-    raw["pillars"]["lidar_range"] = [-32.0, -16.0, -3.0, 32.0, 16.0, 1.0]
-    raw["data"]["eval_range"] = [-32.0, -16.0, 32.0, 16.0]
+    raw["pillars"]["lidar_range"] = [-28.8, -14.4, -3.0, 28.8, 14.4, 1.0]  # whole 0.6 m voxels, stride-8 divisible
+    raw["data"]["eval_range"] = [-28.8, -14.4, 28.8, 14.4]
     cfg = config_from_dict(raw, where="test")
     rng = np.random.default_rng(0)
     batch = make_batch([[_scene(rng)]], [BOXES], cfg, train=True, rng=rng)
