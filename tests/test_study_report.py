@@ -1,0 +1,41 @@
+"""The results page is generated from the study's JSON: tables carry our numbers next to the
+paper's, the curve PNG is written, and every run's command is listed."""
+
+import json
+
+from v2vlc_core.study import CURVE_P, RUNS, run_id
+from v2vlc_core.study_report import write_report
+
+
+def _results():
+    evals = []
+    for k, (config, scheme) in enumerate(RUNS):
+        for split in ("test", "test_heldout"):
+            for ch in ("ideal", "lossy", "ch_lossy"):
+                evals.append({"run": run_id(config, scheme), "config": config, "scheme": scheme, "split": split,
+                              "channel": ch, "p": None, "sweep": False, "ap_30": 0.5, "ap_50": 0.01 * k,
+                              "ap_70": 0.001 * k, "frames": 3, "command": "v2vlc eval ..."})
+        for p in CURVE_P:
+            evals.append({"run": run_id(config, scheme), "config": config, "scheme": scheme, "split": "test",
+                          "channel": "lossy", "p": p, "sweep": True, "ap_30": 0.5, "ap_50": 0.5 - 0.3 * p,
+                          "ap_70": 0.2, "frames": 3, "command": "v2vlc eval ..."})
+    runs = {run_id(c, s): {"config": c, "scheme": s, "command": f"v2vlc train {c} --scheme {s}",
+                           "train_seconds": 60.0, "best_val_ap_50": 0.3, "feature_range": [0.0, 9.0],
+                           "checkpoint": "x.pt"} for c, s in RUNS}
+    return {"machine": {"cpus": 2, "platform": "test", "python": "3.11"}, "sizes": {"train": [1, 2]},
+            "epochs": 1, "seed": 0, "wall_seconds_this_invocation": 120.0, "train_seconds_total": 900.0,
+            "runs": runs, "evals": evals}
+
+
+def test_report_tables_curves_and_commands(tmp_path):
+    res = tmp_path / "results.json"
+    res.write_text(json.dumps(_results()))
+    out = write_report(res, tmp_path / "docs" / "RESULTS.md", discussion="Plain words.")
+    text = out.read_text()
+    for title in ("Table I", "Table II", "Table III", "Table IV", "## Discussion"):
+        assert title in text
+    # Scheme II V2VAM+LCRN is RUNS index of ("cpu_v2vam_lcrn", "lossy"); its cell pairs ours with the paper's
+    k = RUNS.index(("cpu_v2vam_lcrn", "lossy"))
+    assert f"| V2VAM+LCRN | lossy | {0.01 * k:.3f} (0.841) |" in text
+    assert (tmp_path / "docs" / "figures" / "ap_vs_loss.png").stat().st_size > 10_000
+    assert all(f"v2vlc train {c} --scheme {s}" in text for c, s in RUNS)
