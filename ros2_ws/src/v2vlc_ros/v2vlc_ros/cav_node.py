@@ -30,13 +30,11 @@ import sys
 import time
 from collections import OrderedDict, defaultdict
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from v2vlc_msgs.msg import FeatureMap, VehicleMeta
 
-from v2vlc_ros.node_util import DYN, QOS, StatusFile, cloud_to_numpy, percentiles, stamp_ns
+from v2vlc_ros.node_util import DYN, QOS, StatusFile, cloud_to_numpy, percentiles, run_node, stamp_ns
 
 
 class CavNode(Node):
@@ -163,31 +161,14 @@ class CavNode(Node):
         self.status.write(self.stats())
 
 
-def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    rc = 0
-    try:
-        node = CavNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:  # noqa: BLE001 - configuration errors: one line, exit code 2
-        print(f"cav_node: error: {exc}", file=sys.stderr)
-        rc = 2
-    finally:
-        if node is not None:
-            try:
-                s = node.stats()
-                node.status.write(s)
-                print("CAV_NODE_STATS " + json.dumps(s, sort_keys=True), flush=True)
-            except Exception:  # noqa: BLE001 - stats are best effort at shutdown
-                pass
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return rc
+def _on_exit(node) -> None:
+    s = node.stats()
+    node.status.write(s)
+    print("CAV_NODE_STATS " + json.dumps(s, sort_keys=True), flush=True)
 
+
+def main(args=None) -> int:
+    return run_node("cav_node", CavNode, args, on_exit=_on_exit)
 
 if __name__ == "__main__":
     sys.exit(main())

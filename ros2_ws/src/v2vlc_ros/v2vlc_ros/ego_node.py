@@ -41,10 +41,8 @@ import sys
 import time
 from collections import OrderedDict, defaultdict
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from v2vlc_msgs.msg import Detection3D, Detection3DArray, FeatureMap, VehicleMeta
@@ -56,6 +54,7 @@ from v2vlc_ros.node_util import (
     StatusFile,
     cloud_to_numpy,
     percentiles,
+    run_node,
     set_stamp,
     stamp_ns,
     str_list,
@@ -325,32 +324,17 @@ class EgoNode(Node):
             self.results = None
 
 
-def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    rc = 0
+def _on_exit(node) -> None:
     try:
-        node = EgoNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:  # noqa: BLE001 - configuration errors: one line, exit code 2
-        print(f"ego_node: error: {exc}", file=sys.stderr)
-        rc = 2
+        s = node.stats()
+        node.status.write(s)
+        print("EGO_NODE_STATS " + json.dumps(s, sort_keys=True), flush=True)
     finally:
-        if node is not None:
-            try:
-                s = node.stats()
-                node.status.write(s)
-                print("EGO_NODE_STATS " + json.dumps(s, sort_keys=True), flush=True)
-            except Exception:  # noqa: BLE001
-                pass
-            node.close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return rc
+        node.close()
 
+
+def main(args=None) -> int:
+    return run_node("ego_node", EgoNode, args, on_exit=_on_exit)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,18 +1,52 @@
-"""Small helpers shared by the CAV and ego nodes: message <-> numpy, status files, parameters."""
+"""Small helpers shared by the nodes: the node lifecycle, message <-> numpy, status files, parameters."""
 
 from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 
 import numpy as np
+import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 DYN = ParameterDescriptor(dynamic_typing=True)
 _FLOAT32 = 7  # sensor_msgs/PointField.FLOAT32
+
+
+def run_node(name: str, make_node, args=None, on_exit=None, errors=(Exception,)) -> int:
+    """The lifecycle every spinning node shares; returns the process exit code.
+
+    rclpy.init, build the node, spin until Ctrl-C or an external shutdown (exit 0); an error of
+    the kinds in ``errors`` while building/spinning (bad parameters, a missing checkpoint) is one
+    line on stderr and exit code 2, never a traceback. At the end ``on_exit(node)`` (final stats,
+    closing files and sessions) runs best effort, then the node is destroyed and rclpy shut down.
+    """
+    rclpy.init(args=args)
+    node, rc = None, 0
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except errors as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        rc = 2
+    finally:
+        if node is not None:
+            if on_exit is not None:
+                try:
+                    on_exit(node)
+                except Exception as exc:  # noqa: BLE001 - shutdown must go on
+                    print(f"{name}: error at shutdown: {exc}", file=sys.stderr)
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return rc
 
 
 def stamp_ns(header) -> int:

@@ -24,11 +24,9 @@ import sys
 import time
 from collections import defaultdict
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from v2vlc_ros.node_util import QOS, StatusFile, str_list
+from v2vlc_ros.node_util import QOS, StatusFile, run_node, str_list
 from v2vlc_ros.zenoh_link import get_message_class, parse_topic_spec
 
 
@@ -122,29 +120,15 @@ class Recorder(Node):
         self.file.close()
 
 
-def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    rc = 0
-    try:
-        node = Recorder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:  # noqa: BLE001
-        print(f"recorder: error: {exc}", file=sys.stderr)
-        rc = 2
-    finally:
-        if node is not None:
-            node.finish()
-            s = {"out": node.out, "messages": dict(node.counts)}
-            node.status.write(s)
-            print("RECORDER_STATS " + json.dumps(s, sort_keys=True), flush=True)
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return rc
+def _on_exit(node) -> None:
+    node.finish()
+    s = {"out": node.out, "messages": dict(node.counts)}
+    node.status.write(s)
+    print("RECORDER_STATS " + json.dumps(s, sort_keys=True), flush=True)
 
+
+def main(args=None) -> int:
+    return run_node("recorder", Recorder, args, on_exit=_on_exit)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -46,11 +46,9 @@ import time
 from collections import defaultdict
 
 import numpy as np
-import rclpy
 import zenoh
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
@@ -62,6 +60,7 @@ from v2vlc_ros.link_channel import (
     PacketStream,
     parse_value_range,
 )
+from v2vlc_ros.node_util import run_node
 
 FEATURE_TYPE = "v2vlc_msgs/msg/FeatureMap"
 QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
@@ -529,25 +528,8 @@ def encode_feature(msg, arr: np.ndarray) -> None:
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    rc = 0
-    try:
-        node = V2VLink()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ChannelConfigError, ValueError) as exc:
-        print(f"v2v_link: error: {exc}", file=sys.stderr)
-        rc = 2
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return rc
-
+    return run_node("v2v_link", V2VLink, args, on_exit=lambda node: node.close(),
+                    errors=(ChannelConfigError, ValueError))
 
 if __name__ == "__main__":
     sys.exit(main())
