@@ -25,7 +25,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 
 from v2vlc_core.errors import V2VLCError
-from v2vlc_core.geometry.boxes import box_corners_bev
+from v2vlc_core.geometry.boxes import as_boxes, box_corners_bev
 from v2vlc_core.geometry.iou import rotated_iou_bev
 
 
@@ -34,14 +34,7 @@ class EvalError(V2VLCError):
 
 
 def _boxes(x, what: str) -> np.ndarray:
-    a = np.asarray(x if x is not None else np.zeros((0, 7)), dtype=np.float64)
-    if a.size == 0:
-        return a.reshape(0, 7)
-    if a.ndim != 2 or a.shape[1] != 7:
-        raise EvalError(f"ap: {what} must be (N, 7) [x, y, z, l, w, h, yaw], got shape {a.shape}")
-    if not np.isfinite(a).all():
-        raise EvalError(f"ap: {what} holds NaN or Inf")
-    return a
+    return as_boxes(x, f"ap: {what}", EvalError)
 
 
 def _xy_range(eval_range) -> tuple[float, float, float, float]:

@@ -8,6 +8,19 @@ import numpy as np
 from .poses import pose_to_matrix
 
 
+def as_boxes(x, what: str, error: type[Exception] = ValueError) -> np.ndarray:
+    """`x` as a float64 (N, 7) box array (None or empty -> (0, 7)); raises `error` naming `what`
+    for a wrong shape or non-finite values."""
+    a = np.asarray(x if x is not None else np.zeros((0, 7)), dtype=np.float64)
+    if a.size == 0:
+        return a.reshape(0, 7)
+    if a.ndim != 2 or a.shape[1] != 7:
+        raise error(f"{what} must be (N, 7) [x, y, z, l, w, h, yaw], got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise error(f"{what} holds NaN or Inf")
+    return a
+
+
 def wrap_angle(a):
     """Wrap angles to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

@@ -16,7 +16,7 @@ import torch
 
 from v2vlc_core.errors import V2VLCError
 
-from .boxes import box_corners_bev
+from .boxes import as_boxes, box_corners_bev
 
 _CHUNK = 20000  # pairs per vectorised batch (~24*2*8 B each -> a few MB)
 _SPARSE_PAIRS_PER_BOX = 8  # NMS: precompute all candidate IoUs below this pair density
@@ -28,14 +28,7 @@ class BoxShapeError(V2VLCError):
 
 
 def _as_boxes(b, name: str) -> np.ndarray:
-    arr = np.asarray(b, dtype=np.float64)
-    if arr.size == 0:
-        return arr.reshape(0, 7)
-    if arr.ndim != 2 or arr.shape[1] != 7:
-        raise BoxShapeError(f"iou: {name} must be (N, 7) [x, y, z, l, w, h, yaw], got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise BoxShapeError(f"iou: {name} holds NaN or Inf")
-    return arr
+    return as_boxes(b, f"iou: {name}", BoxShapeError)
 
 
 def _cross(ax, ay, bx, by):
