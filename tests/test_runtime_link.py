@@ -43,7 +43,7 @@ def test_feature_crosses_link_bit_exact(tmp_path):
     try:
         da, db, _ = _pair(procs, tmp_path, "/cav_1/feature")
         echo = _echo(procs, db, "/cav_1/feature", 2, tmp_path / "echo.txt")
-        _probe_pub(procs, da, "/cav_1/feature", 6)
+        _probe_pub(procs, da, "/cav_1/feature", 40)  # a 4 s window covers discovery under load
         assert echo.wait(timeout=25) == 0, procs.log("echo") + procs.log("link_b")
         want = hashlib.sha256(np.random.default_rng(3).standard_normal((16, 20, 30), dtype=np.float32)
                               .astype("<f4").tobytes()).hexdigest()
@@ -114,7 +114,9 @@ def test_malformed_samples_rejected_and_link_survives(tmp_path):
         assert st, read_json(tmp_path / "b.json")
         # the link is still alive and delivers a valid feature afterwards
         echo = _echo(procs, db, "/cav_1/feature", 1, tmp_path / "echo.txt")
-        _probe_pub(procs, da, "/cav_1/feature", 5)
+        # a 4 s window of messages: DDS discovery of the new echo (domain B) and probe (domain A)
+        # takes seconds on a loaded 2-core machine, and what is sent before it is not delivered
+        _probe_pub(procs, da, "/cav_1/feature", 40)
         assert echo.wait(timeout=25) == 0, procs.log("link_b")
         assert procs.procs[1][1].poll() is None
     finally:
