@@ -82,7 +82,7 @@ def train_runs(out: Path, data_dir: Path, epochs: int, max_frames: int, runs=RUN
 def eval_runs(out: Path, data_dir: Path, runs_info: dict, seed: int, max_frames: int, log=print) -> list[dict]:
     """Evaluate every run under every channel on both test splits, plus the loss sweep."""
     from .checkpoint import load_model
-    from .eval.evaluate import make_loader, run_inference, summarise
+    from .eval.evaluate import make_loader, result_record, run_inference
 
     results = []
     evals_dir = out / "evals"
@@ -111,11 +111,7 @@ def eval_runs(out: Path, data_dir: Path, runs_info: dict, seed: int, max_frames:
                 t0 = time.perf_counter()
                 frames = run_inference(model, loaders[split], channel=channel, p=p, seed=seed,
                                        desc=tag, progress=False)
-                res = summarise(frames) | {
-                    "method": cfg.name, "scheme": state.get("scheme"), "channel": channel,
-                    "p": "U[0,1]" if (p is None and channel != "ideal") else (0.0 if channel == "ideal" else p),
-                    "seed": seed, "checkpoint": run["checkpoint"], "data": str(data_dir / split),
-                    "wall_s": round(time.perf_counter() - t0, 2)}
+                res = result_record(frames, cfg, state, channel, p, seed, run["checkpoint"], data_dir / split, t0)
                 path.write_text(json.dumps(res, indent=2) + "\n")
                 log(f"[study] eval {tag}: AP50 {res['ap_50']:.3f} AP70 {res['ap_70']:.3f}  (v2vlc {_cmd_str(args)})")
             res = json.loads(path.read_text())

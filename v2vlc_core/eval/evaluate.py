@@ -72,6 +72,20 @@ def frames_to_json(frames: list[dict]) -> list[dict]:
         "gt_boxes": np.round(f["gt_boxes"], 6).tolist()} for f in frames]
 
 
+def result_record(frames: list[dict], cfg: ExperimentConfig, state: dict, channel: str, p: float | None,
+                  seed: int, checkpoint, data_dir, started: float, opencood_order: bool = False) -> dict:
+    """The evaluation JSON (`v2vlc eval --json`, the study's evals/): AP plus what produced it."""
+    result = summarise(frames, opencood_order=opencood_order)
+    result.update({
+        "method": cfg.name, "scheme": state.get("scheme", "unknown"), "channel": channel,
+        "p": "U[0,1]" if (p is None and channel != "ideal") else (0.0 if channel == "ideal" else p),
+        "seed": seed, "checkpoint": str(checkpoint), "data": str(data_dir),
+        "feature_range": state.get("feature_range"),
+        "infer_ms_mean": float(np.mean([f["infer_ms"] for f in frames])) if frames else 0.0,
+        "wall_s": round(time.perf_counter() - started, 2)})
+    return result
+
+
 def evaluate_checkpoint(ckpt: str | Path, data_dir: str | Path, channel: str = "ideal", p: float | None = None,
                         seed: int = 0, opencood_order: bool = False, max_frames: int = 0,
                         batch_size: int = 1, progress: bool = True):
@@ -82,12 +96,4 @@ def evaluate_checkpoint(ckpt: str | Path, data_dir: str | Path, channel: str = "
     loader = make_loader(data_dir, cfg, train=False, batch_size=batch_size, max_frames=max_frames)
     t0 = time.perf_counter()
     frames = run_inference(model, loader, channel=channel, p=p, seed=seed, progress=progress)
-    result = summarise(frames, opencood_order=opencood_order)
-    result.update({
-        "method": cfg.name, "scheme": state.get("scheme", "unknown"), "channel": channel,
-        "p": "U[0,1]" if (p is None and channel != "ideal") else (0.0 if channel == "ideal" else p),
-        "seed": seed, "checkpoint": str(ckpt), "data": str(data_dir),
-        "feature_range": state.get("feature_range"),
-        "infer_ms_mean": float(np.mean([f["infer_ms"] for f in frames])) if frames else 0.0,
-        "wall_s": round(time.perf_counter() - t0, 2)})
-    return result, frames
+    return result_record(frames, cfg, state, channel, p, seed, ckpt, data_dir, t0, opencood_order), frames
