@@ -65,9 +65,11 @@ def test_packet_channel_full_loss_delivers_nothing_and_counts(tmp_path):
         da, db, _ = _pair(procs, tmp_path, "/cav_1/feature",
                           rx_extra={"channel": "packet", "per": 1.0, "mtu": 1000})
         _echo(procs, db, "/cav_1/feature", 1, tmp_path / "echo.txt", duration=20.0)
-        # the Zenoh peers connect asynchronously: the first few may go out before B subscribed
-        pub = _probe_pub(procs, da, "/cav_1/feature", 12)
-        assert pub.wait(timeout=25) == 0
+        assert wait_for(lambda: (read_json(tmp_path / "b.json") or {}).get("peers", 0) >= 1, 15)
+        # the Zenoh peers connect and DDS discovers asynchronously, seconds on a loaded 2-core
+        # machine: a 4 s window of messages leaves enough after discovery
+        pub = _probe_pub(procs, da, "/cav_1/feature", 40)
+        assert pub.wait(timeout=30) == 0
         st = wait_for(lambda: (s := read_json(tmp_path / "b.json")) and s["rx"].get("1/cav_1/feature", {})
                       .get("received", 0) >= 5 and s, 8)
         assert st, read_json(tmp_path / "b.json")
