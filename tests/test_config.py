@@ -30,8 +30,10 @@ def test_paper_and_cpu_families_differ_only_in_numbers():
                 if k not in ("name", "description")}
 
     assert kinds(paper) == kinds(cpu)
+    # switches are equal; F's pooling window is a size in cells, scaled with the grid
     for section in ("fusion", "channel"):
-        assert {k: v for k, v in paper[section].items()} == {k: v for k, v in cpu[section].items()}
+        assert {k: v for k, v in paper[section].items() if k != "pool_kernel"} == {
+            k: v for k, v in cpu[section].items() if k != "pool_kernel"}
 
 
 def _write(tmp_path, name, data):

@@ -154,15 +154,36 @@ def test_v2vam_ablation_semantics():
         pooled = torch.cat(
             [F.max_pool2d(fused, 3, 1, 1), F.avg_pool2d(fused, 3, 1, 1, count_include_pad=False)], 1
         )
-        torch.testing.assert_close(m(x, RL), F.relu(m.out_conv(pooled)))
+        torch.testing.assert_close(m(x, RL), F.relu(m.out_norm(m.out_conv(pooled))))
         # w/o intra, identity: an ego-only sample is F(H_e)
         m = _build("v2vam", seed=2, intra=False)
         e = x[:1]
         pooled = torch.cat([F.max_pool2d(e, 3, 1, 1), F.avg_pool2d(e, 3, 1, 1, count_include_pad=False)], 1)
-        torch.testing.assert_close(m(e, torch.tensor([1])), F.relu(m.out_conv(pooled)))
+        torch.testing.assert_close(m(e, torch.tensor([1])), F.relu(m.out_norm(m.out_conv(pooled))))
         # full V2VAM, ego-only: A_inter = 0, so CAVs of other samples never matter
         m = _build("v2vam", seed=3)
         torch.testing.assert_close(m(x, RL)[0], m(x[:1], torch.tensor([1]))[0])
+
+
+def test_v2vam_pool_kernel_one_is_conv_of_the_sum():
+    x = _feats(seed=13)
+    m = _build("v2vam", seed=6, inter=False, pool_kernel=1)
+    with torch.no_grad():
+        fused = m.intra_att(x[[0, 1, 4]]) + torch.stack([torch.zeros(C, H, W), x[2] + x[3], x[5]])
+        torch.testing.assert_close(m(x, RL), F.relu(m.out_norm(m.out_conv(torch.cat([fused, fused], 1)))))
+    with pytest.raises(ConfigError, match="pool_kernel"):
+        build_fusion("v2vam", C, pool_kernel=2)
+
+
+def test_v2vam_output_norm_makes_F_independent_of_the_feature_scale():
+    # Untrained (gamma = 0) V2VAM is linear in its input up to F's norm: with the norm, a 4x larger
+    # sum (e.g. more CAVs seeing the same car) reaches the head on the same scale; without, not.
+    x = _feats(seed=14)
+    normed = _build("v2vam", seed=7).train()
+    bare = _build("v2vam", seed=7, out_norm=False).train()
+    with torch.no_grad():
+        torch.testing.assert_close(normed(4 * x, RL), normed(x, RL), rtol=1e-2, atol=1e-2)
+        assert float((bare(4 * x, RL) - bare(x, RL)).abs().max()) > 1.0
 
 
 def _cav_location_matters(mod, x, u, agent, y, xx):

@@ -53,6 +53,13 @@ def test_train_resume_and_eval(tiny_data, tmp_path):
     assert "resumed" in res.stdout + res.stderr
     hist = json.loads((run / "history.json").read_text())
     assert [e["epoch"] for e in hist["epochs"]] == [1, 2]
+    # every checkpoint carries the feature range of its own weights (measured the trainer's way)
+    from v2vlc_core.eval.evaluate import make_loader
+    from v2vlc_core.train.trainer import measure_feature_range
+    for name in ("last.pt", "best.pt"):
+        model, cfg, state = load_model(run / name)
+        loader = make_loader(tiny_data / "train", cfg, train=True, batch_size=cfg.train.batch_size)
+        assert state["feature_range"] == measure_feature_range(model, loader, torch.device("cpu"))
 
     out_json, dump = tmp_path / "eval.json", tmp_path / "dets.json"
     res = _cli("eval", run / "last.pt", "--data", tiny_data / "validate", "--channel", "lossy", "--p", "0.5",

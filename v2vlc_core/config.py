@@ -111,10 +111,14 @@ class FusionConfig:
     uncertainty: bool = False  # V2VAM: LCRN's repair uncertainty down-weights inter-attention logits
     passes: int = 2  # consecutive criss-cross attention passes
     residual: bool = True  # V2VAM: CCNet form kv + gamma * attention per pass (gamma from 0)
+    pool_kernel: int = 3  # V2VAM's F: window of its stride-1 max and average pooling (cells)
+    out_norm: bool = True  # V2VAM's F: BatchNorm between its conv and ReLU
 
     def validate(self, where):
         _check(self.method in FUSION_METHODS, where, "method", f"must be one of {FUSION_METHODS}")
         _check(self.passes >= 1, where, "passes", "must be >= 1")
+        _check(self.pool_kernel >= 1 and self.pool_kernel % 2 == 1, where, "pool_kernel",
+               "must be a positive odd integer")
         _check(self.method != "v2vam" or self.intra or self.inter, where, "intra/inter",
                "V2VAM needs at least one of its two branches")
 

@@ -19,7 +19,10 @@ backbone:
   num_upsample_filters: [48, 48, 48]
   shrink_channels: 64
   shrink_stride: 2
-fusion: {method: none, uncertainty: false}
+# V2VAM's F pools over 1 cell here: the paper's 3x3 window spans 4.8 m at its 1.6 m cells, ours would
+# span 7.2 m at 2.4 m cells, more than a car and the gap between parked cars (measured on the twin,
+# Scheme I, det loss after 2 epochs: 1.03 with 1x1, 1.36 with 3x3; No Fusion 1.20).
+fusion: {method: none, uncertainty: false, pool_kernel: 1}
 lcrn: {enabled: false, kernel_size: 5, base_channels: 32, uncertainty: true}
 # Anchors sized to the twin's cars; positives from IoU 0.45 because the 2.4 m anchor spacing of
 # the stride-4 grid at 0.6 m pillars leaves most cars without any anchor above 0.6 (measured).

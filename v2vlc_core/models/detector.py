@@ -171,4 +171,5 @@ def _fusion_options(cfg: ExperimentConfig) -> dict:
         return {}
     return {"intra": cfg.fusion.intra, "inter": cfg.fusion.inter,
             "uncertainty": cfg.fusion.uncertainty, "passes": cfg.fusion.passes,
-            "residual": cfg.fusion.residual}
+            "residual": cfg.fusion.residual, "pool_kernel": cfg.fusion.pool_kernel,
+            "out_norm": cfg.fusion.out_norm}

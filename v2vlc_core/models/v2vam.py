@@ -62,6 +62,7 @@ class V2VAM(nn.Module):
             attention only). In the inter branch the pass-through of CAV i is gated by
             min(1, b_i^-s), so uncertain repaired locations are down-weighted there too.
             ``residual=False`` is the bare formula.
+        out_norm: BatchNorm between F's conv and its ReLU (default; the backbone's conv form).
     """
 
     def __init__(
@@ -78,6 +79,7 @@ class V2VAM(nn.Module):
         out_kernel: int = 3,
         uncertainty_init: float = 1.0,
         residual: bool = True,
+        out_norm: bool = True,
     ):
         super().__init__()
         for key, val in (("intra_off", intra_off), ("inter_off", inter_off)):
@@ -102,7 +104,12 @@ class V2VAM(nn.Module):
             self.uncertainty_alpha = nn.Parameter(torch.tensor(math.log(math.expm1(uncertainty_init))))
         else:
             self.register_parameter("uncertainty_alpha", None)
-        self.out_conv = nn.Conv2d(2 * channels, channels, out_kernel, padding=out_kernel // 2)
+        self.out_conv = nn.Conv2d(2 * channels, channels, out_kernel, padding=out_kernel // 2,
+                                  bias=not out_norm)
+        # BatchNorm between F's conv and its ReLU, as every conv of the PointPillars backbone has:
+        # A = A_intra + sum_i A_inter_i grows with the number of CAVs, and without it the head
+        # sees a differently scaled feature for every CAV count (measured: far slower training).
+        self.out_norm = nn.BatchNorm2d(channels, eps=1e-3, momentum=0.01) if out_norm else nn.Identity()
 
     def uncertainty_weight(self) -> torch.Tensor | None:
         """The learned s > 0 multiplying log b in the inter-attention logit bias (None if off)."""
@@ -141,4 +148,4 @@ class V2VAM(nn.Module):
             ],
             dim=1,
         )
-        return F.relu(self.out_conv(pooled))
+        return F.relu(self.out_norm(self.out_conv(pooled)))

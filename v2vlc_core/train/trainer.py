@@ -147,15 +147,18 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
             log(" ".join(f"{k}={v}" for k, v in epoch_log.items()))
     if is_main:
         history["train_seconds"] = round(time.perf_counter() - t_start, 1)
-        range_ = measure_feature_range(model, loader, device, max_batches=8)
-        history["feature_range"] = range_
-        for name in ("last.pt", "best.pt"):
+        # Each checkpoint gets the range of ITS OWN weights' shared feature (best.pt is usually
+        # an earlier epoch than last.pt); the model ends with the last epoch's weights.
+        for name in ("best.pt", "last.pt"):
             p = out_dir / name
             if p.is_file():
                 state = read_checkpoint(p)
                 state.pop("config_obj")
-                state["feature_range"] = range_
+                model.load_state_dict(state["model"])
+                state["feature_range"] = measure_feature_range(model, loader, device, max_batches=8)
                 torch.save(state, p)
+                history[f"feature_range_{p.stem}"] = state["feature_range"]
+        history["feature_range"] = history.get("feature_range_last")
         (out_dir / "history.json").write_text(json.dumps(history, indent=2))
     if distributed:
         dist.barrier()
