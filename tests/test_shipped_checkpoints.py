@@ -30,3 +30,24 @@ def test_shipped_checkpoint_reproduces_recorded_ap(name, channel):
     assert result["frames"] == want["frames"] == len(frames)
     for key in ("ap_30", "ap_50", "ap_70"):
         assert abs(result[key] - want[key]) <= 0.01, (name, channel, key, result[key], want[key])
+
+
+def test_one_pass_over_several_channels_equals_separate_evaluations():
+    # the study encodes each frame once for all its channel jobs; each job must give exactly what
+    # its own `v2vlc eval` run gives (same seeded corruption, same detections)
+    import numpy as np
+
+    from v2vlc_core.eval.evaluate import make_loader, run_inference, run_inference_jobs
+
+    model, cfg, _ = load_model(REPO / RECORDED["cpu_v2vam_lcrn__lossy"]["checkpoint"])
+    loader = make_loader(FIXTURE, cfg, train=False, batch_size=1)
+    jobs = [("ideal", None), ("lossy", 0.5), ("ch_lossy", None), ("lossy", None)]
+    together = run_inference_jobs(model, loader, jobs, seed=4, progress=False)
+    for (channel, p), frames in zip(jobs, together):
+        alone = run_inference(model, loader, channel=channel, p=p, seed=4, progress=False)
+        assert len(alone) == len(frames) == 3
+        for a, b in zip(alone, frames):
+            np.testing.assert_array_equal(a["pred_boxes"], b["pred_boxes"])
+            np.testing.assert_array_equal(a["pred_scores"], b["pred_scores"])
+    # and the channels really differ (the test would be empty otherwise)
+    assert not all(np.array_equal(a["pred_scores"], b["pred_scores"]) for a, b in zip(together[0], together[1]))

@@ -117,3 +117,11 @@ def test_ddp_two_gloo_processes(tiny_data, tmp_path):
     assert hist["epochs"][0]["steps"] == 1
     model, cfg, _ = load_model(run / "last.pt")
     assert cfg.name == "cpu_avefuse"
+
+
+def test_overridden_run_length_keeps_the_schedule_shape():
+    from v2vlc_core.train.trainer import lr_step_epochs
+
+    assert lr_step_epochs(10, 14, 14) == 10  # the config's own length: its own step
+    assert lr_step_epochs(10, 14, 6) == 4 and lr_step_epochs(10, 14, 28) == 20
+    assert lr_step_epochs(10, 14, 1) == 1

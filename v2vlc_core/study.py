@@ -45,7 +45,7 @@ def ensure_data(data_dir: Path, sizes: dict, seed: int, log=print) -> None:
             continue
         cmd = ["v2vlc", "scenes", "generate", "--out", str(data_dir), "--split", split, "--scenes", str(scenes),
                "--frames", str(frames), "--seed", str(seed + {"train": 0, "validate": 1, "test": 2,
-                                                              "test_heldout": 3}[split])]
+                                                              "test_heldout": 3}[split]), "--binary-pcd"]
         log(f"[study] data: {_cmd_str(cmd)}")
         _run_cli(cmd[1:])
 
@@ -79,10 +79,24 @@ def train_runs(out: Path, data_dir: Path, epochs: int, max_frames: int, runs=RUN
     return info
 
 
+def _eval_step(rid: str, run: dict, evals_dir: Path, data_dir: Path, split: str, channel: str, p, seed: int,
+               max_frames: int):
+    """(tag, JSON path, `v2vlc eval` arguments) of one evaluation of the study."""
+    tag = f"{rid}__{split}__{channel}__{'U' if p is None else p}"
+    path = evals_dir / f"{tag}.json"
+    args = ["eval", run["checkpoint"], "--data", str(data_dir / split), "--channel", channel,
+            "--seed", str(seed), "--json", str(path)]
+    if p is not None:
+        args += ["--p", str(p)]
+    if max_frames:
+        args += ["--max-frames", str(max_frames)]
+    return tag, path, args
+
+
 def eval_runs(out: Path, data_dir: Path, runs_info: dict, seed: int, max_frames: int, log=print) -> list[dict]:
     """Evaluate every run under every channel on both test splits, plus the loss sweep."""
     from .checkpoint import load_model
-    from .eval.evaluate import make_loader, result_record, run_inference
+    from .eval.evaluate import make_loader, result_record, run_inference_jobs
 
     results = []
     evals_dir = out / "evals"
@@ -91,29 +105,24 @@ def eval_runs(out: Path, data_dir: Path, runs_info: dict, seed: int, max_frames:
         jobs = [(split, ch, None) for split in SPLITS for ch in CHANNELS]
         if run["scheme"] == "lossy" or run["config"] in ("cpu_v2vam", "cpu_none"):
             jobs += [("test", "lossy", p) for p in CURVE_P]
-        model = cfg = None
-        loaders = {}
-        for split, channel, p in jobs:
-            tag = f"{rid}__{split}__{channel}__{'U' if p is None else p}"
-            path = evals_dir / f"{tag}.json"
-            args = ["eval", run["checkpoint"], "--data", str(data_dir / split), "--channel", channel,
-                    "--seed", str(seed), "--json", str(path)]
-            if p is not None:
-                args += ["--p", str(p)]
-            if max_frames:
-                args += ["--max-frames", str(max_frames)]
+        steps = [(job, _eval_step(rid, run, evals_dir, data_dir, *job, seed, max_frames)) for job in jobs]
+        todo: dict[str, list] = {}
+        for (split, channel, p), (tag, path, args) in steps:
             if not path.is_file():
-                if model is None:
-                    model, cfg, state = load_model(run["checkpoint"])
-                if split not in loaders:
-                    loaders[split] = make_loader(data_dir / split, cfg, train=False, batch_size=1,
-                                                 max_frames=max_frames)
-                t0 = time.perf_counter()
-                frames = run_inference(model, loaders[split], channel=channel, p=p, seed=seed,
-                                       desc=tag, progress=False)
+                todo.setdefault(split, []).append((channel, p, tag, path, args))
+        if todo:
+            model, cfg, state = load_model(run["checkpoint"])
+        for split, split_jobs in todo.items():
+            # one pass over the split: each frame is encoded once for all of its channel jobs
+            loader = make_loader(data_dir / split, cfg, train=False, batch_size=1, max_frames=max_frames)
+            t0 = time.perf_counter()
+            per_job = run_inference_jobs(model, loader, [(c, p) for c, p, *_ in split_jobs], seed=seed,
+                                         desc=f"{rid} {split}", progress=False)
+            for (channel, p, tag, path, args), frames in zip(split_jobs, per_job):
                 res = result_record(frames, cfg, state, channel, p, seed, run["checkpoint"], data_dir / split, t0)
                 path.write_text(json.dumps(res, indent=2) + "\n")
                 log(f"[study] eval {tag}: AP50 {res['ap_50']:.3f} AP70 {res['ap_70']:.3f}  (v2vlc {_cmd_str(args)})")
+        for (split, channel, p), (_tag, path, args) in steps:
             res = json.loads(path.read_text())
             results.append({"run": rid, "config": run["config"], "scheme": run["scheme"], "split": split,
                             "channel": channel, "p": None if p is None else p, "sweep": p is not None,

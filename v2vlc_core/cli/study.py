@@ -13,11 +13,15 @@ def register(sub):
     r = g.add_parser("run", help="train + evaluate everything (resumable)")
     r.add_argument("--out", default="runs/study", help="study folder (runs/, evals/, results.json)")
     r.add_argument("--data", default="data/study", help="where the generated splits live / are generated")
-    r.add_argument("--train-scenes", type=int, default=12)
-    r.add_argument("--val-scenes", type=int, default=2)
+    # Training frames come from many short scenes (consecutive 10 Hz frames are near copies);
+    # the test splits keep longer scenes. Sized so the whole study fits 2 hours on 2 cores.
+    r.add_argument("--train-scenes", type=int, default=24)
+    r.add_argument("--val-scenes", type=int, default=4)
+    r.add_argument("--train-frames", type=int, default=10, help="frames per train / validate scene")
     r.add_argument("--test-scenes", type=int, default=4)
-    r.add_argument("--frames", type=int, default=20, help="frames per scene")
-    r.add_argument("--epochs", type=int, default=6, help="epochs per training run")
+    r.add_argument("--frames", type=int, default=20, help="frames per test / test_heldout scene")
+    r.add_argument("--epochs", type=int, default=4,
+                   help="epochs per training run (the learning-rate drop scales with it)")
     r.add_argument("--max-eval-frames", type=int, default=0)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--only", nargs="*", default=None, help="only these run ids (config__scheme)")
@@ -34,7 +38,7 @@ def _run(args):
     from ..study import RUNS, run_id, run_study
 
     runs = RUNS if not args.only else [r for r in RUNS if run_id(*r) in set(args.only)]
-    sizes = {"train": (args.train_scenes, args.frames), "validate": (args.val_scenes, args.frames),
+    sizes = {"train": (args.train_scenes, args.train_frames), "validate": (args.val_scenes, args.train_frames),
              "test": (args.test_scenes, args.frames), "test_heldout": (args.test_scenes, args.frames)}
     run_study(args.out, args.data, sizes, epochs=args.epochs, seed=args.seed,
               max_eval_frames=args.max_eval_frames, runs=runs)

@@ -14,7 +14,7 @@ def register(sub):
     p.add_argument("--data", required=True, help="training split folder (OPV2V layout)")
     p.add_argument("--val", default=None, help="validation split folder (periodic validation AP)")
     p.add_argument("--out", required=True, help="run folder for checkpoints and history")
-    p.add_argument("--epochs", type=int, default=None, help="override train.epochs of the config")
+    p.add_argument("--epochs", type=int, default=None, help="override train.epochs of the config (the learning-rate drop moves to the same fraction of the run)")
     p.add_argument("--max-frames", type=int, default=0, help="use at most this many training frames")
     p.add_argument("--no-resume", action="store_true", help="start over even if RUN_DIR/last.pt exists")
     p.set_defaults(func=_run)

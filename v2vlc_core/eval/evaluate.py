@@ -33,26 +33,40 @@ def run_inference(model, loader, channel: str = "ideal", p: float | None = None,
     `channel`/`p` corrupt every non-ego shared feature (p=None: p ~ U[0,1] per CAV per frame);
     the corruption draws from one generator seeded by `seed`, so a run is reproducible.
     """
+    return run_inference_jobs(model, loader, [(channel, p)], seed=seed, eval_range=eval_range,
+                              progress=progress, desc=desc)[0]
+
+
+@torch.no_grad()
+def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, progress: bool = True,
+                       desc: str = "eval") -> list[list[dict]]:
+    """``run_inference`` for several (channel, p) jobs in one pass over the loader: every frame is
+    encoded once and then run under each job. Each job has its own generator seeded by `seed`,
+    so job j gives exactly what ``run_inference(..., channel=c_j, p=p_j, seed=seed)`` gives.
+    ``infer_ms`` of a frame is its encode time plus the job's own time (a full single-job frame)."""
     model.eval()
-    gen = torch.Generator().manual_seed(seed)
-    frames = []
+    gens = [torch.Generator().manual_seed(seed) for _ in jobs]
+    frames: list[list[dict]] = [[] for _ in jobs]
     bar = tqdm(loader, desc=desc, unit="batch", disable=not progress, leave=False)
     for batch in bar:
         t0 = time.perf_counter()
-        out = model(batch, channel_mode=channel, p=p, generator=gen)
-        dets = model.decode(out)
-        dt = (time.perf_counter() - t0) / max(1, len(dets))
-        for b, (boxes, scores) in enumerate(dets):
-            meta = batch["meta"][b]
-            gt = batch["gt_boxes"][b][batch["gt_mask"][b]].cpu().numpy()
-            if eval_range is not None:
-                gt = filter_to_range(gt, eval_range)
-            frames.append({
-                "scenario": meta["scenario"], "timestamp": meta["timestamp"], "ego_id": meta["ego_id"],
-                "cav_ids": meta["cav_ids"], "pred_boxes": np.asarray(boxes, dtype=np.float64),
-                "pred_scores": np.asarray(scores, dtype=np.float64), "gt_boxes": gt.astype(np.float64),
-                "infer_ms": dt * 1000.0,
-            })
+        clean = model.encode_batch(batch)
+        t_encode = time.perf_counter() - t0
+        for j, (channel, p) in enumerate(jobs):
+            t1 = time.perf_counter()
+            dets = model.decode(model.forward_features(clean, batch["record_len"], channel, p, gens[j]))
+            dt = (t_encode + time.perf_counter() - t1) / max(1, len(dets))
+            for b, (boxes, scores) in enumerate(dets):
+                meta = batch["meta"][b]
+                gt = batch["gt_boxes"][b][batch["gt_mask"][b]].cpu().numpy()
+                if eval_range is not None:
+                    gt = filter_to_range(gt, eval_range)
+                frames[j].append({
+                    "scenario": meta["scenario"], "timestamp": meta["timestamp"], "ego_id": meta["ego_id"],
+                    "cav_ids": meta["cav_ids"], "pred_boxes": np.asarray(boxes, dtype=np.float64),
+                    "pred_scores": np.asarray(scores, dtype=np.float64), "gt_boxes": gt.astype(np.float64),
+                    "infer_ms": dt * 1000.0,
+                })
     return frames
 
 

@@ -117,15 +117,26 @@ class CooperativeDetector(nn.Module):
             fusion aux (``repaired``, ``log_scale`` with LCRN).
         """
         mode = channel_mode or channel or "ideal"
-        if mode not in CHANNEL_MODES:
-            raise ConfigError(f"detector.forward: channel must be one of {CHANNEL_MODES}, got {mode!r}")
+        return self.forward_features(self.encode_batch(batch), batch["record_len"], mode, p, generator)
+
+    def encode_batch(self, batch: dict) -> torch.Tensor:
+        """The clean shared features (A, C, H, W) of a batch (step 1 of the data flow)."""
         dev = self.anchors.device
-        record_len = torch.as_tensor(batch["record_len"], dtype=torch.long).reshape(-1)
-        num_agents = int(record_len.sum())
-        clean = self.encode(torch.as_tensor(batch["voxels"], device=dev),
-                            torch.as_tensor(batch["num_points"], device=dev),
-                            torch.as_tensor(batch["coords"], device=dev), num_agents)
-        received, p_used, _ = corrupt_shared(clean, record_len, mode, p=p, value_range=self.value_range,
+        num_agents = int(torch.as_tensor(batch["record_len"]).sum())
+        return self.encode(torch.as_tensor(batch["voxels"], device=dev),
+                           torch.as_tensor(batch["num_points"], device=dev),
+                           torch.as_tensor(batch["coords"], device=dev), num_agents)
+
+    def forward_features(self, clean: torch.Tensor, record_len, channel: str = "ideal", p: float | None = None,
+                         generator: torch.Generator | None = None) -> dict:
+        """Steps 2-4 (channel, repair + fusion, head) on already encoded clean features; the
+        same output dict as :meth:`forward`. Lets an evaluation encode a frame once and run it
+        under several channels."""
+        if channel not in CHANNEL_MODES:
+            raise ConfigError(f"detector.forward: channel must be one of {CHANNEL_MODES}, got {channel!r}")
+        dev = self.anchors.device
+        record_len = torch.as_tensor(record_len, dtype=torch.long).reshape(-1)
+        received, p_used, _ = corrupt_shared(clean, record_len, channel, p=p, value_range=self.value_range,
                                              generator=generator)
         rl_dev = record_len.to(dev)
         fused, aux = self.fuse(received, rl_dev)

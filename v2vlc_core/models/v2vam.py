@@ -1,10 +1,10 @@
 """V2VAM: the paper's V2V attention module (intra-vehicle + uncertainty-aware inter-vehicle
 attention, each with two consecutive criss-cross attention passes, then F = max-pool +
-avg-pool + conv + ReLU).
+avg-pool + conv + BN + ReLU).
 
     A_intra = CC2(CC1(H_e, H_e))                        Q, K, V from the ego
     A_inter = sum_i CC2'(H_e, CC1'(H_e, H_s_i))         Q from the ego, K, V from CAV i
-    A_out   = ReLU(conv([maxpool(A), avgpool(A)])),  A = A_intra + A_inter
+    A_out   = ReLU(BN(conv([maxpool(A), avgpool(A)]))),  A = A_intra + A_inter
 
 Uncertainty-aware inter-vehicle attention (the paper names it but does not define it; our
 design): the LCRN predicts a per-location Laplace scale b = exp(log_scale) of its repair

@@ -65,7 +65,8 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
     torch.manual_seed(tc.seed)
     model = CooperativeDetector(cfg).to(device)
     optim = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
-    sched = torch.optim.lr_scheduler.StepLR(optim, step_size=tc.lr_step_epochs, gamma=tc.lr_gamma)
+    sched = torch.optim.lr_scheduler.StepLR(optim, step_size=lr_step_epochs(tc.lr_step_epochs, tc.epochs, n_epochs),
+                                            gamma=tc.lr_gamma)
     channel_gen = torch.Generator().manual_seed(tc.seed * 1000 + 17 + rank)
     shuffle_gen = torch.Generator().manual_seed(tc.seed)
     history = {"config": cfg.name, "scheme": scheme, "epochs": [], "best_ap_50": -1.0}
@@ -164,6 +165,15 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
         dist.barrier()
         dist.destroy_process_group()
     return history
+
+
+def lr_step_epochs(step: int, config_epochs: int, n_epochs: int) -> int:
+    """The learning-rate drop of a run whose length is overridden (``--epochs``) sits at the same
+    fraction of training as in the config (10 of 14 -> 4 of 6), so a short run still gets its
+    low-rate phase; the config's own length keeps the config's step."""
+    if n_epochs == config_epochs:
+        return step
+    return max(1, round(step * n_epochs / config_epochs))
 
 
 @torch.no_grad()
