@@ -8,7 +8,7 @@ One documented command for the shipped models (README "Shipped checkpoints"):
 - cpu_v2vam__ideal.pt      : V2VAM trained in Scheme I (collapses under loss in the paper).
 
 Each is trained with `v2vlc train <config> --scheme S --data DATA/train --val DATA/validate`, then
-evaluated on DATA/test (ideal and lossy with p ~ U[0,1], seed 0) and on the shipped small scene
+evaluated on DATA/test and DATA/test_heldout (ideal and lossy with p ~ U[0,1], seed 0) and on the shipped small scene
 tests/fixtures/twin_small/test (the figure tests/test_shipped_checkpoints.py reproduces). The
 weights are stored without optimiser state in v2vlc_core/checkpoints/, the figures in
 v2vlc_core/checkpoints/recorded_ap.json.
@@ -67,7 +67,9 @@ def main(argv=None) -> int:
                  "train_command": f"v2vlc train {config} --scheme {scheme} --data {data}/train --val "
                                   f"{data}/validate --out {run}" + (f" --epochs {args.epochs}" if args.epochs else ""),
                  "epoch": state["epoch"] + 1, "feature_range": state.get("feature_range")}
-        for split_name, split_dir in (("test", data / "test"), ("fixture", FIXTURE)):
+        for split_name, split_dir in (("test", data / "test"), ("heldout", data / "test_heldout"), ("fixture", FIXTURE)):
+            if not split_dir.is_dir():
+                continue
             for channel in ("ideal", "lossy"):
                 res, _ = evaluate_checkpoint(target, split_dir, channel=channel, p=None, seed=0, progress=False)
                 entry[f"{split_name}_{channel}"] = {k: res[k] for k in ("ap_30", "ap_50", "ap_70", "frames")}

@@ -18,11 +18,10 @@ pytestmark = pytest.mark.ros
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    """A 3-frame, 3-vehicle twin scene (16 beams), its bag, and a seeded random checkpoint."""
-    from v2vlc_core.checkpoint import save_checkpoint
+    """A 3-frame, 3-vehicle twin scene (16 beams), its bag, and the shipped default checkpoint."""
+    from v2vlc_core.checkpoint import load_model
     from v2vlc_core.cli.main import main as cli
-    from v2vlc_core.config import load_config
-    from v2vlc_core.models.detector import CooperativeDetector
+    from v2vlc_core.scenes.bag import scene_to_bag
 
     tmp = tmp_path_factory.mktemp("graph")
     assert cli(["scenes", "generate", "--out", str(tmp / "scn"), "--split", "test", "--scenes", "1",
@@ -31,19 +30,11 @@ def world(tmp_path_factory):
     scene = next((tmp / "scn" / "test").iterdir())
     if not scene.is_dir():
         scene = next(p for p in (tmp / "scn" / "test").iterdir() if p.is_dir())
-    cfg = load_config("cpu_v2vam_lcrn")
-    torch.manual_seed(0)
-    model = CooperativeDetector(cfg).eval()
-    g = torch.Generator().manual_seed(1)
-    with torch.no_grad():  # a head that fires on some anchors, so decode + NMS are exercised
-        model.anchor_head.cls.weight.normal_(0, 1.0, generator=g)
-        model.anchor_head.cls.bias.fill_(-1.9)
-        model.anchor_head.reg.weight.normal_(0, 0.01, generator=g)
-    save_checkpoint(tmp / "rand.pt", model, cfg)
-    from v2vlc_core.scenes.bag import scene_to_bag
-
+    # the shipped default (trained V2VAM + LCRN): real detections, so decode + NMS are exercised
+    ckpt = ROOT / "v2vlc_core" / "checkpoints" / "cpu_v2vam_lcrn__lossy.pt"
+    model, cfg, _ = load_model(ckpt)
     scene_to_bag(scene, tmp / "scene.mcap")
-    return {"tmp": tmp, "scene": scene, "split": tmp / "scn" / "test", "ckpt": tmp / "rand.pt",
+    return {"tmp": tmp, "scene": scene, "split": tmp / "scn" / "test", "ckpt": ckpt,
             "bag": tmp / "scene.mcap", "model": model, "cfg": cfg}
 
 
