@@ -78,7 +78,9 @@ class CooperativeDetector(nn.Module):
         """Pillars of all agents -> shared features (A, C, H, W); coords (P, 3) [agent, iy, ix]."""
         pf = self.vfe(voxels, num_points, coords)
         bev = self.scatter(pf, coords, int(num_agents))
-        return self.shrink(self.backbone(bev))
+        # the backbone runs in the scatter's channels_last layout; the shared feature leaves in the
+        # standard one, so the channel's noise draws and the codec see the same layout everywhere
+        return self.shrink(self.backbone(bev)).contiguous()
 
     def fuse(self, features: torch.Tensor, record_len: torch.Tensor):
         """(A, C, H, W) received features -> (fused (B, C, H, W), aux).

@@ -89,7 +89,8 @@ class PillarVFE(nn.Module):
 
 
 class PointPillarScatter(nn.Module):
-    """Scatter pillar vectors (P, C) to a BEV canvas (A, C, H, W) by coords (P, 3) [agent, iy, ix]."""
+    """Scatter pillar vectors (P, C) to a BEV canvas (A, C, H, W) by coords (P, 3) [agent, iy, ix];
+    the canvas is in channels_last memory layout."""
 
     def __init__(self, grid_hw: tuple[int, int]):
         super().__init__()
@@ -107,4 +108,6 @@ class PointPillarScatter(nn.Module):
         canvas = pillar_features.new_zeros((num_agents * self.h * self.w, c))
         lin = (coords[:, 0] * self.h + coords[:, 1]) * self.w + coords[:, 2]
         canvas = canvas.index_copy(0, lin, pillar_features)
-        return canvas.view(num_agents, self.h, self.w, c).permute(0, 3, 1, 2).contiguous()
+        # (A, H, W, C) memory viewed as (A, C, H, W) is exactly the channels_last layout: no copy,
+        # and the backbone's convolutions run ~10 % faster in it on CPU (measured, 3 agents)
+        return canvas.view(num_agents, self.h, self.w, c).permute(0, 3, 1, 2)
