@@ -75,7 +75,7 @@ def train_runs(out: Path, data_dir: Path, epochs: int, max_frames: int, runs=RUN
         hist = json.loads(hist_path.read_text())
         info[rid] = {"config": config, "scheme": scheme, "command": f"v2vlc {_cmd_str(args)}",
                      "train_seconds": hist.get("train_seconds"), "best_val_ap_50": hist.get("best_ap_50"),
-                     "feature_range": hist.get("feature_range"), "checkpoint": str(run_dir / "best.pt")}
+                     "feature_range": hist.get("feature_range_best"), "checkpoint": str(run_dir / "best.pt")}
     return info
 
 
@@ -96,9 +96,13 @@ def _eval_step(rid: str, run: dict, evals_dir: Path, data_dir: Path, split: str,
 def eval_runs(out: Path, data_dir: Path, runs_info: dict, seed: int, max_frames: int, log=print) -> list[dict]:
     """Evaluate every run under every channel on both test splits, plus the loss sweep."""
     from .checkpoint import load_model
+    from .data.dataset import CoopDataset
     from .eval.evaluate import make_loader, result_record, run_inference_jobs
 
     results = []
+    # decoded frames of each split, shared by every model with the same data and pillar settings
+    # (all CPU-scale configs): the PCD files are parsed once per split, not once per model
+    datasets: dict[tuple, CoopDataset] = {}
     evals_dir = out / "evals"
     evals_dir.mkdir(parents=True, exist_ok=True)
     for rid, run in runs_info.items():
@@ -114,7 +118,11 @@ def eval_runs(out: Path, data_dir: Path, runs_info: dict, seed: int, max_frames:
             model, cfg, state = load_model(run["checkpoint"])
         for split, split_jobs in todo.items():
             # one pass over the split: each frame is encoded once for all of its channel jobs
-            loader = make_loader(data_dir / split, cfg, train=False, batch_size=1, max_frames=max_frames)
+            key = (split, json.dumps([cfg.to_dict()["data"], cfg.to_dict()["pillars"]], sort_keys=True))
+            if key not in datasets:
+                datasets[key] = CoopDataset(data_dir / split, cfg, train=False, max_frames=max_frames)
+            loader = make_loader(data_dir / split, cfg, train=False, batch_size=1, max_frames=max_frames,
+                                 dataset=datasets[key])
             t0 = time.perf_counter()
             per_job = run_inference_jobs(model, loader, [(c, p) for c, p, *_ in split_jobs], seed=seed,
                                          desc=f"{rid} {split}", progress=False)

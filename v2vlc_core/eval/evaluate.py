@@ -16,9 +16,10 @@ from .ap import filter_to_range
 
 
 def make_loader(data_dir, cfg: ExperimentConfig, train: bool, batch_size: int, max_frames: int = 0,
-                shuffle: bool = False, generator=None, sampler=None, num_workers: int = 0):
-    """DataLoader over a split folder with the cooperative collate."""
-    ds = CoopDataset(data_dir, cfg, train=train, max_frames=max_frames)
+                shuffle: bool = False, generator=None, sampler=None, num_workers: int = 0, dataset=None):
+    """DataLoader over a split folder with the cooperative collate. ``dataset``: an already built
+    CoopDataset of this split, mode and config to reuse (it caches the decoded frames)."""
+    ds = dataset if dataset is not None else CoopDataset(data_dir, cfg, train=train, max_frames=max_frames)
     return torch.utils.data.DataLoader(
         ds, batch_size=batch_size, shuffle=shuffle and sampler is None, sampler=sampler,
         generator=generator, num_workers=num_workers, collate_fn=Collate(cfg, train, cfg.train.seed),

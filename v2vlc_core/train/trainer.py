@@ -97,7 +97,7 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
         sampler = torch.utils.data.distributed.DistributedSampler(loader.dataset, num_replicas=world,
                                                                   rank=rank, shuffle=True, seed=tc.seed)
         loader = make_loader(data_dir, cfg, train=True, batch_size=tc.batch_size, max_frames=max_frames,
-                             sampler=sampler, num_workers=tc.num_workers)
+                             sampler=sampler, num_workers=tc.num_workers, dataset=loader.dataset)
     val_loader = None
     if val_dir is not None and is_main:
         val_loader = make_loader(val_dir, cfg, train=False, batch_size=1, max_frames=tc.val_max_frames)
@@ -149,17 +149,20 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
     if is_main:
         history["train_seconds"] = round(time.perf_counter() - t_start, 1)
         # Each checkpoint gets the range of ITS OWN weights' shared feature (best.pt is usually
-        # an earlier epoch than last.pt); the model ends with the last epoch's weights.
+        # an earlier epoch than last.pt), measured on the same unshuffled training batches for both
+        # (the shuffled loader would hand each measurement other frames); the model ends with the
+        # last epoch's weights.
+        range_loader = make_loader(data_dir, cfg, train=True, batch_size=tc.batch_size, max_frames=max_frames,
+                                   dataset=loader.dataset)
         for name in ("best.pt", "last.pt"):
             p = out_dir / name
             if p.is_file():
                 state = read_checkpoint(p)
                 state.pop("config_obj")
                 model.load_state_dict(state["model"])
-                state["feature_range"] = measure_feature_range(model, loader, device, max_batches=8)
+                state["feature_range"] = measure_feature_range(model, range_loader, device, max_batches=8)
                 torch.save(state, p)
                 history[f"feature_range_{p.stem}"] = state["feature_range"]
-        history["feature_range"] = history.get("feature_range_last")
         (out_dir / "history.json").write_text(json.dumps(history, indent=2))
     if distributed:
         dist.barrier()
@@ -185,8 +188,7 @@ def measure_feature_range(model, loader, device, max_batches: int = 8) -> list[f
         if i >= max_batches:
             break
         batch = _to_device(batch, device)
-        feats = model.encode(batch["voxels"], batch["num_points"], batch["coords"],
-                             int(batch["record_len"].sum()))
+        feats = model.encode_batch(batch)
         lo, hi = min(lo, float(feats.min())), max(hi, float(feats.max()))
     return [round(lo, 4), round(hi, 4)] if np.isfinite(lo) else [0.0, 0.0]
 
