@@ -22,6 +22,9 @@ Definitions (all p50 over frames unless said otherwise):
   (de)serialisation, scheduling and CPU contention between the nodes. Target <= 25 %.
 * offline per frame: read + project + pillarize every agent (loader) + batched model + decode,
   serial in one process; vs offline = (e2e - offline) / offline. Target e2e p50 <= 100 ms.
+* compute floor (``run_compute_floor``): each agent's runtime step and the ego's detect timed
+  alone; on the machine's shared CPUs no graph can beat max(max step, sum of steps / CPUs) +
+  detect per frame, whatever its transport costs; also given for one computer per vehicle.
 Needs the ROS environment (`v2vlc bench runtime` provides it).
 """
 
@@ -121,6 +124,49 @@ def run_offline(scene: Path, ckpt: Path, frames: int) -> list[dict]:
             for f, p in zip(out, prep)]
 
 
+def run_compute_floor(scene: Path, ckpt: Path, frames: int, cpus: int) -> dict:
+    """The compute-bound floor of e2e latency for this model, scene and CPU count.
+
+    Every agent's runtime step (``CavProcessor.feature``: project + pillarize + encode) and the
+    ego's ``EgoProcessor.detect`` (LCRN + fusion + head + decode), run here alone, one torch
+    thread, nothing else on the CPUs. Per frame:
+    * shared CPUs (this machine, every vehicle's graph on ``cpus`` cores): the encodes of all
+      agents run in parallel and cannot finish before sum(agent steps) / cpus, and detect only
+      starts after the last one -> floor = max(max agent step, sum / cpus) + detect. No runtime,
+      transport or scheduling cost can make the graph faster than this.
+    * one computer per vehicle (a real deployment): max(agent step) + detect.
+    """
+    import torch
+
+    from v2vlc_core.checkpoint import load_model
+    from v2vlc_core.runtime import CavProcessor, EgoProcessor
+    from v2vlc_core.scenes.cooperative import build_cooperative_frame
+    from v2vlc_core.scenes.opv2v import Scenario
+
+    torch.set_num_threads(1)
+    model, cfg, _ = load_model(ckpt)
+    cavp, egop = CavProcessor(model, cfg), EgoProcessor(model, cfg)
+    sc = Scenario(scene)
+    shared, per_vehicle, agent_ms, detect_ms = [], [], [], []
+    for ts in sc.timestamps[:frames] if frames else sc.timestamps:
+        fr = build_cooperative_frame(sc, ts, cfg.data.max_cav, cfg.data.comm_range)
+        ego_pose = fr.frames[0].lidar_pose
+        steps, feats = [], []
+        for cav_frame in fr.frames:
+            t0 = time.perf_counter()
+            feats.append(cavp.feature(cav_frame.points, cav_frame.lidar_pose, ego_pose))
+            steps.append((time.perf_counter() - t0) * 1e3)
+        t0 = time.perf_counter()
+        egop.detect(feats[0].unsqueeze(0), [(str(c), f, None) for c, f in zip(fr.cav_ids[1:], feats[1:])])
+        det = (time.perf_counter() - t0) * 1e3
+        shared.append(max(max(steps), sum(steps) / cpus) + det)
+        per_vehicle.append(max(steps) + det)
+        agent_ms += steps
+        detect_ms.append(det)
+    return {"cpus": cpus, "agent_step": pct(agent_ms), "detect": pct(detect_ms),
+            "shared_cpus": pct(shared), "per_vehicle_computer": pct(per_vehicle)}
+
+
 def pct(values) -> dict:
     import numpy as np
 
@@ -131,7 +177,7 @@ def pct(values) -> dict:
             "n": len(v)}
 
 
-def analyse(res: dict, offline: list[dict]) -> dict:
+def analyse(res: dict, offline: list[dict], floor: dict) -> dict:
     """Stage table, critical path and overheads from the graph summary (what up.py and the nodes
     recorded) and the offline frames."""
     frames = res["frames"]
@@ -173,6 +219,7 @@ def analyse(res: dict, offline: list[dict]) -> dict:
         "offline_ms": {"prep": pct(o["prep_ms"] for o in offline), "model": pct(o["model_ms"] for o in offline),
                        "total": off_total, "agents": [o["n_agents"] for o in offline]},
         "bytes_per_cav_per_frame": pct(bytes_frames),
+        "compute_floor_ms": floor, "e2e_over_floor": rel(e2e["p50"], floor["shared_cpus"]["p50"]),
         "runtime_overhead": rel(e2e["p50"], crit_p["p50"]),
         "e2e_vs_offline": rel(e2e["p50"], off_total["p50"]),
         "compute_inflation_vs_offline": rel(graph_compute_sum, off_total["p50"]),
@@ -205,12 +252,24 @@ def table(a: dict) -> str:
         f"{'offline model (encode all+fuse+head+decode)':44s} {f(a['offline_ms']['model'])} "
         f"{f(a['offline_ms']['model'], 'p99')}",
         f"{'offline per frame':44s} {f(a['offline_ms']['total'])} {f(a['offline_ms']['total'], 'p99')}",
+        f"{'floor: one agent project+pillarize+encode':44s} {f(a['compute_floor_ms']['agent_step'])} "
+        f"{f(a['compute_floor_ms']['agent_step'], 'p99')}",
+        f"{'floor: ego detect (lcrn+fuse+head+decode)':44s} {f(a['compute_floor_ms']['detect'])} "
+        f"{f(a['compute_floor_ms']['detect'], 'p99')}",
+        f"{'FLOOR on ' + str(a['compute_floor_ms']['cpus']) + ' shared CPUs (compute alone)':44s} "
+        f"{f(a['compute_floor_ms']['shared_cpus'])} {f(a['compute_floor_ms']['shared_cpus'], 'p99')}",
+        f"{'floor, one computer per vehicle':44s} {f(a['compute_floor_ms']['per_vehicle_computer'])} "
+        f"{f(a['compute_floor_ms']['per_vehicle_computer'], 'p99')}",
         f"bytes per CAV per frame: p50 {a['bytes_per_cav_per_frame'].get('p50', 0):.0f}",
         f"runtime overhead (e2e - critical compute) / critical compute: {a['runtime_overhead']:+.1%} "
         f"(target <= 25 %: {'met' if a['targets']['runtime_overhead<=0.25'] else 'NOT met'})",
         f"e2e p50 {a['end_to_end_ms']['p50']:.1f} ms (target <= 100 ms: "
         f"{'met' if a['targets']['e2e_p50_ms<=100'] else 'NOT met'}); vs offline per frame "
         f"{a['e2e_vs_offline']:+.1%}; graph compute sum vs offline {a['compute_inflation_vs_offline']:+.1%}",
+        f"e2e p50 over the shared-CPU compute floor: {a['e2e_over_floor']:+.1%} (floor p50 "
+        f"{a['compute_floor_ms']['shared_cpus']['p50']:.1f} ms: the 100 ms target is "
+        f"{'within' if a['compute_floor_ms']['shared_cpus']['p50'] <= 100.0 else 'BEYOND'} what this model's compute "
+        f"allows on {a['compute_floor_ms']['cpus']} CPUs)",
     ]
     return "\n".join(rows)
 
@@ -249,7 +308,8 @@ def main(argv=None) -> int:
     print(f"[bench runtime] machine: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}", flush=True)
     res = run_graph(work, scene, ckpt, args.frames, args.rate, args.codec)
     offline = run_offline(scene, ckpt, args.frames)
-    a = analyse(res, offline)
+    floor = run_compute_floor(scene, ckpt, args.frames, os.cpu_count() or 1)
+    a = analyse(res, offline, floor)
     print(table(a), flush=True)
     report = {"scene": str(scene), "scene_source": scene_src, "checkpoint": str(ckpt), "checkpoint_source": ckpt_src,
               "frames": res["frames_out"], "rate": args.rate, "codec": args.codec, "strict": True,
