@@ -39,3 +39,23 @@ def test_report_tables_curves_and_commands(tmp_path):
     assert f"| V2VAM+LCRN | lossy | {0.01 * k:.3f} (0.841) |" in text
     assert (tmp_path / "docs" / "figures" / "ap_vs_loss.png").stat().st_size > 10_000
     assert all(f"v2vlc train {c} --scheme {s}" in text for c, s in RUNS)
+
+
+def test_report_longer_schedule_section(tmp_path):
+    base = _results()
+    longer = _results()
+    rows = {"cpu_none", "cpu_v2vam", "cpu_v2vam_wo_intra"}
+    longer["epochs"] = 14
+    longer["evals"] = [dict(e, ap_50=0.9) for e in longer["evals"] if e["config"] in rows]
+    longer["runs"] = {k: v for k, v in longer["runs"].items() if v["config"] in rows}
+    (tmp_path / "base.json").write_text(json.dumps(base))
+    (tmp_path / "long.json").write_text(json.dumps(longer))
+    text = write_report(tmp_path / "base.json", tmp_path / "docs" / "RESULTS.md",
+                        longer=tmp_path / "long.json").read_text()
+    section = text.split("## Longer schedule: Table IV rows at 14 epochs")[1]
+    k = RUNS.index(("cpu_v2vam", "lossy"))
+    # the 14-epoch number with the paper's, and the 1-epoch number of the same row at the end
+    assert f"| V2VAM | 0.900 (0.709) |" in section and section.count("| V2VAM |") == 1
+    assert f"| {0.01 * k:.3f} |" in section.split("| V2VAM |")[1].splitlines()[0]
+    assert "| AveFuse |" not in section  # rows not re-run are left out
+    assert (tmp_path / "docs" / "figures" / "ap_vs_loss_14ep.png").stat().st_size > 10_000

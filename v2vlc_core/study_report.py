@@ -65,7 +65,8 @@ def _table(evals, rows, scheme, channels, paper_table, title):
     return lines + [""]
 
 
-def plot_curves(results: dict, out_png: Path) -> None:
+def plot_curves(results: dict, out_png: Path,
+                title: str = "Digital-twin test split: AP versus feature loss probability") -> None:
     """AP@0.5 and AP@0.7 against a fixed Lossy p, with No Fusion as a line."""
     import matplotlib
 
@@ -92,15 +93,49 @@ def plot_curves(results: dict, out_png: Path) -> None:
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=7, loc="lower left")
-    fig.suptitle("Digital-twin test split: AP versus feature loss probability")
+    fig.suptitle(title)
     fig.tight_layout()
     out_png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_png, dpi=110)
     plt.close(fig)
 
 
-def write_report(results_path: str | Path, out_md: str | Path, discussion: str | None = None) -> Path:
-    """Write the results page (tables + curves) from results.json; returns its path."""
+ABLATION_ROWS = ["cpu_none", "cpu_avefuse", "cpu_v2vam_wo_intra", "cpu_v2vam_wo_inter", "cpu_v2vam", "cpu_avefuse_lcrn",
+                 "cpu_v2vam_lcrn"]
+
+
+def _longer_section(base: dict, longer_path: Path, out_md: Path) -> list[str]:
+    """Table IV rows of a second study run with a longer schedule (``v2vlc study run --only ...
+    --epochs N``) next to the same rows of the main study, its curves and its commands."""
+    longer = json.loads(longer_path.read_text())
+    n, n0 = longer["epochs"], base["epochs"]
+    png = out_md.parent / "figures" / f"ap_vs_loss_{n}ep.png"
+    plot_curves(longer, png, title=f"Digital-twin test split, {n} epochs: AP versus feature loss probability")
+    lines = [f"## Longer schedule: Table IV rows at {n} epochs", "",
+             f"Generated from `{longer_path}`. The same recipe, data and seed as above with `--epochs {n}` "
+             f"(the learning-rate drop scales with it), for the rows listed; the last column is the same row "
+             f"of the {n0}-epoch study above. Tested Lossy, Scheme II except No Fusion.", "",
+             f"| Method | Twin test AP@0.5 | AP@0.7 | Held-out style AP@0.5 | AP@0.7 | test AP@0.5 at {n0} epochs |",
+             "|---|---|---|---|---|---|"]
+    for config in ABLATION_ROWS:
+        if _lookup(longer["evals"], config, "lossy", "test", "lossy") is None:
+            continue
+        short = _lookup(base["evals"], config, "lossy", "test", "lossy")
+        lines.append(f"| {NAMES[config]} | " + " | ".join(_row(longer["evals"], config, "lossy", "lossy", PAPER["IV"][config]))
+                     + f" | {_fmt(short['ap_50'] if short else None)} |")
+    lines += ["", f"![AP versus p at {n} epochs]({png.relative_to(out_md.parent)})", "", "Training runs:", ""]
+    for r in longer["runs"].values():
+        lines.append(f"- `{r['command']}` ({(r['train_seconds'] or 0) / 60:.1f} min, best val AP@0.5 "
+                     f"{_fmt(r['best_val_ap_50'])})")
+    return lines + [""]
+
+
+def write_report(results_path: str | Path, out_md: str | Path, discussion: str | None = None,
+                 longer: str | Path | None = None) -> Path:
+    """Write the results page (tables + curves) from results.json; returns its path.
+
+    ``longer``: results.json of a longer-schedule study of some Table IV rows (a section of its own).
+    """
     results_path, out_md = Path(results_path), Path(out_md)
     results = json.loads(results_path.read_text())
     evals = results["evals"]
@@ -125,11 +160,9 @@ def write_report(results_path: str | Path, out_md: str | Path, discussion: str |
                     ("ideal", "lossy"), "II", "Table II - Scheme II (trained lossy)")
     lines += _table(evals, ["cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_v2vam_lcrn"], "lossy",
                     ("lossy", "ch_lossy"), None, "Table III - Scheme II, Lossy vs Ch-Lossy (the paper gives no numbers here)")
-    abl = ["cpu_none", "cpu_avefuse", "cpu_v2vam_wo_intra", "cpu_v2vam_wo_inter", "cpu_v2vam", "cpu_avefuse_lcrn",
-           "cpu_v2vam_lcrn"]
     lines += ["### Table IV - Ablation (Scheme II, tested Lossy)", "",
               "| Method | Twin test AP@0.5 | AP@0.7 | Held-out style AP@0.5 | AP@0.7 |", "|---|---|---|---|---|"]
-    for config in abl:
+    for config in ABLATION_ROWS:
         lines.append(f"| {NAMES[config]} | " + " | ".join(_row(evals, config, "lossy", "lossy", PAPER["IV"][config])) + " |")
     lines += ["", "## AP versus loss probability", "", f"![AP versus p]({png.relative_to(out_md.parent)})", "",
               "Solid: Scheme II models; dotted: Scheme I; dashed: No Fusion. Fusion should never fall below "
@@ -138,6 +171,8 @@ def write_report(results_path: str | Path, out_md: str | Path, discussion: str |
         lines.append(f"- `{r['command']}` ({(r['train_seconds'] or 0) / 60:.1f} min, best val AP@0.5 "
                      f"{_fmt(r['best_val_ap_50'])}, feature range {r['feature_range']})")
     lines += ["", "Every evaluation's own command is stored with it in results.json (`evals[].command`).", ""]
+    if longer:
+        lines += _longer_section(results, Path(longer), out_md)
     if discussion:
         lines += ["## Discussion", "", discussion.strip(), ""]
     out_md.parent.mkdir(parents=True, exist_ok=True)

@@ -31,6 +31,8 @@ def register(sub):
     rep.add_argument("--out", default="docs/RESULTS.md")
     rep.add_argument("--discussion", default="docs/results_discussion.md",
                      help="a hand-written discussion to include (skipped if missing)")
+    rep.add_argument("--longer", default=None,
+                     help="results.json of a longer-schedule run of some Table IV rows (own section)")
     rep.set_defaults(func=_report)
 
 
@@ -51,6 +53,7 @@ def _report(args):
     from ..study_report import write_report
 
     disc = Path(args.discussion)
-    out = write_report(args.results, args.out, discussion=disc.read_text() if disc.is_file() else None)
+    out = write_report(args.results, args.out, discussion=disc.read_text() if disc.is_file() else None,
+                       longer=args.longer)
     print(f"wrote {out}")
     return 0
