@@ -123,7 +123,7 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
             optim.step()
             steps += 1
             for k, v in parts.items():
-                sums[k] = sums.get(k, 0.0) + float(v.detach()) if torch.is_tensor(v) else float(v)
+                sums[k] = sums.get(k, 0.0) + float(v.detach() if torch.is_tensor(v) else v)
             bar.set_postfix(loss=f"{float(total):.3f}")
         sched.step()
         epoch_log = {"epoch": epoch + 1, "steps": steps, "lr": optim.param_groups[0]["lr"],
