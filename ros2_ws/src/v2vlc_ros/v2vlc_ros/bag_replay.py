@@ -16,12 +16,12 @@ Start barrier: before the first frame, every publisher whose topic ends with one
 
 Rate: ``rate > 0`` plays at ``rate`` x the recorded rate; ``rate == 0`` plays as fast as the
 graph consumes: after each frame it waits (up to ``pace_timeout`` s) for a message on
-``pace_topic`` (the ego's detections, in domain ``pace_domain``) whose header stamp equals the
-frame's stamp.
+``pace_topic`` (of type ``pace_type``, in domain ``pace_domain``) whose header stamp equals the
+frame's stamp; ``v2vlc up`` paces on the ego's /diagnostics, its last output of a frame.
 
 Parameters: ``bag`` (path), ``vehicles`` (ids, default all ``cav_<id>`` in the bag),
 ``domains`` (one per vehicle; default ``ROS_DOMAIN_ID`` for all), ``rate`` (1.0),
-``pace_topic`` (""), ``pace_domain`` (-1 = the first vehicle's), ``pace_timeout`` (5.0),
+``pace_topic`` (""), ``pace_type`` ("v2vlc_msgs/msg/Detection3DArray"), ``pace_domain`` (-1 = the first vehicle's), ``pace_timeout`` (5.0),
 ``barrier_topics`` (["lidar/points"]), ``expect_subscribers`` (1), ``barrier_timeout`` (30.0),
 ``barrier_strict`` (false), ``barrier_counts`` (``"topic=n"`` entries: that topic needs n
 subscribers), ``timings_out`` (JSON file: per frame the scan stamp and the wall time it was
@@ -102,6 +102,7 @@ class Replay:
         domains = [int(d) for d in (dp("domains", [-1]).value or []) if int(d) >= 0]
         self.rate = float(dp("rate", 1.0).value)
         self.pace_topic = str(dp("pace_topic", "").value)
+        self.pace_type = str(dp("pace_type", "v2vlc_msgs/msg/Detection3DArray").value)
         pace_domain = int(dp("pace_domain", -1).value)
         self.pace_timeout = float(dp("pace_timeout", 5.0).value)
         self.barrier_topics = [t for t in dp("barrier_topics", ["lidar/points"]).value if t]
@@ -157,11 +158,10 @@ class Replay:
                 self.contexts.append(ctx)
                 self.nodes[d] = Node(f"bag_replay_d{d}", context=ctx)
             node = self.nodes[d]
-            # the ego's detections; a raw subscription keeps pacing cheap (only the stamp is read)
-            from v2vlc_msgs.msg import Detection3DArray
-
+            # a raw subscription keeps pacing cheap (only the header stamp is read)
             self.pace_sub = node.create_subscription(
-                Detection3DArray, self.pace_topic, lambda data: self._on_pace(data), QOS, raw=True)
+                get_message_class(self.pace_type), self.pace_topic, lambda data: self._on_pace(data), QOS,
+                raw=True)
             self.pace_exec = SingleThreadedExecutor(context=node.context)
             self.pace_exec.add_node(node)
         self.log = self.ctrl.get_logger()

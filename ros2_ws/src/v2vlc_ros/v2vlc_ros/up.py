@@ -13,7 +13,7 @@ Graph (vehicle ids from the bag; ego E, CAVs k):
 Start-up: links, nodes and recorder start together; the supervisor waits until every link has
 its Zenoh peer(s) and every node reports ``ready`` (all its inputs have publishers), then starts
 bag_replay (its own barrier checks the subscribers in each domain; with rate 0 it paces on the
-ego's detections). At the end (or on Ctrl-C / SIGTERM) every process group gets SIGINT, then
+ego's last output of each frame, its /diagnostics). At the end (or on Ctrl-C / SIGTERM) every process group gets SIGINT, then
 SIGTERM, then SIGKILL (timeouts 8 s / 3 s), so nothing outlives the supervisor and every Zenoh
 session is closed by its own process. Results: per-frame detections in the
 ``eval.evaluate.frames_to_json`` format plus timings, AP when ground truth is available.
@@ -233,8 +233,12 @@ class Supervisor:
                   "barrier_timeout": 30.0, "timings_out": str(self.out / "replay_timings.json"),
                   "linger": 0.5}
         if pace:
-            params.update(pace_topic=f"/cav_{ego}/detections", pace_domain=self.domains[ego],
-                          pace_timeout=pace_timeout)
+            # paced on the ego's LAST output of a frame (its DiagnosticArray, stamped with the scan
+            # stamp), not on the detections: pacing on those sent the next scan while the ego was
+            # still publishing markers and diagnostics, and the scan waited for it (measured ~25 ms of
+            # the e2e latency). The links' own diagnostics carry wall-clock stamps and never match.
+            params.update(pace_topic="/diagnostics", pace_type="diagnostic_msgs/msg/DiagnosticArray",
+                          pace_domain=self.domains[ego], pace_timeout=pace_timeout)
         return self.start("bag_replay", "v2vlc_ros.bag_replay", self.domains[ego], params)
 
     def results_so_far(self) -> list[dict]:
