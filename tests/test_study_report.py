@@ -55,7 +55,7 @@ def test_report_longer_schedule_section(tmp_path):
     section = text.split("## Longer schedule: Table IV rows at 14 epochs")[1]
     k = RUNS.index(("cpu_v2vam", "lossy"))
     # the 14-epoch number with the paper's, and the 1-epoch number of the same row at the end
-    assert f"| V2VAM | 0.900 (0.709) |" in section and section.count("| V2VAM |") == 1
+    assert "| V2VAM | 0.900 (0.709) |" in section and section.count("| V2VAM |") == 1
     assert f"| {0.01 * k:.3f} |" in section.split("| V2VAM |")[1].splitlines()[0]
     assert "| AveFuse |" not in section  # rows not re-run are left out
     assert (tmp_path / "docs" / "figures" / "ap_vs_loss_14ep.png").stat().st_size > 10_000

@@ -154,21 +154,13 @@ def nms_bev(boxes, scores, iou_threshold: float, max_boxes: int | None = None) -
     keep = []
     dist = np.hypot(b[:, None, 0] - b[None, :, 0], b[:, None, 1] - b[None, :, 1])
     ii, jj = np.nonzero(np.triu(dist < rad[:, None] + rad[None, :], k=1))
-    if ii.size <= _SPARSE_PAIRS_PER_BOX * n:
+    precomputed = ii.size <= _SPARSE_PAIRS_PER_BOX * n
+    if precomputed:
         # sparse overlaps (a scene of separate objects): all candidate IoUs in one vectorised
-        # pass, then a cheap greedy walk over per-box suppression lists
+        # pass; the greedy walk below then only reads per-box suppression lists
         ious = _pair_iou(corners[ii], corners[jj], area[ii], area[jj])
         hit = ious > iou_threshold
-        ii, jj = ii[hit], jj[hit]  # already sorted by ii (row-major nonzero)
-        starts = np.searchsorted(ii, np.arange(n + 1))
-        for i in range(n):
-            if not alive[i]:
-                continue
-            keep.append(order[i])
-            if len(keep) >= limit:
-                break
-            alive[jj[starts[i]:starts[i + 1]]] = False
-        return np.asarray(keep, dtype=np.int64)
+        ii, jj = ii[hit], jj[hit]  # still sorted by ii (row-major nonzero)
     # dense clusters: IoU only between each kept box and the boxes still alive near it
     starts = np.searchsorted(ii, np.arange(n + 1))
     for i in range(n):
@@ -178,12 +170,14 @@ def nms_bev(boxes, scores, iou_threshold: float, max_boxes: int | None = None) -
         if len(keep) >= limit:
             break
         rest = jj[starts[i]:starts[i + 1]]
-        rest = rest[alive[rest]]
-        if rest.size == 0:
-            continue
-        ious = _pair_iou(np.broadcast_to(corners[i], (rest.size, 4, 2)), corners[rest],
-                         np.full(rest.size, area[i]), area[rest])
-        alive[rest[ious > iou_threshold]] = False
+        if not precomputed:
+            rest = rest[alive[rest]]
+            if rest.size == 0:
+                continue
+            ious = _pair_iou(np.broadcast_to(corners[i], (rest.size, 4, 2)), corners[rest],
+                             np.full(rest.size, area[i]), area[rest])
+            rest = rest[ious > iou_threshold]
+        alive[rest] = False
     return np.asarray(keep, dtype=np.int64)
 
 

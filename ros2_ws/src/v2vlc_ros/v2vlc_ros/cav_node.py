@@ -25,7 +25,6 @@ Start::
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from collections import OrderedDict, defaultdict
@@ -162,9 +161,7 @@ class CavNode(Node):
 
 
 def _on_exit(node) -> None:
-    s = node.stats()
-    node.status.write(s)
-    print("CAV_NODE_STATS " + json.dumps(s, sort_keys=True), flush=True)
+    node.status.final("CAV_NODE_STATS", node.stats())
 
 
 def main(args=None) -> int:

@@ -326,9 +326,7 @@ class EgoNode(Node):
 
 def _on_exit(node) -> None:
     try:
-        s = node.stats()
-        node.status.write(s)
-        print("EGO_NODE_STATS " + json.dumps(s, sort_keys=True), flush=True)
+        node.status.final("EGO_NODE_STATS", node.stats())
     finally:
         node.close()
 

@@ -106,6 +106,12 @@ class StatusFile:
             json.dump(data, f)
         os.replace(tmp, self.path)
 
+    def final(self, tag: str, stats: dict) -> None:
+        """A node's last word: its stats to the status file and as ``<tag> <json>`` on stdout
+        (the line the supervisor and the tests read)."""
+        self.write(stats)
+        print(f"{tag} " + json.dumps(stats, sort_keys=True), flush=True)
+
 
 def percentiles(values, qs=(50, 99)) -> dict:
     """{"p50": ..., "p99": ..., "mean": ..., "n": ...} of a list of numbers (empty -> n only)."""

@@ -18,7 +18,6 @@ Start::
 
 from __future__ import annotations
 
-import json
 import struct
 import sys
 import time
@@ -122,9 +121,7 @@ class Recorder(Node):
 
 def _on_exit(node) -> None:
     node.finish()
-    s = {"out": node.out, "messages": dict(node.counts)}
-    node.status.write(s)
-    print("RECORDER_STATS " + json.dumps(s, sort_keys=True), flush=True)
+    node.status.final("RECORDER_STATS", {"out": node.out, "messages": dict(node.counts)})
 
 
 def main(args=None) -> int:

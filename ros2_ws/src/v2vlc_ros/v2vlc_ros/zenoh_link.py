@@ -38,7 +38,6 @@ import heapq
 import importlib
 import json
 import math
-import os
 import queue
 import sys
 import threading
@@ -60,7 +59,7 @@ from v2vlc_ros.link_channel import (
     PacketStream,
     parse_value_range,
 )
-from v2vlc_ros.node_util import run_node
+from v2vlc_ros.node_util import StatusFile, run_node
 
 FEATURE_TYPE = "v2vlc_msgs/msg/FeatureMap"
 QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
@@ -171,7 +170,7 @@ class V2VLink(Node):
             max_backlog_s=float(dp("max_backlog_s", 2.0).value), seed=int(dp("seed", 0).value),
         ).validate()
         self.diag_period = float(dp("diag_period", 1.0).value)
-        self.stats_out = str(dp("stats_out", "").value)
+        self.stats_file = StatusFile(str(dp("stats_out", "").value))
         queue_size = int(dp("queue_size", 16).value)
 
         self.rng = np.random.default_rng(self.cfg.seed)
@@ -479,14 +478,7 @@ class V2VLink(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)
         self.get_logger().debug(json.dumps(s))
-        self._write_stats(s)
-
-    def _write_stats(self, s: dict) -> None:
-        if self.stats_out:
-            tmp = self.stats_out + ".tmp"
-            with open(tmp, "w") as f:
-                json.dump(s, f)
-            os.replace(tmp, self.stats_out)
+        self.stats_file.write(s)
 
     def close(self) -> None:
         """Stop the worker, undeclare Zenoh entities, close the session (idempotent)."""
@@ -499,9 +491,7 @@ class V2VLink(Node):
         for pub in self.z_pubs.values():
             pub.undeclare()
         self.session.close()
-        s = self.stats()
-        self._write_stats(s)
-        print("V2V_LINK_STATS " + json.dumps(s, sort_keys=True), flush=True)
+        self.stats_file.final("V2V_LINK_STATS", self.stats())
 
 
 def decode_feature(msg) -> np.ndarray:
