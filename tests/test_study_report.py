@@ -3,6 +3,10 @@ paper's, the curve PNG is written, and every run's command is listed."""
 
 import json
 
+import pytest
+
+from v2vlc_core.cli.main import main as cli
+from v2vlc_core.errors import ResultsFormatError
 from v2vlc_core.study import CURVE_P, RUNS, run_id
 from v2vlc_core.study_report import write_report
 
@@ -59,3 +63,30 @@ def test_report_longer_schedule_section(tmp_path):
     assert f"| {0.01 * k:.3f} |" in section.split("| V2VAM |")[1].splitlines()[0]
     assert "| AveFuse |" not in section  # rows not re-run are left out
     assert (tmp_path / "docs" / "figures" / "ap_vs_loss_14ep.png").stat().st_size > 10_000
+
+
+def test_report_rejects_bad_results_files(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"evals": []}')
+    with pytest.raises(ResultsFormatError, match="missing machine, sizes, epochs, runs"):
+        write_report(bad, tmp_path / "R.md")
+    (tmp_path / "junk.json").write_text("{not json")
+    with pytest.raises(ResultsFormatError, match="not a readable JSON"):
+        write_report(tmp_path / "junk.json", tmp_path / "R.md")
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps(_results()))
+    # through the CLI: a clear one-line error and exit code 2, for the main file and for --longer
+    assert cli(["study", "report", str(tmp_path / "nope.json"), "--out", str(tmp_path / "R.md")]) == 2
+    assert cli(["study", "report", str(good), "--out", str(tmp_path / "R.md"), "--longer", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "no such results file" in err and "not a study results file" in err
+    assert not (tmp_path / "R.md").exists()  # nothing half-written
+
+
+def test_study_run_rejects_bad_arguments_before_any_work(tmp_path, capsys):
+    data = tmp_path / "data"
+    assert cli(["study", "run", "--out", str(tmp_path / "s"), "--data", str(data), "--epochs", "0"]) == 2
+    assert cli(["study", "run", "--out", str(tmp_path / "s"), "--data", str(data), "--only", "cpu_nope__ideal"]) == 2
+    err = capsys.readouterr().err
+    assert "--epochs must be >= 1" in err and "unknown run id(s) ['cpu_nope__ideal']" in err
+    assert not data.exists() and not (tmp_path / "s").exists()

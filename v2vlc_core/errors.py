@@ -20,3 +20,7 @@ class BagFormatError(V2VLCError):
 
 class CheckpointError(V2VLCError):
     """A checkpoint is missing, corrupt or does not match its config."""
+
+
+class ResultsFormatError(V2VLCError):
+    """A study's results file is missing, not JSON, or lacks the fields the report needs."""

@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from .errors import ResultsFormatError
+
 NAMES = {"cpu_none": "No Fusion", "cpu_fcooper": "F-Cooper", "cpu_v2vnet": "V2VNet", "cpu_attfuse": "AttFuse (OPV2V)",
          "cpu_v2vam": "V2VAM", "cpu_avefuse": "AveFuse", "cpu_v2vam_wo_intra": "V2VAM w/o Intra",
          "cpu_v2vam_wo_inter": "V2VAM w/o Inter", "cpu_avefuse_lcrn": "AveFuse+LCRN", "cpu_v2vam_lcrn": "V2VAM+LCRN"}
@@ -100,6 +102,24 @@ def plot_curves(results: dict, out_png: Path,
     plt.close(fig)
 
 
+RESULT_KEYS = ("machine", "sizes", "epochs", "runs", "evals", "train_seconds_total", "wall_seconds_this_invocation")
+
+
+def load_results(path: str | Path) -> dict:
+    """A study's results.json, checked for the fields the report reads."""
+    path = Path(path)
+    try:
+        results = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ResultsFormatError(f"{path}: no such results file (`v2vlc study run` writes <out>/results.json)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ResultsFormatError(f"{path}: not a readable JSON file ({exc})") from None
+    missing = [k for k in RESULT_KEYS if not isinstance(results, dict) or k not in results]
+    if missing:
+        raise ResultsFormatError(f"{path}: not a study results file, missing {', '.join(missing)}")
+    return results
+
+
 ABLATION_ROWS = ["cpu_none", "cpu_avefuse", "cpu_v2vam_wo_intra", "cpu_v2vam_wo_inter", "cpu_v2vam", "cpu_avefuse_lcrn",
                  "cpu_v2vam_lcrn"]
 
@@ -107,7 +127,7 @@ ABLATION_ROWS = ["cpu_none", "cpu_avefuse", "cpu_v2vam_wo_intra", "cpu_v2vam_wo_
 def _longer_section(base: dict, longer_path: Path, out_md: Path) -> list[str]:
     """Table IV rows of a second study run with a longer schedule (``v2vlc study run --only ...
     --epochs N``) next to the same rows of the main study, its curves and its commands."""
-    longer = json.loads(longer_path.read_text())
+    longer = load_results(longer_path)
     n, n0 = longer["epochs"], base["epochs"]
     png = out_md.parent / "figures" / f"ap_vs_loss_{n}ep.png"
     plot_curves(longer, png, title=f"Digital-twin test split, {n} epochs: AP versus feature loss probability")
@@ -137,7 +157,7 @@ def write_report(results_path: str | Path, out_md: str | Path, discussion: str |
     ``longer``: results.json of a longer-schedule study of some Table IV rows (a section of its own).
     """
     results_path, out_md = Path(results_path), Path(out_md)
-    results = json.loads(results_path.read_text())
+    results = load_results(results_path)
     evals = results["evals"]
     png = out_md.parent / "figures" / "ap_vs_loss.png"
     plot_curves(results, png)

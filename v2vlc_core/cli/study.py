@@ -37,8 +37,17 @@ def register(sub):
 
 
 def _run(args):
+    from ..errors import ConfigError
     from ..study import RUNS, run_id, run_study
 
+    # checked before anything is generated or trained
+    for name in ("train_scenes", "val_scenes", "train_frames", "test_scenes", "frames", "epochs"):
+        if getattr(args, name) < 1:
+            raise ConfigError(f"study run: --{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    known = [run_id(*r) for r in RUNS]
+    unknown = [r for r in (args.only or []) if r not in known]
+    if unknown:
+        raise ConfigError(f"study run: unknown run id(s) {unknown} in --only; known: {', '.join(known)}")
     runs = RUNS if not args.only else [r for r in RUNS if run_id(*r) in set(args.only)]
     sizes = {"train": (args.train_scenes, args.train_frames), "validate": (args.val_scenes, args.train_frames),
              "test": (args.test_scenes, args.frames), "test_heldout": (args.test_scenes, args.frames)}
