@@ -56,12 +56,15 @@ def test_report_longer_schedule_section(tmp_path):
     (tmp_path / "long.json").write_text(json.dumps(longer))
     text = write_report(tmp_path / "base.json", tmp_path / "docs" / "RESULTS.md",
                         longer=tmp_path / "long.json").read_text()
-    section = text.split("## Longer schedule: Table IV rows at 14 epochs")[1]
+    section = text.split("## Longer schedule: 14 epochs")[1]
+    table4 = section.split("### Table IV at 14 epochs")[1]
     k = RUNS.index(("cpu_v2vam", "lossy"))
     # the 14-epoch number with the paper's, and the 1-epoch number of the same row at the end
-    assert "| V2VAM | 0.900 (0.709) |" in section and section.count("| V2VAM |") == 1
-    assert f"| {0.01 * k:.3f} |" in section.split("| V2VAM |")[1].splitlines()[0]
-    assert "| AveFuse |" not in section  # rows not re-run are left out
+    assert "| V2VAM | lossy | 0.900 (0.709) |" in table4 and table4.count("| V2VAM |") == 1
+    assert f"| {0.01 * k:.3f} |" in table4.split("| V2VAM |")[1].splitlines()[0]
+    assert "| AveFuse |" not in section and "| F-Cooper |" not in section  # rows not re-run are left out
+    table2 = section.split("### Table II at 14 epochs")[1].split("### Table IV")[0]
+    assert "| No Fusion | ideal | 0.900 (0.679) |" in table2 and "| No Fusion | lossy |" in table2
     assert (tmp_path / "docs" / "figures" / "ap_vs_loss_14ep.png").stat().st_size > 10_000
 
 

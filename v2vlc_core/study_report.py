@@ -120,30 +120,43 @@ def load_results(path: str | Path) -> dict:
     return results
 
 
+TABLE_II_ROWS = ["cpu_none", "cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_v2vam_lcrn"]
 ABLATION_ROWS = ["cpu_none", "cpu_avefuse", "cpu_v2vam_wo_intra", "cpu_v2vam_wo_inter", "cpu_v2vam", "cpu_avefuse_lcrn",
                  "cpu_v2vam_lcrn"]
 
 
+def _rows_vs_base(longer: dict, base: dict, configs, channels, paper_table: str, n0: int) -> list[str]:
+    """Scheme II rows present in ``longer``, ours (paper) per split, then the same cell of the base study."""
+    lines = ["| Method | Channel | Twin test AP@0.5 | AP@0.7 | Held-out style AP@0.5 | AP@0.7 | "
+             f"test AP@0.5 at {n0} epochs |", "|---|---|---|---|---|---|---|"]
+    for config in configs:
+        for ch in channels:
+            if _lookup(longer["evals"], config, "lossy", "test", ch) is None:
+                continue
+            p = PAPER[paper_table].get(config)
+            paper = p.get(ch) if isinstance(p, dict) else p
+            short = _lookup(base["evals"], config, "lossy", "test", ch)
+            lines.append(f"| {NAMES[config]} | {ch} | " + " | ".join(_row(longer["evals"], config, "lossy", ch, paper))
+                         + f" | {_fmt(short['ap_50'] if short else None)} |")
+    return lines + [""]
+
+
 def _longer_section(base: dict, longer_path: Path, out_md: Path) -> list[str]:
-    """Table IV rows of a second study run with a longer schedule (``v2vlc study run --only ...
-    --epochs N``) next to the same rows of the main study, its curves and its commands."""
+    """Tables II and IV for the rows of a second study with a longer schedule (``v2vlc study run
+    --only ... --epochs N``) next to the same rows of the main study, its curves and its commands."""
     longer = load_results(longer_path)
     n, n0 = longer["epochs"], base["epochs"]
     png = out_md.parent / "figures" / f"ap_vs_loss_{n}ep.png"
     plot_curves(longer, png, title=f"Digital-twin test split, {n} epochs: AP versus feature loss probability")
-    lines = [f"## Longer schedule: Table IV rows at {n} epochs", "",
+    lines = [f"## Longer schedule: {n} epochs", "",
              f"Generated from `{longer_path}`. The same recipe, data and seed as above with `--epochs {n}` "
-             f"(the learning-rate drop scales with it), for the rows listed; the last column is the same row "
-             f"of the {n0}-epoch study above. Tested Lossy, Scheme II except No Fusion.", "",
-             f"| Method | Twin test AP@0.5 | AP@0.7 | Held-out style AP@0.5 | AP@0.7 | test AP@0.5 at {n0} epochs |",
-             "|---|---|---|---|---|---|"]
-    for config in ABLATION_ROWS:
-        if _lookup(longer["evals"], config, "lossy", "test", "lossy") is None:
-            continue
-        short = _lookup(base["evals"], config, "lossy", "test", "lossy")
-        lines.append(f"| {NAMES[config]} | " + " | ".join(_row(longer["evals"], config, "lossy", "lossy", PAPER["IV"][config]))
-                     + f" | {_fmt(short['ap_50'] if short else None)} |")
-    lines += ["", f"![AP versus p at {n} epochs]({png.relative_to(out_md.parent)})", "", "Training runs:", ""]
+             f"(the learning-rate drop scales with it), for the runs listed below; the last column is the "
+             f"same cell of the {n0}-epoch study above. Scheme II except No Fusion.", "",
+             f"### Table II at {n} epochs - Scheme II (trained lossy)", ""]
+    lines += _rows_vs_base(longer, base, TABLE_II_ROWS, ("ideal", "lossy"), "II", n0)
+    lines += [f"### Table IV at {n} epochs - Ablation (Scheme II, tested Lossy)", ""]
+    lines += _rows_vs_base(longer, base, ABLATION_ROWS, ("lossy",), "IV", n0)
+    lines += [f"![AP versus p at {n} epochs]({png.relative_to(out_md.parent)})", "", "Training runs:", ""]
     for r in longer["runs"].values():
         lines.append(f"- `{r['command']}` ({(r['train_seconds'] or 0) / 60:.1f} min, best val AP@0.5 "
                      f"{_fmt(r['best_val_ap_50'])})")
@@ -154,7 +167,7 @@ def write_report(results_path: str | Path, out_md: str | Path, discussion: str |
                  longer: str | Path | None = None) -> Path:
     """Write the results page (tables + curves) from results.json; returns its path.
 
-    ``longer``: results.json of a longer-schedule study of some Table IV rows (a section of its own).
+    ``longer``: results.json of a longer-schedule study of some Scheme II rows (a section of its own).
     """
     results_path, out_md = Path(results_path), Path(out_md)
     results = load_results(results_path)
@@ -176,7 +189,7 @@ def write_report(results_path: str | Path, out_md: str | Path, discussion: str |
     ]
     lines += _table(evals, ["cpu_none", "cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_v2vam"], "ideal",
                     ("ideal", "lossy"), "I", "Table I - Scheme I (trained ideal)")
-    lines += _table(evals, ["cpu_none", "cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_v2vam_lcrn"], "lossy",
+    lines += _table(evals, TABLE_II_ROWS, "lossy",
                     ("ideal", "lossy"), "II", "Table II - Scheme II (trained lossy)")
     lines += _table(evals, ["cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_v2vam_lcrn"], "lossy",
                     ("lossy", "ch_lossy"), None, "Table III - Scheme II, Lossy vs Ch-Lossy (the paper gives no numbers here)")
