@@ -165,6 +165,28 @@ def test_v2vam_ablation_semantics():
         torch.testing.assert_close(m(x, RL)[0], m(x[:1], torch.tensor([1]))[0])
 
 
+def test_v2vam_inter_residual_off_is_the_bare_inter_formula():
+    # inter_residual=False: A_inter = sum_i CC2'(H_e, CC1'(H_e, H_s_i)), no pass-through of the raw
+    # CAV feature; the intra branch keeps its residual (its gammas), the inter branch has none
+    x = _feats(seed=15)
+    m = _build("v2vam", seed=8, inter_residual=False, pool_kernel=1)
+    assert m.intra_att.gammas is not None and m.inter_att.gammas is None
+    with torch.no_grad():
+        ego = x[[0, 1, 4]]
+        b1, b2 = m.inter_att.blocks
+        inter = [b2(ego[[i]], b1(ego[[i]], x[[j]])) for i, j in ((1, 2), (1, 3), (2, 5))]
+        a_inter = torch.stack([torch.zeros(C, H, W), (inter[0] + inter[1])[0], inter[2][0]])
+        fused = m.intra_att(ego) + a_inter
+        torch.testing.assert_close(m(x, RL), F.relu(m.out_norm(m.out_conv(torch.cat([fused, fused], 1)))))
+        # at initialisation (gamma = 0) the default passes the CAV feature through, this one does not
+        full = _build("v2vam", seed=8, pool_kernel=1)
+        x_big = x.clone()
+        x_big[2] += 50.0
+        gap_default = (full(x_big, RL) - full(x, RL))[1].abs().max()
+        gap_bare = (m(x_big, RL) - m(x, RL))[1].abs().max()
+        assert float(gap_default) > float(gap_bare)
+
+
 def test_v2vam_pool_kernel_one_is_conv_of_the_sum():
     x = _feats(seed=13)
     m = _build("v2vam", seed=6, inter=False, pool_kernel=1)

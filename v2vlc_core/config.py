@@ -111,6 +111,9 @@ class FusionConfig:
     uncertainty: bool = False  # V2VAM: LCRN's repair uncertainty down-weights inter-attention logits
     passes: int = 2  # consecutive criss-cross attention passes
     residual: bool = True  # V2VAM: CCNet form kv + gamma * attention per pass (gamma from 0)
+    # V2VAM's inter branch: keep that pass-through of the CAV feature (gated by LCRN's uncertainty
+    # when given); false: the paper's bare A_inter = CC(H_e, CC(H_e, H_s)), intra keeps its residual
+    inter_residual: bool = True
     pool_kernel: int = 3  # V2VAM's F: window of its stride-1 max and average pooling (cells)
     out_norm: bool = True  # V2VAM's F: BatchNorm between its conv and ReLU
 

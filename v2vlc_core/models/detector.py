@@ -184,5 +184,6 @@ def _fusion_options(cfg: ExperimentConfig) -> dict:
         return {}
     return {"intra": cfg.fusion.intra, "inter": cfg.fusion.inter,
             "uncertainty": cfg.fusion.uncertainty, "passes": cfg.fusion.passes,
-            "residual": cfg.fusion.residual, "pool_kernel": cfg.fusion.pool_kernel,
+            "residual": cfg.fusion.residual, "inter_residual": cfg.fusion.inter_residual,
+            "pool_kernel": cfg.fusion.pool_kernel,
             "out_norm": cfg.fusion.out_norm}

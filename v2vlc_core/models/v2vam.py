@@ -62,6 +62,12 @@ class V2VAM(nn.Module):
             attention only). In the inter branch the pass-through of CAV i is gated by
             min(1, b_i^-s), so uncertain repaired locations are down-weighted there too.
             ``residual=False`` is the bare formula.
+        inter_residual: with ``residual``, keep the pass-through in the inter branch too (default).
+            False: the inter branch is the paper's bare A_inter while intra keeps its residual. Why
+            it matters: without LCRN nothing gates the pass-through, so the raw (possibly corrupted)
+            CAV feature always enters A; measured on the twin (Scheme II, V2VAM without LCRN,
+            detection loss / validation AP@0.5 after 3 epochs): 1.22 / 0.10 with it, 0.93 / 0.25
+            without it.
         out_norm: BatchNorm between F's conv and its ReLU (default; the backbone's conv form).
     """
 
@@ -80,6 +86,7 @@ class V2VAM(nn.Module):
         uncertainty_init: float = 1.0,
         residual: bool = True,
         out_norm: bool = True,
+        inter_residual: bool = True,
     ):
         super().__init__()
         for key, val in (("intra_off", intra_off), ("inter_off", inter_off)):
@@ -98,7 +105,8 @@ class V2VAM(nn.Module):
         self.inter_off = inter_off
         self.pool_kernel = pool_kernel
         self.intra_att = RecurrentCrissCross(channels, qk_channels, passes, residual) if self.use_intra else None
-        self.inter_att = RecurrentCrissCross(channels, qk_channels, passes, residual) if self.use_inter else None
+        self.inter_att = (RecurrentCrissCross(channels, qk_channels, passes, residual and inter_residual)
+                          if self.use_inter else None)
         if self.use_inter and self.use_uncertainty:
             # softplus^-1(init): s = softplus(alpha) stays positive while training
             self.uncertainty_alpha = nn.Parameter(torch.tensor(math.log(math.expm1(uncertainty_init))))

@@ -124,7 +124,7 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
             steps += 1
             for k, v in parts.items():
                 sums[k] = sums.get(k, 0.0) + float(v.detach() if torch.is_tensor(v) else v)
-            bar.set_postfix(loss=f"{float(total):.3f}")
+            bar.set_postfix(loss=f"{float(total.detach()):.3f}")
         sched.step()
         epoch_log = {"epoch": epoch + 1, "steps": steps, "lr": optim.param_groups[0]["lr"],
                      "seconds": round(time.perf_counter() - t_epoch, 1),
