@@ -15,6 +15,8 @@ from v2vlc_ros.link_channel import (  # noqa: E402
     ChannelConfigError,
     LinkScheduler,
     PacketStream,
+    message_rng,
+    stream_rng,
 )
 
 from v2vlc_core.channel.packet import HEADER_SIZE, GilbertElliottLoss  # noqa: E402
@@ -127,3 +129,17 @@ def test_scheduler_bandwidth_delay_backlog():
 def test_config_validation(bad):
     with pytest.raises(ChannelConfigError):
         ChannelConfig(**bad).validate()
+
+
+def test_channel_draws_depend_on_identity_not_arrival_order():
+    # the ego's link receives CAV messages in whatever order they arrive: the draws of a message
+    # (Lossy p and its corruption seed) and of a stream (packet losses) follow from who sent what
+    draws = {(s, t): message_rng(3, s, t, 5).random(4) for s in ("7455", "3705") for t in (10, 11)}
+    for (s, t), d in reversed(list(draws.items())):
+        np.testing.assert_array_equal(message_rng(3, s, t, 5).random(4), d)
+    assert not np.allclose(draws[("7455", 10)], draws[("3705", 10)])  # senders differ
+    assert not np.allclose(draws[("7455", 10)], draws[("7455", 11)])  # stamps differ
+    assert not np.allclose(message_rng(4, "7455", 10, 5).random(4), draws[("7455", 10)])  # seed counts
+    a = stream_rng(0, "3705", "/cav_3705/feature").random(3)
+    stream_rng(0, "7455", "/cav_7455/feature").random(3)  # another stream first: no effect
+    np.testing.assert_array_equal(stream_rng(0, "3705", "/cav_3705/feature").random(3), a)

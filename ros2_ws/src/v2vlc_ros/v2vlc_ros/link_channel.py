@@ -22,12 +22,15 @@ Every mode also has a one-way ``delay_ms`` and an optional ``bandwidth_mbps`` ca
 ``Delay``; fragment headers and lost fragments cost air time too; a message that would wait
 longer than ``max_backlog_s`` is dropped).
 
-Randomness only from an explicit ``numpy.random.Generator``.
+Randomness only from an explicit ``numpy.random.Generator``; :func:`message_rng` and
+:func:`stream_rng` derive them from the seed and the message's or stream's identity, so a run's
+channel draws do not depend on the order in which the CAVs' messages arrive.
 """
 
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -181,3 +184,17 @@ class LinkScheduler:
             return None   # dropped before it reaches the shaper: the queue state is unchanged
         self.busy_until = self.bucket.send(int(wire_bytes), now)
         return self.busy_until + self.delay.sample()
+
+
+def _key(text: str) -> int:
+    return zlib.crc32(text.encode())
+
+
+def message_rng(seed: int, sender: str, stamp_sec: int, stamp_nanosec: int) -> np.random.Generator:
+    """The generator of one message's Lossy / Ch-Lossy draws (its p and its corruption)."""
+    return np.random.default_rng([int(seed), _key(str(sender)), int(stamp_sec), int(stamp_nanosec)])
+
+
+def stream_rng(seed: int, sender: str, topic: str) -> np.random.Generator:
+    """The generator of one (sender, topic) stream's packet losses (its state spans the stream)."""
+    return np.random.default_rng([int(seed), _key(f"{sender}\0{topic}")])

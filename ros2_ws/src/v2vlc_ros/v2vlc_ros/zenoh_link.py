@@ -16,6 +16,10 @@ ideal | lossy | ch_lossy | packet, delay, bandwidth) to message types in ``chann
 and republishes into the local domain under the same topic name. Own samples are never
 received back (``allowed_origin=REMOTE``).
 
+Reproducible draws: a message's Lossy / Ch-Lossy draws come from ``link_channel.message_rng``
+(seed, sender, stamp) and each (sender, topic) stream's packet losses from ``stream_rng`` (seed,
+sender, topic): the channel does not depend on which CAV's message happens to arrive first.
+
 Counters (sent / received / rejected by reason / lost / partial / delivered / bytes /
 fragments / latency) go out as ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` every
 ``diag_period`` s, are logged, written to ``stats_out`` (JSON) and printed as one line
@@ -57,7 +61,9 @@ from v2vlc_ros.link_channel import (
     ChannelConfigError,
     LinkScheduler,
     PacketStream,
+    message_rng,
     parse_value_range,
+    stream_rng,
 )
 from v2vlc_ros.node_util import StatusFile, run_node
 
@@ -173,7 +179,6 @@ class V2VLink(Node):
         self.stats_file = StatusFile(str(dp("stats_out", "").value))
         queue_size = int(dp("queue_size", 16).value)
 
-        self.rng = np.random.default_rng(self.cfg.seed)
         self.lock = threading.Lock()
         self.streams: dict[tuple[str, str], Stream] = {}
         self.rejected: dict[str, int] = defaultdict(int)   # by reason, all senders
@@ -284,9 +289,9 @@ class V2VLink(Node):
         key = (sender, topic)
         with self.lock:  # stats() iterates the streams from the diagnostics timer thread
             if key not in self.streams:
-                # one child generator per stream, derived deterministically from the seed
-                child = np.random.default_rng([self.cfg.seed, len(self.streams)])
-                self.streams[key] = Stream(self.cfg, child)
+                # one child generator per stream, from the seed and the stream's own name (not
+                # the arrival order of the streams, which varies from run to run)
+                self.streams[key] = Stream(self.cfg, stream_rng(self.cfg.seed, sender, topic))
             return self.streams[key]
 
     def _match(self, topic: str) -> str | None:
@@ -420,8 +425,10 @@ class V2VLink(Node):
 
         arr = decode_feature(msg)
         x = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))
-        p = float(self.rng.random()) if self.cfg.p < 0 else self.cfg.p
-        gen = torch.Generator().manual_seed(int(self.rng.integers(2**62)))
+        st = msg.header.stamp
+        rng = message_rng(self.cfg.seed, msg.sender_id, st.sec, st.nanosec)
+        p = float(rng.random()) if self.cfg.p < 0 else self.cfg.p
+        gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         fn = corruption.lossy if self.cfg.mode == "lossy" else corruption.ch_lossy
         y = fn(x, p, parse_value_range(self.cfg.value_range), gen).numpy()
         encode_feature(msg, y)
