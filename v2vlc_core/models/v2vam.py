@@ -67,7 +67,7 @@ class V2VAM(nn.Module):
             it matters: without LCRN nothing gates the pass-through, so the raw (possibly corrupted)
             CAV feature always enters A; measured on the twin (Scheme II, V2VAM without LCRN,
             detection loss / validation AP@0.5 after 3 epochs): 1.22 / 0.10 with it, 0.93 / 0.25
-            without it.
+            without it. With LCRN (pass-through gated) no gain: 0.73 / 0.41 vs 0.65 / 0.37 after 4.
         out_norm: BatchNorm between F's conv and its ReLU (default; the backbone's conv form).
     """
 
