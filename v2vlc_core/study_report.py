@@ -53,17 +53,26 @@ def _row(evals, config, scheme, channel, paper):
     return cells
 
 
-def _table(evals, rows, scheme, channels, paper_table, title):
+def _table(evals, rows, scheme, channels, paper_table, title, base: dict | None = None):
+    """A table of ours (paper) cells per split. With ``base`` (another study's results): only the
+    rows ``evals`` has, and a last column with the base study's test AP@0.5 of the same cell."""
+    extra = f" test AP@0.5 at {base['epochs']} epochs |" if base is not None else ""
     lines = [f"### {title}", "",
-             "| Method | Channel | Twin test AP@0.5 | AP@0.7 | Held-out style AP@0.5 | AP@0.7 |",
-             "|---|---|---|---|---|---|"]
+             "| Method | Channel | Twin test AP@0.5 | AP@0.7 | Held-out style AP@0.5 | AP@0.7 |" + extra,
+             "|---|---|---|---|---|---|" + ("---|" if extra else "")]
     for config in rows:
         for ch in channels:
+            if base is not None and _lookup(evals, config, scheme, "test", ch) is None:
+                continue
             paper = None
             if paper_table is not None:
                 p = PAPER[paper_table].get(config)
                 paper = p.get(ch if ch != "ch_lossy" else "__") if isinstance(p, dict) else p
-            lines.append(f"| {NAMES[config]} | {ch} | " + " | ".join(_row(evals, config, scheme, ch, paper)) + " |")
+            line = f"| {NAMES[config]} | {ch} | " + " | ".join(_row(evals, config, scheme, ch, paper)) + " |"
+            if base is not None:
+                short = _lookup(base["evals"], config, scheme, "test", ch)
+                line += f" {_fmt(short['ap_50'] if short else None)} |"
+            lines.append(line)
     return lines + [""]
 
 
@@ -125,22 +134,6 @@ ABLATION_ROWS = ["cpu_none", "cpu_avefuse", "cpu_v2vam_wo_intra", "cpu_v2vam_wo_
                  "cpu_v2vam_lcrn"]
 
 
-def _rows_vs_base(longer: dict, base: dict, configs, channels, paper_table: str, n0: int) -> list[str]:
-    """Scheme II rows present in ``longer``, ours (paper) per split, then the same cell of the base study."""
-    lines = ["| Method | Channel | Twin test AP@0.5 | AP@0.7 | Held-out style AP@0.5 | AP@0.7 | "
-             f"test AP@0.5 at {n0} epochs |", "|---|---|---|---|---|---|---|"]
-    for config in configs:
-        for ch in channels:
-            if _lookup(longer["evals"], config, "lossy", "test", ch) is None:
-                continue
-            p = PAPER[paper_table].get(config)
-            paper = p.get(ch) if isinstance(p, dict) else p
-            short = _lookup(base["evals"], config, "lossy", "test", ch)
-            lines.append(f"| {NAMES[config]} | {ch} | " + " | ".join(_row(longer["evals"], config, "lossy", ch, paper))
-                         + f" | {_fmt(short['ap_50'] if short else None)} |")
-    return lines + [""]
-
-
 def _longer_section(base: dict, longer_path: Path, out_md: Path) -> list[str]:
     """Tables II and IV for the rows of a second study with a longer schedule (``v2vlc study run
     --only ... --epochs N``) next to the same rows of the main study, its curves and its commands."""
@@ -151,11 +144,11 @@ def _longer_section(base: dict, longer_path: Path, out_md: Path) -> list[str]:
     lines = [f"## Longer schedule: {n} epochs", "",
              f"Generated from `{longer_path}`. The same recipe, data and seed as above with `--epochs {n}` "
              f"(the learning-rate drop scales with it), for the runs listed below; the last column is the "
-             f"same cell of the {n0}-epoch study above. Scheme II except No Fusion.", "",
-             f"### Table II at {n} epochs - Scheme II (trained lossy)", ""]
-    lines += _rows_vs_base(longer, base, TABLE_II_ROWS, ("ideal", "lossy"), "II", n0)
-    lines += [f"### Table IV at {n} epochs - Ablation (Scheme II, tested Lossy)", ""]
-    lines += _rows_vs_base(longer, base, ABLATION_ROWS, ("lossy",), "IV", n0)
+             f"same cell of the {n0}-epoch study above. Scheme II except No Fusion.", ""]
+    lines += _table(longer["evals"], TABLE_II_ROWS, "lossy", ("ideal", "lossy"), "II",
+                    f"Table II at {n} epochs - Scheme II (trained lossy)", base=base)
+    lines += _table(longer["evals"], ABLATION_ROWS, "lossy", ("lossy",), "IV",
+                    f"Table IV at {n} epochs - Ablation (Scheme II, tested Lossy)", base=base)
     lines += [f"![AP versus p at {n} epochs]({png.relative_to(out_md.parent)})", "", "Training runs:", ""]
     for r in longer["runs"].values():
         lines.append(f"- `{r['command']}` ({(r['train_seconds'] or 0) / 60:.1f} min, best val AP@0.5 "
