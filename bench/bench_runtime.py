@@ -15,16 +15,20 @@ one torch thread), after the graph has stopped.
 Definitions (all p50 over frames unless said otherwise):
 * e2e: bag_replay publishes the scan (wall clock) -> ego publishes the detections.
 * CAV compute: ``CavProcessor.process`` (project + pillarize + encode + codec), per CAV node.
-* ego compute: own feature (project + pillarize + encode) + validate + fuse + head + decode.
+* ego compute: own feature (project + pillarize + encode) + validate + intra attention + every
+  CAV's repair + inter attention (``prepare``, run as features arrive) + finish (fuse = sum + F,
+  head, decode).
 * critical-path compute (per frame): max(slowest CAV's compute, ego own feature) + validate +
-  fuse + head + decode - what the ego must wait for if the runtime cost nothing.
+  the last CAV's repair + attention (``prepare_last``) + fuse + head + decode - what the ego must
+  wait for if the runtime cost nothing.
 * runtime overhead = (e2e - critical-path compute) / critical-path compute: ROS/Zenoh transport,
   (de)serialisation, scheduling and CPU contention between the nodes. Target <= 25 %.
 * offline per frame: read + project + pillarize every agent (loader) + batched model + decode,
   serial in one process; vs offline = (e2e - offline) / offline. Target e2e p50 <= 100 ms.
-* compute floor (``run_compute_floor``): each agent's runtime step and the ego's detect timed
-  alone; on the machine's shared CPUs no graph can beat max(max step, sum of steps / CPUs) +
-  detect per frame, whatever its transport costs; also given for one computer per vehicle.
+* compute floor (``run_compute_floor``): each agent's runtime step and the ego's fusion steps
+  timed alone, and the machine's measured parallel speedup; no graph on this machine can beat
+  max(chain, all work / speedup) per frame, whatever its transport costs; also given for one
+  computer per vehicle.
 Needs the ROS environment (`v2vlc bench runtime` provides it).
 """
 
@@ -124,17 +128,50 @@ def run_offline(scene: Path, ckpt: Path, frames: int) -> list[dict]:
             for f, p in zip(out, prep)]
 
 
+PROBE = """
+import sys, time, torch
+torch.set_num_threads(1)
+x = torch.randn(1, 64, 48, 96); conv = torch.nn.Conv2d(64, 64, 3, padding=1)
+with torch.no_grad():
+    conv(x)
+    t = time.perf_counter()
+    for _ in range(int(sys.argv[1])):
+        conv(x)
+print(time.perf_counter() - t)
+"""
+
+
+def measure_parallel_speedup(cpus: int, iters: int = 60) -> dict:
+    """How much faster ``cpus`` single-threaded processes get through conv work than one: the
+    same loop alone, then in ``cpus`` processes at once; speedup = cpus * t_alone / t_together
+    (``cpus`` on a machine whose CPUs are really independent; on this VM's 2 vCPUs it was
+    measured at ~1.2-1.4)."""
+    import subprocess
+
+    def run(n: int) -> float:
+        procs = [subprocess.Popen([sys.executable, "-c", PROBE, str(iters)], stdout=subprocess.PIPE, text=True)
+                 for _ in range(n)]
+        return max(float(p.communicate()[0]) for p in procs)
+
+    alone = run(1)
+    together = run(cpus)
+    return {"cpus": cpus, "alone_s": alone, "together_s": together, "speedup": cpus * alone / together}
+
+
 def run_compute_floor(scene: Path, ckpt: Path, frames: int, cpus: int) -> dict:
-    """The compute-bound floor of e2e latency for this model, scene and CPU count.
+    """The compute-bound floor of e2e latency for this model, scene and machine.
 
     Every agent's runtime step (``CavProcessor.feature``: project + pillarize + encode) and the
-    ego's ``EgoProcessor.detect`` (LCRN + fusion + head + decode), run here alone, one torch
-    thread, nothing else on the CPUs. Per frame:
-    * shared CPUs (this machine, every vehicle's graph on ``cpus`` cores): the encodes of all
-      agents run in parallel and cannot finish before sum(agent steps) / cpus, and detect only
-      starts after the last one -> floor = max(max agent step, sum / cpus) + detect. No runtime,
-      transport or scheduling cost can make the graph faster than this.
-    * one computer per vehicle (a real deployment): max(agent step) + detect.
+    ego's fusion steps (``EgoProcessor``: A_intra, per CAV LCRN + A_inter, then finish = sum +
+    F + head + decode), run here alone, one torch thread, nothing else on the CPUs. Per frame:
+    * chain: no graph can publish before the slowest agent step, then that CAV's repair and
+      attention, then finish (the ego does everything else while it waits);
+    * work: all of it, spread over the machine's CPUs at their measured parallel speedup
+      (``measure_parallel_speedup``: what the CPUs really deliver together);
+    * shared CPUs (this machine, every vehicle's graph on it): max(chain, work / speedup);
+    * one computer per vehicle (a real deployment, the ego's computer alone): max(slowest agent
+      step + its CAV's fusion steps, ego step + all ego fusion work) + finish.
+    No runtime, transport or scheduling cost can make the graph faster than these.
     """
     import torch
 
@@ -147,7 +184,8 @@ def run_compute_floor(scene: Path, ckpt: Path, frames: int, cpus: int) -> dict:
     model, cfg, _ = load_model(ckpt)
     cavp, egop = CavProcessor(model, cfg), EgoProcessor(model, cfg)
     sc = Scenario(scene)
-    shared, per_vehicle, agent_ms, detect_ms = [], [], [], []
+    par = measure_parallel_speedup(cpus)
+    shared, per_vehicle, agent_ms, fusion_ms, finish_ms = [], [], [], [], []
     for ts in sc.timestamps[:frames] if frames else sc.timestamps:
         fr = build_cooperative_frame(sc, ts, cfg.data.max_cav, cfg.data.comm_range)
         ego_pose = fr.frames[0].lidar_pose
@@ -156,15 +194,23 @@ def run_compute_floor(scene: Path, ckpt: Path, frames: int, cpus: int) -> dict:
             t0 = time.perf_counter()
             feats.append(cavp.feature(cav_frame.points, cav_frame.lidar_pose, ego_pose))
             steps.append((time.perf_counter() - t0) * 1e3)
-        t0 = time.perf_counter()
-        egop.detect(feats[0].unsqueeze(0), [(str(c), f, None) for c, f in zip(fr.cav_ids[1:], feats[1:])])
-        det = (time.perf_counter() - t0) * 1e3
-        shared.append(max(max(steps), sum(steps) / cpus) + det)
-        per_vehicle.append(max(steps) + det)
+        frame = egop.new_frame()
+        egop.set_ego(frame, feats[0].unsqueeze(0))
+        for cid, f in zip(fr.cav_ids[1:], feats[1:]):
+            egop.add_cav(frame, str(cid), f, None)
+        det = egop.finish(frame)
+        per_cav = [p.repair_ms + p.attend_ms for p in frame.cavs.values()]
+        fin = det.timings["fuse_ms"] + det.timings["head_ms"] + det.timings["decode_ms"]
+        slowest = max(range(len(steps)), key=lambda i: steps[i] + (per_cav[i - 1] if i else 0.0))
+        chain = steps[slowest] + (per_cav[slowest - 1] if slowest else 0.0) + fin
+        work = sum(steps) + frame.ego_ms + sum(per_cav) + fin
+        shared.append(max(chain, work / par["speedup"]))
+        per_vehicle.append(max(chain, steps[0] + frame.ego_ms + sum(per_cav) + fin))
         agent_ms += steps
-        detect_ms.append(det)
-    return {"cpus": cpus, "agent_step": pct(agent_ms), "detect": pct(detect_ms),
-            "shared_cpus": pct(shared), "per_vehicle_computer": pct(per_vehicle)}
+        fusion_ms.append(frame.ego_ms + sum(per_cav))
+        finish_ms.append(fin)
+    return {"cpus": cpus, "parallel": par, "agent_step": pct(agent_ms), "fusion_steps": pct(fusion_ms),
+            "finish": pct(finish_ms), "shared_cpus": pct(shared), "per_vehicle_computer": pct(per_vehicle)}
 
 
 def pct(values) -> dict:
@@ -189,15 +235,17 @@ def analyse(res: dict, offline: list[dict], floor: dict) -> dict:
         cav[name]["bytes_per_frame"] = st.get("bytes_per_frame")
         cav[name]["published"] = st.get("published", 0)
     slowest_cav = max((c["total"].get("p50", 0.0) for c in cav.values()), default=0.0)
-    ego_stage = ("project", "pillarize", "encode", "validate", "wait", "fuse", "head", "decode", "publish")
+    ego_stage = ("project", "pillarize", "encode", "validate", "wait", "prepare", "prepare_last", "prepare_wait",
+                 "fuse", "head", "decode", "publish")
     ego = {k: pct(f["timings_ms"].get(f"{k}_ms") for f in frames) for k in ego_stage}
     crit, ego_compute = [], []
     for f in frames:
         t = f["timings_ms"]
         own = t["project_ms"] + t["pillarize_ms"] + t["encode_ms"]
-        tail = t["validate_ms"] + t["fuse_ms"] + t["head_ms"] + t["decode_ms"]
+        tail = t["validate_ms"] + t.get("prepare_last_ms", 0.0) + t["fuse_ms"] + t["head_ms"] + t["decode_ms"]
         crit.append(max(slowest_cav, own) + tail)
-        ego_compute.append(own + tail)
+        ego_compute.append(own + t["validate_ms"] + t.get("intra_ms", 0.0) + t.get("prepare_ms", 0.0)
+                           + t["fuse_ms"] + t["head_ms"] + t["decode_ms"])
     ego_link = res["links"][str(res["ego_id"])]["rx"]
     transfer = {k: {"p50": v.get("latency_ms_p50"), "max": v.get("latency_ms_max"), "delivered": v.get("delivered")}
                 for k, v in ego_link.items()}
@@ -254,8 +302,12 @@ def table(a: dict) -> str:
         f"{'offline per frame':44s} {f(a['offline_ms']['total'])} {f(a['offline_ms']['total'], 'p99')}",
         f"{'floor: one agent project+pillarize+encode':44s} {f(a['compute_floor_ms']['agent_step'])} "
         f"{f(a['compute_floor_ms']['agent_step'], 'p99')}",
-        f"{'floor: ego detect (lcrn+fuse+head+decode)':44s} {f(a['compute_floor_ms']['detect'])} "
-        f"{f(a['compute_floor_ms']['detect'], 'p99')}",
+        f"{'floor: ego fusion steps (intra; lcrn+inter)':44s} {f(a['compute_floor_ms']['fusion_steps'])} "
+        f"{f(a['compute_floor_ms']['fusion_steps'], 'p99')}",
+        f"{'floor: ego finish (sum+F+head+decode)':44s} {f(a['compute_floor_ms']['finish'])} "
+        f"{f(a['compute_floor_ms']['finish'], 'p99')}",
+        f"parallel speedup of {a['compute_floor_ms']['cpus']} CPUs (measured): "
+        f"{a['compute_floor_ms']['parallel']['speedup']:.2f}x",
         f"{'FLOOR on ' + str(a['compute_floor_ms']['cpus']) + ' shared CPUs (compute alone)':44s} "
         f"{f(a['compute_floor_ms']['shared_cpus'])} {f(a['compute_floor_ms']['shared_cpus'], 'p99')}",
         f"{'floor, one computer per vehicle':44s} {f(a['compute_floor_ms']['per_vehicle_computer'])} "

@@ -117,3 +117,35 @@ def test_vfe_ignores_padding_and_uses_10_features():
     vox2[0, 2:] = 99.0  # garbage in padded slots
     vox2[2, 1:] = -50.0
     torch.testing.assert_close(vfe(vox2, num, coords), out)
+
+
+def test_vfe_eval_fold_and_max_relu_equal_the_layer_by_layer_definition():
+    """Eval mode folds BatchNorm into the linear layer and lets the max's zero start do the
+    ReLU; both must give the PFN's definition max_i ReLU(BN(W x_i)), in train mode too."""
+    torch.manual_seed(0)
+    vfe = PillarVFE(8, RANGE, VOXEL)
+    g = torch.Generator().manual_seed(2)
+    with torch.no_grad():  # non-trivial BatchNorm state, negative scales included
+        vfe.norm.running_mean.normal_(0, 1, generator=g)
+        vfe.norm.running_var.uniform_(0.5, 2.0, generator=g)
+        vfe.norm.weight.normal_(0, 1, generator=g)
+        vfe.norm.bias.normal_(0, 1, generator=g)
+    vox = torch.randn(5, 6, 4, generator=g)
+    num = torch.tensor([2, 6, 1, 4, 3], dtype=torch.int32)
+    coords = torch.tensor([[0, 1], [3, 5], [7, 15], [2, 2], [6, 0]])
+    feats, mask = vfe.point_features(vox, num, coords)
+
+    def definition(bn_training: bool):
+        h = torch.relu(torch.nn.functional.batch_norm(
+            feats[mask] @ vfe.linear.weight.t(), None if bn_training else vfe.norm.running_mean,
+            None if bn_training else vfe.norm.running_var, vfe.norm.weight, vfe.norm.bias,
+            bn_training, 0.0, vfe.norm.eps))
+        dense = torch.full(mask.shape + (8,), float("-inf"))
+        dense[mask] = h
+        return dense.max(1).values
+
+    with torch.no_grad():
+        torch.testing.assert_close(vfe.eval()(vox, num, coords), definition(False), atol=1e-5, rtol=1e-5)
+        out_train = vfe.train()(vox, num, coords)
+    torch.testing.assert_close(out_train, definition(True), atol=1e-5, rtol=1e-5)
+    assert bool((out_train >= 0).all())

@@ -117,7 +117,8 @@ def test_detect_all_cavs_equals_offline(setup):
         cavs.append((cid, feat, mask))
     det = ego.detect(own, cavs)
     assert det.fused_ids == ["3", "7"]
-    assert set(det.timings) == {"fuse_ms", "head_ms", "decode_ms"}
+    assert set(det.timings) == {"intra_ms", "prepare_wait_ms", "prepare_ms", "prepare_last_ms", "fuse_ms", "head_ms",
+                                "decode_ms"}
     ref_boxes, ref_scores = setup["offline"]
     assert det.boxes.shape == ref_boxes.shape and len(ref_boxes) > 0
     print(f"fused: {len(ref_boxes)} boxes, max |box diff| = {np.abs(det.boxes - ref_boxes).max():.3g}")
@@ -141,17 +142,35 @@ def test_ego_only_equals_offline_record_len_one(setup):
     assert diff <= 1e-5
 
 
+class _SpyFusion(torch.nn.Module):
+    """A fusion module that records the stacked agents it is given (no heavy compute)."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen = []
+
+    def forward(self, features, record_len, uncertainty=None):
+        self.seen.append((features.clone(), record_len.clone()))
+        return features[:1]
+
+
 class _SpyModel(torch.nn.Module):
-    """Stands in for the detector: records what reaches fuse (no heavy compute)."""
+    """Stands in for the detector: no repair, a recording fusion, an empty decode."""
 
     def __init__(self, model):
         super().__init__()
         self.anchors = model.anchors
-        self.seen = []
+        self.fusion = _SpyFusion()
 
-    def fuse(self, features, record_len):
-        self.seen.append((features.clone(), record_len.clone()))
-        return features[:1], {}
+    @property
+    def seen(self):
+        return self.fusion.seen
+
+    def repair(self, x):
+        return x, None
+
+    def fusion_uncertainty(self, log_scale):
+        return log_scale
 
     def head(self, fused):
         return fused[:, :2], fused[:, :14]
@@ -213,3 +232,85 @@ def test_other_codecs_round_trip_through_validation(setup):
                "int8": float(ref.max() - ref.min()) / 255 * 0.51}[codec.replace("zlib+int8", "int8")]
         assert (got[0] - ref).abs().max().item() <= tol + 1e-7
     assert val.counter.accepted == 4 and val.counter.total == 0
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_step_by_step_fusion_is_detect_in_any_arrival_order(setup, workers):
+    """The ego node's path (set_ego / add_cav as inputs arrive, in worker threads, then finish)
+    gives exactly the boxes of one detect call, whatever the arrival order, and the offline ones."""
+    cfg, model = setup["cfg"], setup["model"]
+    own, clean = setup["own"], setup["clean"]
+    ref = EgoProcessor(model, cfg).detect(own, [("3", clean[1], None), ("7", clean[2], None)])
+    ego = EgoProcessor(model, cfg, workers=workers)
+    try:
+        for order in (["ego", "7", "3"], ["3", "ego", "7"], ["7", "3", "ego"]):
+            frame = ego.new_frame()
+            for who in order:
+                if who == "ego":
+                    ego.set_ego(frame, own)
+                else:
+                    ego.add_cav(frame, who, clean[1 if who == "3" else 2], None)
+            det = ego.finish(frame)
+            assert det.fused_ids == ["3", "7"]
+            assert np.array_equal(det.boxes, ref.boxes) and np.array_equal(det.scores, ref.scores), order
+        np.testing.assert_allclose(ref.boxes, setup["offline"][0], atol=1e-4, rtol=0)
+        # finish with a subset (CAVs out of range): the same as detecting with that subset only
+        frame = ego.new_frame()
+        ego.add_cav(frame, "3", clean[1], None)
+        ego.add_cav(frame, "7", clean[2], None)
+        ego.set_ego(frame, own)
+        sub = ego.finish(frame, ["7"])
+        alone = EgoProcessor(model, cfg).detect(own, [("7", clean[2], None)])
+        assert sub.fused_ids == ["7"] and np.array_equal(sub.boxes, alone.boxes)
+        assert sub.timings["prepare_ms"] > 0 and sub.timings["prepare_last_ms"] <= sub.timings["prepare_ms"]
+    finally:
+        ego.close()
+
+
+def test_step_by_step_fusion_rejects_misuse(setup):
+    cfg, model = setup["cfg"], setup["model"]
+    own, clean = setup["own"], setup["clean"]
+    ego = EgoProcessor(model, cfg)
+    frame = ego.new_frame()
+    ego.add_cav(frame, "3", clean[1], None)
+    with pytest.raises(RuntimeInputError, match="no ego feature"):
+        ego.finish(frame)
+    with pytest.raises(RuntimeInputError, match="twice"):
+        ego.add_cav(frame, "3", clean[1], None)
+    ego.set_ego(frame, own)
+    with pytest.raises(RuntimeInputError, match="already has"):
+        ego.set_ego(frame, own)
+    with pytest.raises(RuntimeInputError, match="not added"):
+        ego.finish(frame, ["3", "9"])
+    with pytest.raises(RuntimeInputError):
+        EgoProcessor(model, cfg, workers=-1)
+
+
+def test_baseline_fusion_with_lcrn_equals_offline_batch(setup):
+    """A fusion that does not split per CAV (AveFuse): LCRN runs per CAV as features arrive,
+    the fusion at finish on the stacked agents - the same boxes as the offline batch."""
+    cfg = load_config("cpu_avefuse_lcrn")
+    torch.manual_seed(0)
+    model = CooperativeDetector(cfg).eval()
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        model.anchor_head.cls.weight.normal_(0, 1.0, generator=g)
+        model.anchor_head.cls.bias.fill_(-1.5)
+        model.anchor_head.reg.weight.normal_(0, 0.05, generator=g)
+    ego = EgoProcessor(model, cfg, workers=2)
+    assert not ego.incremental
+    clean = setup["clean"]
+    with torch.no_grad():
+        out = model.forward_features(clean, [3], channel="ideal")
+        ref_boxes, ref_scores = model.decode(out)[0]
+    try:
+        frame = ego.new_frame()
+        ego.add_cav(frame, "7", clean[2], None)
+        ego.set_ego(frame, clean[:1])
+        ego.add_cav(frame, "3", clean[1], None)
+        det = ego.finish(frame)
+    finally:
+        ego.close()
+    assert det.boxes.shape == ref_boxes.shape and len(ref_boxes) > 0
+    np.testing.assert_allclose(det.boxes, ref_boxes, atol=1e-4, rtol=0)
+    np.testing.assert_allclose(det.scores, ref_scores, atol=1e-5, rtol=0)

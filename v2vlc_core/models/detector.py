@@ -93,13 +93,24 @@ class CooperativeDetector(nn.Module):
         uncertainty = None
         if self.lcrn is not None:
             cav = torch.nonzero(non_ego_mask(record_len)).reshape(-1)
-            repaired, log_scale = self.lcrn(features[cav])
+            repaired, log_scale = self.repair(features[cav])
             features = features.index_copy(0, cav, repaired)
             aux = {"repaired": repaired, "log_scale": log_scale, "uncertainty": log_scale}
-            if self.cfg.fusion.uncertainty:
-                uncertainty = log_scale
+            uncertainty = self.fusion_uncertainty(log_scale)
         fused = self.fusion(features, record_len, uncertainty=uncertainty)
         return fused, aux
+
+    def repair(self, cav_features: torch.Tensor):
+        """LCRN repair of received CAV features (N, C, H, W) -> (repaired, log-scale (N, 1, H, W)
+        or None); without LCRN the features as they are and None."""
+        if self.lcrn is None:
+            return cav_features, None
+        return self.lcrn(cav_features)
+
+    def fusion_uncertainty(self, log_scale):
+        """What the fusion module receives as ``uncertainty``: the LCRN log-scale when
+        ``fusion.uncertainty`` is on, else None."""
+        return log_scale if self.cfg.fusion.uncertainty else None
 
     def head(self, fused: torch.Tensor):
         """(B, C, H, W) -> (cls (B, n_a, H, W), reg (B, 7 n_a, H, W))."""

@@ -21,7 +21,8 @@ class PillarInputError(V2VLCError):
 
 
 class PillarVFE(nn.Module):
-    """One PFN layer: Linear(10 -> C, no bias) + BatchNorm1d + ReLU, then max over points.
+    """One PFN layer: Linear(10 -> C, no bias) + BatchNorm1d + ReLU, then max over points (the
+    ReLU is applied by the max's zero start, see ``forward``).
 
     Args:
         out_channels: C (``backbone.vfe_filters``).
@@ -75,14 +76,20 @@ class PillarVFE(nn.Module):
         valid, pid, _ = self._valid_features(voxels, num_points, coords)
         if valid.shape[0] == 0:
             return voxels.new_zeros((p, self.out_channels))
-        if self.training and valid.shape[0] == 1:
+        if not self.training:
+            # eval: BatchNorm's affine map folded into the linear layer (one addmm instead of a
+            # matmul and a BatchNorm pass over every point; equal up to float round-off)
+            scale = self.norm.weight / torch.sqrt(self.norm.running_var + self.norm.eps)
+            h = torch.addmm(self.norm.bias - self.norm.running_mean * scale, valid,
+                            (self.linear.weight * scale[:, None]).t())
+        elif valid.shape[0] == 1:
             # BatchNorm cannot take statistics of one value; fall back to running stats
             h = nn.functional.batch_norm(self.linear(valid), self.norm.running_mean, self.norm.running_var,
                                          self.norm.weight, self.norm.bias, False, 0.0, self.norm.eps)
         else:
             h = self.norm(self.linear(valid))
-        h = torch.relu(h)
-        # max over each pillar's valid points; ReLU output >= 0 so a zero start is neutral, and
+        # ReLU, then the max over each pillar's valid points: max(0, max_i relu(h_i)) equals
+        # max(0, max_i h_i), so the zero start of the max IS the ReLU (one pass less over the points);
         # every pillar has >= 1 valid point. scatter_reduce is ~5x faster than a dense (P, T, C) max.
         out = h.new_zeros((p, self.out_channels))
         return out.scatter_reduce(0, pid[:, None].expand(-1, self.out_channels), h, "amax", include_self=True)

@@ -123,30 +123,27 @@ class V2VAM(nn.Module):
         """The learned s > 0 multiplying log b in the inter-attention logit bias (None if off)."""
         return None if self.uncertainty_alpha is None else F.softplus(self.uncertainty_alpha)
 
-    def forward(self, features, record_len, uncertainty=None):
-        rl = check_record_len(features, record_len)
-        ego = features[ego_indices(rl)]
-
+    # The three steps of forward. The runtime's ego (runtime.ego.EgoProcessor) calls them one
+    # CAV at a time as features arrive: A_intra needs only the ego, each A_inter term only the
+    # ego and that CAV, so only ``combine`` waits for the last CAV.
+    def ego_context(self, ego: torch.Tensor) -> torch.Tensor:
+        """A_intra of the egos (B, C, H, W) (the identity or zeros without the intra branch)."""
         if self.use_intra:
-            a_intra = self.intra_att(ego)
-        elif self.intra_off == "identity":
-            a_intra = ego
-        else:
-            a_intra = torch.zeros_like(ego)
+            return self.intra_att(ego)
+        return ego if self.intra_off == "identity" else torch.zeros_like(ego)
 
-        cav = non_ego_mask(rl)
-        cav_feat = features[cav]
-        cav_sid = sample_index(rl)[cav]
-        a_inter = torch.zeros_like(ego)
-        if cav_feat.shape[0] > 0:
-            if self.use_inter:
-                u = cav_uncertainty(uncertainty, rl, tuple(features.shape)) if self.use_uncertainty else None
-                s = self.uncertainty_weight() if u is not None else 1.0
-                per_cav = self.inter_att(ego[cav_sid], cav_feat, key_log_scale=u, uncertainty_weight=s)
-                a_inter = a_inter.index_add(0, cav_sid, per_cav)
-            elif self.inter_off == "identity":
-                a_inter = a_inter.index_add(0, cav_sid, cav_feat)
+    def cav_term(self, ego: torch.Tensor, cav: torch.Tensor, log_scale: torch.Tensor | None = None) -> torch.Tensor:
+        """Each CAV's term of A_inter (N, C, H, W): CAV features (N, C, H, W), the ego of each
+        one's sample (N, C, H, W), LCRN log-scales (N, 1, H, W) or None (ignored without
+        ``uncertainty``)."""
+        if not self.use_inter:
+            return cav if self.inter_off == "identity" else torch.zeros_like(cav)
+        u = log_scale if self.use_uncertainty else None
+        s = self.uncertainty_weight() if u is not None else 1.0
+        return self.inter_att(ego, cav, key_log_scale=u, uncertainty_weight=s)
 
+    def combine(self, a_intra: torch.Tensor, a_inter: torch.Tensor) -> torch.Tensor:
+        """F(A_intra + A_inter): max-pool + avg-pool, conv, BN, ReLU -> (B, C, H, W)."""
         fused = a_intra + a_inter
         k, p = self.pool_kernel, self.pool_kernel // 2
         pooled = torch.cat(
@@ -157,3 +154,17 @@ class V2VAM(nn.Module):
             dim=1,
         )
         return F.relu(self.out_norm(self.out_conv(pooled)))
+
+    def forward(self, features, record_len, uncertainty=None):
+        rl = check_record_len(features, record_len)
+        ego = features[ego_indices(rl)]
+        a_intra = self.ego_context(ego)
+        cav = non_ego_mask(rl)
+        cav_feat = features[cav]
+        a_inter = torch.zeros_like(ego)
+        if cav_feat.shape[0] > 0:
+            u = (cav_uncertainty(uncertainty, rl, tuple(features.shape))
+                 if self.use_inter and self.use_uncertainty else None)
+            cav_sid = sample_index(rl)[cav]
+            a_inter = a_inter.index_add(0, cav_sid, self.cav_term(ego[cav_sid], cav_feat, u))
+        return self.combine(a_intra, a_inter)

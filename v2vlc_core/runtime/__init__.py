@@ -18,7 +18,7 @@ from .cav import (
                   pillarize_test,
                   points_to_ego_frame,
 )
-from .ego import Detections, EgoProcessor, FrameGatherer, ReadyFrame, sort_cav_ids
+from .ego import Detections, EgoProcessor, FrameFusion, FrameGatherer, ReadyFrame, sort_cav_ids
 from .validate import (
                   REASONS,
                   FeatureFields,
@@ -31,6 +31,6 @@ from .validate import (
 )
 
 __all__ = ["CavProcessor", "FeaturePayload", "RuntimeInputError", "encode_pillars", "pillarize_test",
-           "points_to_ego_frame", "Detections", "EgoProcessor", "FrameGatherer", "ReadyFrame", "sort_cav_ids",
+           "points_to_ego_frame", "Detections", "EgoProcessor", "FrameFusion", "FrameGatherer", "ReadyFrame", "sort_cav_ids",
            "REASONS", "FeatureFields", "FeatureValidator", "RejectCounter", "RejectedMessage", "SeqTracker",
            "stamp_to_ns", "validate_feature"]

@@ -1,20 +1,29 @@
 """Ego side of the runtime: gather CAV features per scan, fuse, detect.
 
 :class:`FrameGatherer` is pure bookkeeping (no threads, no clock: every call passes ``now_s``,
-any monotonic seconds). :class:`EgoProcessor` is the model part: own feature, then
-``model.fuse -> model.head -> model.decode`` exactly as offline evaluation runs it.
+any monotonic seconds). :class:`EgoProcessor` is the model part: own feature, then LCRN repair,
+fusion, head and decode as offline evaluation runs them - step by step as inputs arrive
+(:class:`FrameFusion`: V2VAM's intra attention once the own feature is there, each CAV's repair
+and inter attention once its feature is, in worker threads), so that only the sum, F, head and
+decode wait for the last CAV.
 
 Typical ego node loop::
 
     gather = FrameGatherer(expected_cavs=["2", "5"], deadline_s=0.08, strict=False)
-    ego = EgoProcessor(model, cfg, cav_order=["2", "5"])
+    ego = EgoProcessor(model, cfg, cav_order=["2", "5"], workers=2)
+    frames = {}                                   # stamp -> FrameFusion
     # own scan at stamp S (integer ns):
-    gather.add_ego(S, now_s=clock(), item=ego.own_feature(points, ego_pose6))
+    feat = ego.own_feature(points, ego_pose6)
+    if gather.add_ego(S, now_s=clock(), item=feat):
+        ego.set_ego(frames.setdefault(S, ego.new_frame()), feat)
     # validated CAV feature (validate.FeatureValidator) for stamp S:
-    gather.add_cav(S, sender, feature, mask, now_s=clock())
+    if gather.add_cav(S, sender, feature, mask, now_s=clock()) == "ok":
+        ego.add_cav(frames.setdefault(S, ego.new_frame()), sender, feature, mask)
     # on every callback and on a timer:
     for fr in gather.pop_ready(now_s=clock()):
-        det = ego.detect(fr.ego, fr.cavs)   # publish det.boxes / det.scores, fr.missing_ids
+        det = ego.finish(frames.pop(fr.stamp_ns), fr.fused_ids)   # publish det.boxes / det.scores
+
+``ego.detect(ego_feature, cavs)`` does one frame in one call (the same steps).
 
 Agent order (bit-identity with offline): ``build_cooperative_frame`` stacks the ego first, then
 the in-range CAVs in the scenario's CAV order (vehicles by ascending id, road-side units last);
@@ -27,7 +36,9 @@ erasure-aware LCRN taking the mask may come later.
 
 from __future__ import annotations
 
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -291,13 +302,40 @@ class FrameGatherer:
 @dataclass
 class Detections:
     """One frame's result: boxes (K, 7) float32 in the ego LiDAR frame, scores (K,) float32
-    (best first), fused_ids (CAV ids fused, in stacking order), timings in ms (``fuse_ms``,
-    ``head_ms``, ``decode_ms``)."""
+    (best first), fused_ids (CAV ids fused, in stacking order), timings in ms (see
+    :meth:`EgoProcessor.finish`)."""
 
     boxes: np.ndarray
     scores: np.ndarray
     fused_ids: list
     timings: dict
+
+
+@dataclass
+class _CavPart:
+    repaired: torch.Tensor | None = None    # (1, C, H, W) after LCRN (the received feature without it)
+    log_scale: torch.Tensor | None = None   # (1, 1, H, W) LCRN log-scale, or None
+    term: torch.Tensor | None = None        # V2VAM's A_inter term of this CAV
+    claimed: bool = False                   # the term's computation has been taken by a task
+    repair_ms: float = 0.0
+    attend_ms: float = 0.0
+    seq: int = 0                            # order of arrival in the frame
+
+
+@dataclass
+class FrameFusion:
+    """One frame's fusion in progress (:meth:`EgoProcessor.new_frame`): the ego feature, V2VAM's
+    A_intra of it (``context``), and per CAV id its repaired feature, log-scale and A_inter
+    term. The work runs as inputs arrive (in the processor's worker threads when it has them),
+    so :meth:`EgoProcessor.finish` only sums the terms and runs F + head + decode. With a fusion
+    that cannot be split per CAV (the baselines) only the LCRN repair runs early."""
+
+    ego: torch.Tensor | None = None
+    context: torch.Tensor | None = None
+    cavs: dict = field(default_factory=dict)
+    ego_ms: float = 0.0
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    tasks: list = field(default_factory=list, repr=False)
 
 
 class EgoProcessor:
@@ -309,13 +347,29 @@ class EgoProcessor:
         cav_order: ids fixing the stacking order of the CAVs in :meth:`detect` (pass the
             gatherer's ``expected`` list); None uses :func:`sort_cav_ids`. Ids not in it go last
             in :func:`sort_cav_ids` order.
+        workers: threads for the early fusion steps of :meth:`set_ego` / :meth:`add_cav` (each
+            CAV's repair + attention, the ego's intra attention run side by side: CAV features
+            arrive together, and one thread would do them one after the other). 0: every step
+            runs in the caller. Results do not depend on it (each step is the same computation;
+            :meth:`finish` sums in the stacking order).
     """
 
-    def __init__(self, model, cfg, cav_order=None):
+    def __init__(self, model, cfg, cav_order=None, workers: int = 0):
         self.model = model.eval()
         self.cfg = cfg
         self.shape = tuple(int(s) for s in cfg.feature_shape)
         self.cav_order = None if cav_order is None else [str(i) for i in cav_order]
+        # V2VAM splits into per-CAV terms (models.v2vam.V2VAM.cav_term); the baselines do not
+        self.incremental = all(hasattr(model.fusion, m) for m in ("ego_context", "cav_term", "combine"))
+        if workers < 0:
+            raise RuntimeInputError(f"EgoProcessor: workers must be >= 0, got {workers}")
+        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="fusion") if workers else None
+
+    def close(self) -> None:
+        """Stop the worker threads (pending steps are finished first)."""
+        if self.pool is not None:
+            self.pool.shutdown(wait=True)
+            self.pool = None
 
     @torch.no_grad()
     def own_feature(self, points_sensor, ego_pose6=None, timings: dict | None = None) -> torch.Tensor:
@@ -357,9 +411,129 @@ class EgoProcessor:
             raise RuntimeInputError(f"EgoProcessor.detect: {what} has shape {tuple(t.shape)}, expected {want}")
         return t.to(dtype=torch.float32)
 
+    def _checked_cav(self, cid: str, feat, mask) -> torch.Tensor:
+        dev = self.model.anchors.device
+        feat = self._check(feat, f"feature of CAV {cid!r}", 3).to(dev)
+        if mask is not None:
+            mask = torch.as_tensor(mask, dtype=torch.bool, device=dev)
+            if tuple(mask.shape) != self.shape:
+                raise RuntimeInputError(f"EgoProcessor: mask of CAV {cid!r} has shape "
+                                        f"{tuple(mask.shape)}, expected {self.shape}")
+            feat = torch.where(mask, feat, torch.zeros((), dtype=feat.dtype, device=dev))  # erasures -> 0
+        return feat
+
+    # -- one frame, step by step (the ego node: each step as soon as its input arrives) ------
+    def new_frame(self) -> FrameFusion:
+        """An empty :class:`FrameFusion`; feed it with :meth:`set_ego` / :meth:`add_cav` in any order."""
+        return FrameFusion()
+
+    def _submit(self, frame: FrameFusion, fn, *args) -> None:
+        if self.pool is None:
+            fn(*args)
+        else:
+            frame.tasks.append(self.pool.submit(fn, *args))
+
+    def set_ego(self, frame: FrameFusion, ego_feature) -> None:
+        """The ego's own feature (1, C, H, W) (or (C, H, W)) of the frame: A_intra (V2VAM) and
+        the A_inter terms of the CAVs repaired before it, now or in a worker."""
+        ego = ego_feature if (isinstance(ego_feature, torch.Tensor) and ego_feature.dim() == 4) \
+            else torch.as_tensor(ego_feature).unsqueeze(0)
+        ego = self._check(ego, "ego_feature", 4).to(self.model.anchors.device)
+        with frame.lock:
+            if frame.ego is not None:
+                raise RuntimeInputError("EgoProcessor.set_ego: the frame already has its ego feature")
+            frame.ego = ego
+        if self.incremental:
+            self._submit(frame, self._ego_step, frame)
+
+    def add_cav(self, frame: FrameFusion, cav_id, feature, valid_mask=None) -> None:
+        """A CAV's received feature (C, H, W) (``valid_mask`` False = erased bytes, set to 0):
+        its LCRN repair, and its A_inter term once the ego feature is there (V2VAM), now or in
+        a worker."""
+        cid = str(cav_id)
+        feat = self._checked_cav(cid, feature, valid_mask)
+        with frame.lock:
+            if cid in frame.cavs:
+                raise RuntimeInputError(f"EgoProcessor: CAV {cid!r} given twice")
+            part = frame.cavs[cid] = _CavPart(seq=len(frame.cavs))
+        self._submit(frame, self._cav_step, frame, part, feat)
+
     @torch.no_grad()
+    def _ego_step(self, frame: FrameFusion) -> None:
+        t0 = time.perf_counter()
+        frame.context = self.model.fusion.ego_context(frame.ego)
+        frame.ego_ms = (time.perf_counter() - t0) * 1e3
+        with frame.lock:   # the CAVs repaired before the ego came: their terms are ours to do
+            todo = [p for p in frame.cavs.values() if p.repaired is not None and not p.claimed]
+            for p in todo:
+                p.claimed = True
+        for p in todo:
+            self._attend(frame, p)
+
+    @torch.no_grad()
+    def _cav_step(self, frame: FrameFusion, part: _CavPart, feat: torch.Tensor) -> None:
+        t0 = time.perf_counter()
+        repaired, log_scale = self.model.repair(feat.unsqueeze(0))
+        part.repair_ms = (time.perf_counter() - t0) * 1e3
+        with frame.lock:   # the repair and the ego's presence are judged under one lock: one owner
+            part.repaired, part.log_scale = repaired, log_scale
+            mine = self.incremental and frame.ego is not None and not part.claimed
+            part.claimed = part.claimed or mine
+        if mine:
+            self._attend(frame, part)
+
+    @torch.no_grad()
+    def _attend(self, frame: FrameFusion, part: _CavPart) -> None:
+        t0 = time.perf_counter()
+        part.term = self.model.fusion.cav_term(frame.ego, part.repaired, self.model.fusion_uncertainty(part.log_scale))
+        part.attend_ms = (time.perf_counter() - t0) * 1e3
+
+    @torch.no_grad()
+    def finish(self, frame: FrameFusion, cav_ids=None) -> Detections:
+        """Fuse the frame's ego with the CAVs ``cav_ids`` (default: all added; stacked in the
+        deterministic order), then head + decode; first waits for the frame's early steps.
+        Timings: ``intra_ms`` (the ego's early step), ``prepare_wait_ms`` (that wait), ``prepare_ms`` (repair + attention of those
+        CAVs, whenever it ran), ``prepare_last_ms`` (that of the last one added), ``fuse_ms`` (the
+        sum and F), ``head_ms``, ``decode_ms``."""
+        if frame.ego is None:
+            raise RuntimeInputError("EgoProcessor.finish: the frame has no ego feature")
+        ids = list(frame.cavs) if cav_ids is None else [str(c) for c in cav_ids]
+        unknown = [c for c in ids if c not in frame.cavs]
+        if unknown:
+            raise RuntimeInputError(f"EgoProcessor.finish: CAVs {unknown} were not added to the frame")
+        order = self._order(ids)
+        parts = [frame.cavs[c] for c in order]
+        t_wait = time.perf_counter()
+        for task in frame.tasks:
+            task.result()   # re-raises a failed step
+        t0 = time.perf_counter()
+        if self.incremental:
+            a_inter = torch.zeros_like(frame.ego)
+            for part in parts:   # stacking order: the same sum as V2VAM.forward's index_add
+                a_inter = a_inter + part.term
+            fused = self.model.fusion.combine(frame.context, a_inter)
+        else:
+            stacked = torch.cat([frame.ego] + [p.repaired for p in parts], dim=0)
+            scales = [p.log_scale for p in parts if p.log_scale is not None]
+            u = self.model.fusion_uncertainty(torch.cat(scales, 0)) if len(scales) == len(parts) and parts else None
+            fused = self.model.fusion(stacked, torch.tensor([stacked.shape[0]], dtype=torch.long,
+                                                            device=stacked.device), uncertainty=u)
+        t1 = time.perf_counter()
+        cls, reg = self.model.head(fused)
+        t2 = time.perf_counter()
+        boxes, scores = self.model.decode({"cls": cls, "reg": reg})[0]
+        t3 = time.perf_counter()
+        last = max(parts, key=lambda p: p.seq, default=None)
+        return Detections(boxes=boxes, scores=scores, fused_ids=order,
+                          timings={"intra_ms": frame.ego_ms, "prepare_wait_ms": (t0 - t_wait) * 1e3,
+                                   "prepare_ms": sum(p.repair_ms + p.attend_ms for p in parts),
+                                   "prepare_last_ms": 0.0 if last is None else last.repair_ms + last.attend_ms,
+                                   "fuse_ms": (t1 - t0) * 1e3, "head_ms": (t2 - t1) * 1e3,
+                                   "decode_ms": (t3 - t2) * 1e3})
+
     def detect(self, ego_feature, cav_features) -> Detections:
-        """Fuse and detect one frame.
+        """Fuse and detect one frame in one call (:meth:`set_ego`, :meth:`add_cav` for each,
+        :meth:`finish`).
 
         Args:
             ego_feature: (1, C, H, W) (or (C, H, W)) from :meth:`own_feature`.
@@ -367,37 +541,14 @@ class EgoProcessor:
                 order (stacked in the deterministic order, see the class); may be empty
                 (ego-only, ``record_len [1]``, the model's No Fusion output for this ego).
         Returns:
-            :class:`Detections`.
+            :class:`Detections`; ``fuse_ms`` there includes the repair and attention work.
         """
-        dev = self.model.anchors.device
-        ego = ego_feature if (isinstance(ego_feature, torch.Tensor) and ego_feature.dim() == 4) \
-            else torch.as_tensor(ego_feature).unsqueeze(0)
-        ego = self._check(ego, "ego_feature", 4).to(dev)
-        by_id = {}
+        frame = self.new_frame()
+        self.set_ego(frame, ego_feature)
         for entry in cav_features:
             if len(entry) != 3:
                 raise RuntimeInputError("EgoProcessor.detect: cav_features entries are (id, feature, valid_mask)")
-            cid, feat, mask = str(entry[0]), entry[1], entry[2]
-            if cid in by_id:
-                raise RuntimeInputError(f"EgoProcessor.detect: CAV {cid!r} given twice")
-            feat = self._check(feat, f"feature of CAV {cid!r}", 3).to(dev)
-            if mask is not None:
-                mask = torch.as_tensor(mask, dtype=torch.bool, device=dev)
-                if tuple(mask.shape) != self.shape:
-                    raise RuntimeInputError(f"EgoProcessor.detect: mask of CAV {cid!r} has shape "
-                                            f"{tuple(mask.shape)}, expected {self.shape}")
-                feat = torch.where(mask, feat, torch.zeros((), dtype=feat.dtype, device=dev))  # erasures -> 0
-            by_id[cid] = feat
-        order = self._order(list(by_id))
-        stacked = torch.cat([ego] + [by_id[c].unsqueeze(0) for c in order], dim=0)
-        record_len = torch.tensor([stacked.shape[0]], dtype=torch.long, device=dev)
-        t0 = time.perf_counter()
-        fused, _ = self.model.fuse(stacked, record_len)
-        t1 = time.perf_counter()
-        cls, reg = self.model.head(fused)
-        t2 = time.perf_counter()
-        boxes, scores = self.model.decode({"cls": cls, "reg": reg})[0]
-        t3 = time.perf_counter()
-        return Detections(boxes=boxes, scores=scores, fused_ids=order,
-                          timings={"fuse_ms": (t1 - t0) * 1e3, "head_ms": (t2 - t1) * 1e3,
-                                   "decode_ms": (t3 - t2) * 1e3})
+            self.add_cav(frame, *entry)
+        det = self.finish(frame)
+        det.timings["fuse_ms"] += det.timings["prepare_ms"] + det.timings["intra_ms"]
+        return det

@@ -12,7 +12,10 @@ never raised) and gathered per scan stamp (``runtime.FrameGatherer``) until all 
 delivered or ``deadline_s`` after the ego's own scan (``strict``: wait for all, give up after
 ``give_up_s``). CAVs whose ``sender_pose`` is farther than the config's ``comm_range`` from the
 ego are not fused (the offline rule; at most ``max_cav`` agents, in the offline stacking order).
-Then ``EgoProcessor.detect`` (LCRN repair, fusion, head, decode + NMS) and, for EVERY scan:
+Fusion runs step by step as inputs arrive (``EgoProcessor.set_ego`` / ``add_cav``: V2VAM's
+intra-vehicle attention on the own feature, LCRN repair + inter-vehicle attention per CAV
+feature, in ``fusion_workers`` threads); when the frame is ready ``EgoProcessor.finish`` sums, pools, runs the head and decodes
+(+ NMS), and for EVERY scan publishes:
 
   ``/cav_<ego>/detections``   v2vlc_msgs/Detection3DArray (scene-file ego LiDAR frame; fused and
                               missing vehicle ids)
@@ -23,7 +26,8 @@ Then ``EgoProcessor.detect`` (LCRN repair, fusion, head, decode + NMS) and, for 
 
 Parameters: ``vehicle_id`` (the ego id), ``cav_ids`` (expected CAV ids), ``checkpoint``,
 ``deadline_s`` (0.1), ``strict`` (false), ``give_up_s`` (10.0; <= 0: never), ``max_age_s`` (2.0),
-``max_future_s`` (0.5), ``threads`` (1), ``results_out`` (JSON lines, one per frame: boxes at full
+``max_future_s`` (0.5), ``threads`` (1, torch threads per step), ``fusion_workers`` (2: threads
+running the early fusion steps side by side; 0 = in the executor thread), ``results_out`` (JSON lines, one per frame: boxes at full
 precision, scores, ids, timings - the supervisor's source), ``status_out`` (JSON status file;
 ``ready`` once every CAV feature topic has a publisher - the link). Prints ``EGO_NODE_STATS <json>`` at shutdown.
 
@@ -92,6 +96,7 @@ class EgoNode(Node):
         max_age = float(dp("max_age_s", 2.0).value)
         max_future = float(dp("max_future_s", 0.5).value)
         threads = int(dp("threads", 1).value)
+        workers = int(dp("fusion_workers", 2).value)
         points_topic = str(dp("points_topic", f"/cav_{self.vid}/lidar/points").value)
         pose_topic = str(dp("pose_topic", f"/cav_{self.vid}/pose").value)
         det_topic = str(dp("detections_topic", f"/cav_{self.vid}/detections").value)
@@ -111,7 +116,7 @@ class EgoNode(Node):
         self.max_cav = int(cfg.data.max_cav)
         self.gather = FrameGatherer(self.cav_ids, deadline_s=deadline, strict=strict,
                                     give_up_s=give_up if give_up > 0 else None)
-        self.ego = EgoProcessor(model, cfg, cav_order=self.gather.expected)
+        self.ego = EgoProcessor(model, cfg, cav_order=self.gather.expected, workers=max(0, workers))
         self.validator = FeatureValidator(cfg.feature_shape, self.cav_ids, self.vid, max_age_s=max_age,
                                           max_future_s=max_future)
         self.frame_id = f"cav_{self.vid}_lidar"
@@ -126,6 +131,9 @@ class EgoNode(Node):
         self.timings: dict[str, list] = defaultdict(list)
         self.bytes_in: dict[str, int] = defaultdict(int)
         self.frames = 0
+        # frames whose fusion has begun (runtime.FrameFusion), by stamp; bounded like the gatherer
+        self.fusing: OrderedDict[int, object] = OrderedDict()
+        self.fusing_max = 16
 
         self.det_pub = self.create_publisher(Detection3DArray, det_topic, QOS)
         self.marker_pub = self.create_publisher(MarkerArray, marker_topic, QOS)
@@ -170,14 +178,31 @@ class EgoNode(Node):
             self.get_logger().error(f"own scan {s}: {exc!r}")
             return
         self.latest_stamp = s if self.latest_stamp is None else max(self.latest_stamp, s)
-        self.gather.add_ego(s, now_s=time.monotonic(),
-                            item={"feature": feat, "pose": self.poses[s], "t_rx_ns": t_rx_ns, "t_rx": t_rx,
-                                  "own": {k: v for k, v in info.items() if k.endswith("_ms")}})
+        if self.gather.add_ego(s, now_s=time.monotonic(),
+                               item={"feature": feat, "pose": self.poses[s], "t_rx_ns": t_rx_ns, "t_rx": t_rx,
+                                     "own": {k: v for k, v in info.items() if k.endswith("_ms")}}):
+            self._prepare(s, lambda fz: self.ego.set_ego(fz, feat))
         self._poll()
+
+    def _prepare(self, s: int, step) -> None:
+        """Run one step of frame ``s``'s fusion now (A_intra of the ego feature, LCRN + A_inter
+        of a CAV feature), so that only the sum, F, head and decode wait for the last CAV. A
+        cache: ``_emit`` redoes whatever is missing from the gathered inputs."""
+        fz = self.fusing.get(s)
+        if fz is None:
+            fz = self.fusing[s] = self.ego.new_frame()
+            while len(self.fusing) > self.fusing_max:
+                self.fusing.popitem(last=False)
+        try:
+            step(fz)
+        except Exception as exc:  # noqa: BLE001 - _emit starts over from the gathered inputs
+            self.fusing.pop(s, None)
+            self.get_logger().error(f"frame {s}: early fusion step: {exc!r}")
 
     # ------------------------------------------------------------------ CAV features
     def _on_feature(self, msg) -> None:
         t0 = time.perf_counter()
+        t_rx_ns = time.time_ns()
         fields = {"sender_id": msg.sender_id, "ego_id": msg.ego_id, "stamp_ns": stamp_ns(msg.header),
                   "seq": msg.seq, "dtype": msg.dtype, "shape": list(msg.shape), "codec": msg.codec,
                   "codec_params": msg.codec_params, "data": bytes(msg.data),
@@ -201,12 +226,14 @@ class EgoNode(Node):
         sender, s = str(msg.sender_id), fields["stamp_ns"]
         p = msg.sender_pose.position
         self.sender_xy[(sender, s)] = (float(p.x), -float(p.y))   # back to the CARLA frame (y mirrored)
-        self.meta[(sender, s)] = {"validate_ms": dt, "bytes": len(msg.data),
+        self.meta[(sender, s)] = {"validate_ms": dt, "bytes": len(msg.data), "t_rx_ns": t_rx_ns,
                                   "missing_bytes": sum(b - a for a, b in zip(msg.missing_ranges[0::2],
                                                                               msg.missing_ranges[1::2]))}
         res = self.gather.add_cav(s, sender, feat, mask, now_s=time.monotonic())
         if res != "ok":
             self.counts[f"gather_{res}"] += 1
+        else:
+            self._prepare(s, lambda fz: self.ego.add_cav(fz, sender, feat, mask))
         self._poll()
 
     # ------------------------------------------------------------------ fusion + output
@@ -232,8 +259,15 @@ class EgoNode(Node):
 
     def _emit(self, fr) -> None:
         t0 = time.perf_counter()
+        t_ready_ns = time.time_ns()
         cavs, out_of_range = self._in_range(fr)
-        det = self.ego.detect(fr.ego["feature"], cavs)
+        fz = self.fusing.pop(fr.stamp_ns, None) or self.ego.new_frame()
+        if fz.ego is None:
+            self.ego.set_ego(fz, fr.ego["feature"])
+        for cid, feat, mask in cavs:
+            if cid not in fz.cavs:
+                self.ego.add_cav(fz, cid, feat, mask)
+        det = self.ego.finish(fz, [c for c, _, _ in cavs])
         t1 = time.perf_counter()
         arr = Detection3DArray()
         set_stamp(arr.header, fr.stamp_ns)
@@ -270,7 +304,7 @@ class EgoNode(Node):
                 "missing_ids": list(fr.missing_ids), "out_of_range_ids": out_of_range, "reason": fr.reason,
                 "pred_boxes": [[float(v) for v in b] for b in det.boxes],
                 "pred_scores": [float(v) for v in det.scores], "t_pub_ns": t_pub_ns,
-                "t_scan_rx_ns": fr.ego["t_rx_ns"], "timings_ms": timings,
+                "t_scan_rx_ns": fr.ego["t_rx_ns"], "t_ready_ns": t_ready_ns, "timings_ms": timings,
                 "cavs": cav_meta}) + "\n")
             self.results.flush()
         self._diagnostics(arr, timings, cav_meta)
@@ -319,6 +353,7 @@ class EgoNode(Node):
                 "timings_ms": {k: percentiles(v) for k, v in self.timings.items()}}
 
     def close(self) -> None:
+        self.ego.close()
         if self.results is not None:
             self.results.close()
             self.results = None

@@ -172,6 +172,7 @@ class Supervisor:
             self.start(f"v2v_link_{v}", "v2vlc_ros.zenoh_link", self.domains[v], params)
         self.status = {}
         self.results = self.out / "ego_results.jsonl"
+        self._results_pos, self._results_cache = 0, []
         for v in self.cavs:
             st = self.out / f"cav_{v}.status.json"
             self.status[f"cav_node_{v}"] = st
@@ -242,10 +243,20 @@ class Supervisor:
         return self.start("bag_replay", "v2vlc_ros.bag_replay", self.domains[ego], params)
 
     def results_so_far(self) -> list[dict]:
+        """The ego's per-frame results written so far. Reads only what was appended since the last
+        call (the loop polls every 50 ms; re-parsing the whole file each time cost ~5 % of a CPU)."""
         try:
-            return [json.loads(x) for x in self.results.read_text().splitlines() if x.strip()]
+            with open(self.results, "rb") as fh:
+                fh.seek(self._results_pos)
+                chunk = fh.read()
         except OSError:
-            return []
+            return self._results_cache
+        end = chunk.rfind(b"\n") + 1   # a line still being written waits for the next call
+        for line in chunk[:end].splitlines():
+            if line.strip():
+                self._results_cache.append(json.loads(line))
+        self._results_pos += end
+        return self._results_cache
 
     def run(self) -> int:
         t0 = time.monotonic()
