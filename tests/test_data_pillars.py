@@ -149,3 +149,16 @@ def test_vfe_eval_fold_and_max_relu_equal_the_layer_by_layer_definition():
         out_train = vfe.train()(vox, num, coords)
     torch.testing.assert_close(out_train, definition(True), atol=1e-5, rtol=1e-5)
     assert bool((out_train >= 0).all())
+
+
+def test_pillarize_drops_non_finite_points_in_any_column():
+    rng = np.random.default_rng(3)
+    pts = _cloud(rng, 300)
+    bad = pts.copy()
+    for col, val in ((0, np.nan), (1, np.inf), (2, -np.inf), (3, np.nan), (0, -np.inf), (2, np.nan)):
+        bad[col * 7, col] = val
+    with np.errstate(invalid="ignore"):
+        got = pillarize(bad, RANGE, VOXEL, max_points=5, max_pillars=1000)
+    want = pillarize(bad[np.isfinite(bad).all(axis=1)], RANGE, VOXEL, max_points=5, max_pillars=1000)
+    assert np.array_equal(got.coords, want.coords) and np.array_equal(got.num_points, want.num_points)
+    assert np.array_equal(got.voxels, want.voxels) and np.isfinite(got.voxels).all()

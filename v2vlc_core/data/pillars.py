@@ -83,16 +83,24 @@ def pillarize(points, lidar_range, voxel_size, max_points: int, max_pillars: int
     # float64 for the binning so a point just below x_max never rounds into column W
     ix = np.floor((pts[:, 0].astype(np.float64) - x_min) / voxel_size[0]).astype(np.int64)
     iy = np.floor((pts[:, 1].astype(np.float64) - y_min) / voxel_size[1]).astype(np.int64)
-    keep = ((ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
-            & (pts[:, 2] >= z_min) & (pts[:, 2] < z_max) & np.isfinite(pts).all(axis=1))
+    # a NaN / inf z fails the z test; x, y and the intensity are checked per column (a column's
+    # isfinite is ~5x cheaper than isfinite(pts).all(axis=1) over the (N, 4) rows)
+    keep = ((ix >= 0) & (ix < w) & (iy >= 0) & (iy < h) & (pts[:, 2] >= z_min) & (pts[:, 2] < z_max)
+            & np.isfinite(pts[:, 0]) & np.isfinite(pts[:, 1]) & np.isfinite(pts[:, 3]))
     sel = np.nonzero(keep)[0]
     if sel.size == 0:
         return Pillars(np.zeros((0, max_points, 4), np.float32), np.zeros(0, np.int32), np.zeros((0, 2), np.int32))
     lin = iy[sel] * w + ix[sel]
 
-    order = np.argsort(lin, kind="stable")  # stable: input order inside a cell
+    # stable: input order inside a cell. Grids of <= 2**16 cells sort their ids as uint16, which
+    # numpy's stable sort does by radix (~4x faster than int64's merge sort; the same order)
+    keys = lin.astype(np.uint16) if h * w <= 1 << 16 else lin
+    order = np.argsort(keys, kind="stable")
     lin_sorted = lin[order]
-    cells, first, counts = np.unique(lin_sorted, return_index=True, return_counts=True)
+    # the cells, where each starts and its count, read off the sorted ids (np.unique would sort again)
+    first = np.flatnonzero(np.r_[True, lin_sorted[1:] != lin_sorted[:-1]])
+    cells = lin_sorted[first]
+    counts = np.diff(np.r_[first, lin_sorted.size])
     pillar_of_sorted = np.repeat(np.arange(cells.size), counts)
     rank = np.arange(lin_sorted.size) - first[pillar_of_sorted]
 
