@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# make demo: twin scene -> bag -> full graph (3 vehicles) over ideal, lossy (p ~ U[0,1]) and
-# packet channels, No Fusion offline, AP side by side, BEV picture, recorded MCAP in out/demo/.
+# make demo: twin scene -> bag -> full graph (3 vehicles, the runtime's real-time-scale V2VAM+LCRN)
+# over ideal, lossy (p ~ U[0,1]) and packet channels; No Fusion and the study-scale V2VAM+LCRN
+# offline; AP side by side, BEV picture, recorded MCAP in out/demo/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 V=.venv/bin/v2vlc
@@ -8,31 +9,33 @@ PY=.venv/bin/python
 OUT=out/demo
 CK=v2vlc_core/checkpoints
 mkdir -p $OUT
-for c in cpu_v2vam_lcrn__lossy.pt cpu_none__ideal.pt; do
+for c in cpu_rt_v2vam_lcrn__lossy.pt cpu_v2vam_lcrn__lossy.pt cpu_none__ideal.pt; do
   [ -f $CK/$c ] || { echo "demo: checkpoint $CK/$c missing (trained by the coordinator)"; exit 2; }
 done
 [ -d $OUT/test ] || $V scenes generate --out $OUT --split test --scenes 1 --frames 10 --cavs 3 --seed 7 >/dev/null
 SCENE=$(ls -d $OUT/test/*/ | head -1)
 $V scenes to-bag "$SCENE" --out $OUT/scene.mcap >/dev/null 2>&1 || true
-sed "s#^scene: .*#scene: $(realpath "$SCENE")#; s#^checkpoint: .*#checkpoint: $(realpath $CK/cpu_v2vam_lcrn__lossy.pt)#" \
+sed "s#^scene: .*#scene: $(realpath "$SCENE")#; s#^checkpoint: .*#checkpoint: $(realpath $CK/cpu_rt_v2vam_lcrn__lossy.pt)#" \
   scenarios/demo_3cav.yaml > $OUT/demo.yaml
 $V up $OUT/demo.yaml --json $OUT/ideal.json --record $OUT/ideal.mcap --quiet
 $V up $OUT/demo.yaml --channel lossy:p=-1 --json $OUT/lossy.json --record $OUT/lossy.mcap --quiet
 $V up $OUT/demo.yaml --channel packet:per=0.02,mtu=1200 --json $OUT/packet.json --record $OUT/packet.mcap --quiet
 $V eval $CK/cpu_none__ideal.pt --data $OUT/test --json $OUT/nofusion.json >/dev/null
+$V eval $CK/cpu_v2vam_lcrn__lossy.pt --data $OUT/test --channel lossy --json $OUT/study_lossy.json >/dev/null
 $PY - "$OUT" "$SCENE" <<'PY'
 import json, sys
 from pathlib import Path
 import numpy as np
 out, scene = Path(sys.argv[1]), sys.argv[2]
-rows = [("No Fusion (offline)", json.loads((out / "nofusion.json").read_text()))]
+rows = [("No Fusion (offline)", json.loads((out / "nofusion.json").read_text())),
+        ("V2VAM+LCRN study scale, offline, lossy", json.loads((out / "study_lossy.json").read_text()))]
 for name in ("ideal", "lossy", "packet"):
     d = json.loads((out / f"{name}.json").read_text())
-    rows.append((f"V2VAM+LCRN graph, {name}", {**d["ap"], "e2e": d["end_to_end_ms"].get("p50")}))
-print(f"{'method / channel':34s} AP@0.3  AP@0.5  AP@0.7  e2e p50 ms")
+    rows.append((f"V2VAM+LCRN-rt ROS graph, {name}", {**d["ap"], "e2e": d["end_to_end_ms"].get("p50")}))
+print(f"{'method / channel':40s} AP@0.3  AP@0.5  AP@0.7  e2e p50 ms")
 for n, r in rows:
     e = r.get("e2e")
-    print(f"{n:34s} {r['ap_30']:.4f}  {r['ap_50']:.4f}  {r['ap_70']:.4f}  {'' if e is None else f'{e:.0f}'}")
+    print(f"{n:40s} {r['ap_30']:.4f}  {r['ap_50']:.4f}  {r['ap_70']:.4f}  {'' if e is None else f'{e:.0f}'}")
 from v2vlc_core.scenes.cooperative import build_cooperative_frame
 from v2vlc_core.scenes.opv2v import Scenario
 from v2vlc_core.viz.bev import draw_bev

@@ -9,15 +9,15 @@ services:
   ego:
     build: {context: .., dockerfile: docker/Dockerfile}
     environment: {ROLE: ego, VEHICLE_ID: "0", CAV_IDS: "['1','2']", ROS_DOMAIN_ID: "10",
-                  ZENOH: "tcp/zenoh:7447", CHECKPOINT: /v2vlc/v2vlc_core/checkpoints/cpu_v2vam_lcrn__lossy.pt}
+                  ZENOH: "tcp/zenoh:7447", CHECKPOINT: /v2vlc/v2vlc_core/checkpoints/cpu_rt_v2vam_lcrn__lossy.pt}
     depends_on: [zenoh]
   cav1:
     build: {context: .., dockerfile: docker/Dockerfile}
     environment: {ROLE: cav, VEHICLE_ID: "1", EGO_ID: "0", ROS_DOMAIN_ID: "11",
-                  ZENOH: "tcp/zenoh:7447", CHECKPOINT: /v2vlc/v2vlc_core/checkpoints/cpu_v2vam_lcrn__lossy.pt}
+                  ZENOH: "tcp/zenoh:7447", CHECKPOINT: /v2vlc/v2vlc_core/checkpoints/cpu_rt_v2vam_lcrn__lossy.pt}
     depends_on: [zenoh]
   cav2:
     build: {context: .., dockerfile: docker/Dockerfile}
     environment: {ROLE: cav, VEHICLE_ID: "2", EGO_ID: "0", ROS_DOMAIN_ID: "12",
-                  ZENOH: "tcp/zenoh:7447", CHECKPOINT: /v2vlc/v2vlc_core/checkpoints/cpu_v2vam_lcrn__lossy.pt}
+                  ZENOH: "tcp/zenoh:7447", CHECKPOINT: /v2vlc/v2vlc_core/checkpoints/cpu_rt_v2vam_lcrn__lossy.pt}
     depends_on: [zenoh]

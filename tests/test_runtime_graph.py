@@ -30,8 +30,9 @@ def world(tmp_path_factory):
     scene = next((tmp / "scn" / "test").iterdir())
     if not scene.is_dir():
         scene = next(p for p in (tmp / "scn" / "test").iterdir() if p.is_dir())
-    # the shipped default (trained V2VAM + LCRN): real detections, so decode + NMS are exercised
-    ckpt = ROOT / "v2vlc_core" / "checkpoints" / "cpu_v2vam_lcrn__lossy.pt"
+    # the runtime's shipped default (trained V2VAM + LCRN, CPU real-time scale): real detections,
+    # so decode + NMS are exercised
+    ckpt = ROOT / "v2vlc_core" / "checkpoints" / "cpu_rt_v2vam_lcrn__lossy.pt"
     model, cfg, _ = load_model(ckpt)
     scene_to_bag(scene, tmp / "scene.mcap")
     return {"tmp": tmp, "scene": scene, "split": tmp / "scn" / "test", "ckpt": ckpt,

@@ -20,7 +20,7 @@ and the feature output a subscriber). Prints ``CAV_NODE_STATS <json>`` at shutdo
 Start::
 
     .venv/bin/python -m v2vlc_core.rosenv run cav_node --ros-args -p vehicle_id:=1 -p ego_id:=0 \\
-        -p checkpoint:=v2vlc_core/checkpoints/cpu_v2vam_lcrn__lossy.pt
+        -p checkpoint:=v2vlc_core/checkpoints/cpu_rt_v2vam_lcrn__lossy.pt
 """
 
 from __future__ import annotations

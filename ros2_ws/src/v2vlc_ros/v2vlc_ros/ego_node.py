@@ -34,7 +34,7 @@ precision, scores, ids, timings - the supervisor's source), ``status_out`` (JSON
 Start::
 
     .venv/bin/python -m v2vlc_core.rosenv run ego_node --ros-args -p vehicle_id:=0 \\
-        -p "cav_ids:=['1','2']" -p checkpoint:=v2vlc_core/checkpoints/cpu_v2vam_lcrn__lossy.pt
+        -p "cav_ids:=['1','2']" -p checkpoint:=v2vlc_core/checkpoints/cpu_rt_v2vam_lcrn__lossy.pt
 """
 
 from __future__ import annotations
