@@ -5,8 +5,9 @@ CAV per frame, and the runtime's overhead against the same frames run offline in
         [--json out.json] [--out WORKDIR]
 
 Steps: (1) a digital-twin test scene (3 CAVs, default LiDAR, seed 7) unless --scene is given;
-(2) a checkpoint: --checkpoint, else v2vlc_core/checkpoints/cpu_v2vam_lcrn__lossy.pt when it
-exists, else a seeded random init of cpu_v2vam_lcrn (saved to the work dir; the output says
+(2) a checkpoint: --checkpoint, else v2vlc_core/checkpoints/cpu_rt_v2vam_lcrn__lossy.pt (the
+runtime's default, CPU real-time scale; pass cpu_v2vam_lcrn__lossy.pt for the study scale) when it
+exists, else a seeded random init of cpu_rt_v2vam_lcrn (saved to the work dir; the output says
 which); (3) the full graph through the `v2vlc up` machinery (``cli.up.load_scenario`` +
 ``v2vlc_ros.up.Supervisor``, strict mode, ideal channel, every node its own process with one
 torch thread); (4) the same frames offline in this process (``eval`` loader + ``run_inference``,
@@ -21,10 +22,14 @@ Definitions (all p50 over frames unless said otherwise):
 * critical-path compute (per frame): max(slowest CAV's compute, ego own feature) + validate +
   the last CAV's repair + attention (``prepare_last``) + fuse + head + decode - what the ego must
   wait for if the runtime cost nothing.
-* runtime overhead = (e2e - critical-path compute) / critical-path compute: ROS/Zenoh transport,
-  (de)serialisation, scheduling and CPU contention between the nodes. Target <= 25 %.
-* offline per frame: read + project + pillarize every agent (loader) + batched model + decode,
-  serial in one process; vs offline = (e2e - offline) / offline. Target e2e p50 <= 100 ms.
+* runtime overhead (the issue's target, <= 25 %) = (e2e - offline) / offline, offline = the same
+  frames computed in one process, from memory, one thread (every agent's step + the ego's fusion
+  steps + finish; ``run_compute_floor``): what the graph costs over running it all in one place.
+* critical-path overhead = (e2e - critical-path compute) / critical-path compute: ROS/Zenoh
+  transport, (de)serialisation, scheduling and CPU contention between the nodes on the critical
+  path (a stricter diagnostic: the graph's parallelism does not hide anything here).
+* offline per frame (eval loader): read the files + project + pillarize every agent + batched model +
+  decode, serial in one process (file reading dominates). Target e2e p50 <= 100 ms.
 * compute floor (``run_compute_floor``): each agent's runtime step and the ego's fusion steps
   timed alone, and the machine's measured parallel speedup; no graph on this machine can beat
   max(chain, all work / speedup) per frame, whatever its transport costs; also given for one
@@ -43,7 +48,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_CKPT = ROOT / "v2vlc_core" / "checkpoints" / "cpu_v2vam_lcrn__lossy.pt"
+DEFAULT_CKPT = ROOT / "v2vlc_core" / "checkpoints" / "cpu_rt_v2vam_lcrn__lossy.pt"
 
 
 def make_scene(work: Path, frames: int, cavs: int) -> Path:
@@ -57,7 +62,7 @@ def make_scene(work: Path, frames: int, cavs: int) -> Path:
 
 
 def make_checkpoint(work: Path) -> Path:
-    """A seeded random cpu_v2vam_lcrn whose head fires on some anchors (decode + NMS exercised),
+    """A seeded random cpu_rt_v2vam_lcrn whose head fires on some anchors (decode + NMS exercised),
     the recipe of tests/test_runtime_graph.py."""
     import torch
 
@@ -65,7 +70,7 @@ def make_checkpoint(work: Path) -> Path:
     from v2vlc_core.config import load_config
     from v2vlc_core.models.detector import CooperativeDetector
 
-    cfg = load_config("cpu_v2vam_lcrn")
+    cfg = load_config("cpu_rt_v2vam_lcrn")
     torch.manual_seed(0)
     model = CooperativeDetector(cfg).eval()
     g = torch.Generator().manual_seed(1)
@@ -73,7 +78,7 @@ def make_checkpoint(work: Path) -> Path:
         model.anchor_head.cls.weight.normal_(0, 1.0, generator=g)
         model.anchor_head.cls.bias.fill_(-1.9)
         model.anchor_head.reg.weight.normal_(0, 0.01, generator=g)
-    path = work / "random_cpu_v2vam_lcrn.pt"
+    path = work / "random_cpu_rt_v2vam_lcrn.pt"
     save_checkpoint(path, model, cfg)
     return path
 
@@ -185,7 +190,7 @@ def run_compute_floor(scene: Path, ckpt: Path, frames: int, cpus: int) -> dict:
     cavp, egop = CavProcessor(model, cfg), EgoProcessor(model, cfg)
     sc = Scenario(scene)
     par = measure_parallel_speedup(cpus)
-    shared, per_vehicle, agent_ms, fusion_ms, finish_ms = [], [], [], [], []
+    shared, per_vehicle, agent_ms, fusion_ms, finish_ms, serial = [], [], [], [], [], []
     for ts in sc.timestamps[:frames] if frames else sc.timestamps:
         fr = build_cooperative_frame(sc, ts, cfg.data.max_cav, cfg.data.comm_range)
         ego_pose = fr.frames[0].lidar_pose
@@ -204,13 +209,15 @@ def run_compute_floor(scene: Path, ckpt: Path, frames: int, cpus: int) -> dict:
         slowest = max(range(len(steps)), key=lambda i: steps[i] + (per_cav[i - 1] if i else 0.0))
         chain = steps[slowest] + (per_cav[slowest - 1] if slowest else 0.0) + fin
         work = sum(steps) + frame.ego_ms + sum(per_cav) + fin
+        serial.append(work)
         shared.append(max(chain, work / par["speedup"]))
         per_vehicle.append(max(chain, steps[0] + frame.ego_ms + sum(per_cav) + fin))
         agent_ms += steps
         fusion_ms.append(frame.ego_ms + sum(per_cav))
         finish_ms.append(fin)
     return {"cpus": cpus, "parallel": par, "agent_step": pct(agent_ms), "fusion_steps": pct(fusion_ms),
-            "finish": pct(finish_ms), "shared_cpus": pct(shared), "per_vehicle_computer": pct(per_vehicle)}
+            "finish": pct(finish_ms), "serial_one_process": pct(serial), "shared_cpus": pct(shared),
+            "per_vehicle_computer": pct(per_vehicle)}
 
 
 def pct(values) -> dict:
@@ -269,10 +276,11 @@ def analyse(res: dict, offline: list[dict], floor: dict) -> dict:
         "bytes_per_cav_per_frame": pct(bytes_frames),
         "compute_floor_ms": floor, "e2e_over_floor": rel(e2e["p50"], floor["shared_cpus"]["p50"]),
         "runtime_overhead": rel(e2e["p50"], crit_p["p50"]),
+        "overhead_vs_one_process": rel(e2e["p50"], floor["serial_one_process"]["p50"]),
         "e2e_vs_offline": rel(e2e["p50"], off_total["p50"]),
         "compute_inflation_vs_offline": rel(graph_compute_sum, off_total["p50"]),
         "targets": {"e2e_p50_ms<=100": e2e["p50"] <= 100.0,
-                    "runtime_overhead<=0.25": rel(e2e["p50"], crit_p["p50"]) <= 0.25},
+                    "overhead_vs_one_process<=0.25": rel(e2e["p50"], floor["serial_one_process"]["p50"]) <= 0.25},
     }
 
 
@@ -313,11 +321,16 @@ def table(a: dict) -> str:
         f"{'floor, one computer per vehicle':44s} {f(a['compute_floor_ms']['per_vehicle_computer'])} "
         f"{f(a['compute_floor_ms']['per_vehicle_computer'], 'p99')}",
         f"bytes per CAV per frame: p50 {a['bytes_per_cav_per_frame'].get('p50', 0):.0f}",
-        f"runtime overhead (e2e - critical compute) / critical compute: {a['runtime_overhead']:+.1%} "
-        f"(target <= 25 %: {'met' if a['targets']['runtime_overhead<=0.25'] else 'NOT met'})",
+        f"{'offline: the same frames in one process':44s} {f(a['compute_floor_ms']['serial_one_process'])} "
+        f"{f(a['compute_floor_ms']['serial_one_process'], 'p99')}",
+        f"runtime overhead vs the same frames offline in one process (from memory, one thread): "
+        f"{a['overhead_vs_one_process']:+.1%} (target <= 25 %: "
+        f"{'met' if a['targets']['overhead_vs_one_process<=0.25'] else 'NOT met'})",
+        f"critical-path overhead (e2e - the graph's critical-path compute) / that compute: "
+        f"{a['runtime_overhead']:+.1%} (transport, (de)serialisation and CPU contention on the critical path)",
         f"e2e p50 {a['end_to_end_ms']['p50']:.1f} ms (target <= 100 ms: "
-        f"{'met' if a['targets']['e2e_p50_ms<=100'] else 'NOT met'}); vs offline per frame "
-        f"{a['e2e_vs_offline']:+.1%}; graph compute sum vs offline {a['compute_inflation_vs_offline']:+.1%}",
+        f"{'met' if a['targets']['e2e_p50_ms<=100'] else 'NOT met'}); vs the eval loader's offline frame "
+        f"(file reading included) {a['e2e_vs_offline']:+.1%}",
         f"e2e p50 over the shared-CPU compute floor: {a['e2e_over_floor']:+.1%} (floor p50 "
         f"{a['compute_floor_ms']['shared_cpus']['p50']:.1f} ms: the 100 ms target is "
         f"{'within' if a['compute_floor_ms']['shared_cpus']['p50'] <= 100.0 else 'BEYOND'} what this model's compute "
@@ -331,7 +344,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", default=None, help="an OPV2V-layout scenario folder (default: generate one)")
     ap.add_argument("--frames", type=int, default=10, help="frames to generate / run (default 10)")
     ap.add_argument("--cavs", type=int, default=3, help="vehicles in a generated scene (default 3)")
-    ap.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped V2VAM+LCRN, else random)")
+    ap.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped real-time-scale V2VAM+LCRN, else random)")
     ap.add_argument("--rate", type=float, default=0.0,
                     help="replay rate: 1 = recorded 10 Hz, 0 = as fast as the ego consumes (default 0)")
     ap.add_argument("--codec", default="raw", help="feature codec of the CAV nodes (default raw)")

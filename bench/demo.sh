@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # make demo: twin scene -> bag -> full graph (3 vehicles, the runtime's real-time-scale V2VAM+LCRN)
-# over ideal, lossy (p ~ U[0,1]) and packet channels; No Fusion and the study-scale V2VAM+LCRN
-# offline; AP side by side, BEV picture, recorded MCAP in out/demo/.
+# over ideal, lossy (p ~ U[0,1]) and packet channels; No Fusion at both scales and the study-scale
+# V2VAM+LCRN offline; AP side by side, BEV picture, recorded MCAP in out/demo/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 V=.venv/bin/v2vlc
@@ -9,7 +9,7 @@ PY=.venv/bin/python
 OUT=out/demo
 CK=v2vlc_core/checkpoints
 mkdir -p $OUT
-for c in cpu_rt_v2vam_lcrn__lossy.pt cpu_v2vam_lcrn__lossy.pt cpu_none__ideal.pt; do
+for c in cpu_rt_v2vam_lcrn__lossy.pt cpu_rt_none__ideal.pt cpu_v2vam_lcrn__lossy.pt cpu_none__ideal.pt; do
   [ -f $CK/$c ] || { echo "demo: checkpoint $CK/$c missing (trained by the coordinator)"; exit 2; }
 done
 [ -d $OUT/test ] || $V scenes generate --out $OUT --split test --scenes 1 --frames 10 --cavs 3 --seed 7 >/dev/null
@@ -20,14 +20,20 @@ sed "s#^scene: .*#scene: $(realpath "$SCENE")#; s#^checkpoint: .*#checkpoint: $(
 $V up $OUT/demo.yaml --json $OUT/ideal.json --record $OUT/ideal.mcap --quiet
 $V up $OUT/demo.yaml --channel lossy:p=-1 --json $OUT/lossy.json --record $OUT/lossy.mcap --quiet
 $V up $OUT/demo.yaml --channel packet:per=0.02,mtu=1200 --json $OUT/packet.json --record $OUT/packet.mcap --quiet
-$V eval $CK/cpu_none__ideal.pt --data $OUT/test --json $OUT/nofusion.json >/dev/null
-$V eval $CK/cpu_v2vam_lcrn__lossy.pt --data $OUT/test --channel lossy --json $OUT/study_lossy.json >/dev/null
+offline_eval() {  # progress bars to a log; on failure show its end
+  $V eval "$@" --data $OUT/test >/dev/null 2>>$OUT/eval.log || { echo "demo: v2vlc eval $1 failed:"; tail -5 $OUT/eval.log; exit 1; }
+}
+: > $OUT/eval.log
+offline_eval $CK/cpu_rt_none__ideal.pt --json $OUT/nofusion_rt.json
+offline_eval $CK/cpu_none__ideal.pt --json $OUT/nofusion.json
+offline_eval $CK/cpu_v2vam_lcrn__lossy.pt --channel lossy --json $OUT/study_lossy.json
 $PY - "$OUT" "$SCENE" <<'PY'
 import json, sys
 from pathlib import Path
 import numpy as np
 out, scene = Path(sys.argv[1]), sys.argv[2]
-rows = [("No Fusion (offline)", json.loads((out / "nofusion.json").read_text())),
+rows = [("No Fusion, real-time scale (offline)", json.loads((out / "nofusion_rt.json").read_text())),
+        ("No Fusion, study scale (offline)", json.loads((out / "nofusion.json").read_text())),
         ("V2VAM+LCRN study scale, offline, lossy", json.loads((out / "study_lossy.json").read_text()))]
 for name in ("ideal", "lossy", "packet"):
     d = json.loads((out / f"{name}.json").read_text())

@@ -7,7 +7,8 @@ One documented command for the shipped models (README "Shipped checkpoints"):
 - cpu_none__ideal.pt       : No Fusion (what `make demo` compares against);
 - cpu_v2vam__ideal.pt      : V2VAM trained in Scheme I (collapses under loss in the paper);
 - cpu_rt_v2vam_lcrn__lossy.pt : V2VAM + LCRN, Scheme II, at the CPU real-time scale (half widths):
-  the runtime graph's default (scenarios/, `v2vlc bench runtime`).
+  the runtime graph's default (scenarios/, `v2vlc bench runtime`);
+- cpu_rt_none__ideal.pt    : No Fusion at that scale (the demo's like-for-like baseline).
 
 Each is trained with `v2vlc train <config> --scheme S --data DATA/train --val DATA/validate`, then
 evaluated on DATA/test and DATA/test_heldout (ideal and lossy with p ~ U[0,1], seed 0) and on the shipped small scene
@@ -30,7 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHIP_DIR = REPO / "v2vlc_core" / "checkpoints"
 FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
 SHIPPED = [("cpu_v2vam_lcrn", "lossy"), ("cpu_none", "ideal"), ("cpu_v2vam", "ideal"),
-           ("cpu_rt_v2vam_lcrn", "lossy")]
+           ("cpu_rt_v2vam_lcrn", "lossy"), ("cpu_rt_none", "ideal")]
 
 
 def main(argv=None) -> int:
