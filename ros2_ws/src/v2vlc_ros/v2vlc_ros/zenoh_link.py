@@ -175,6 +175,13 @@ class V2VLink(Node):
             bandwidth_mbps=float(dp("bandwidth_mbps", 0.0).value),
             max_backlog_s=float(dp("max_backlog_s", 2.0).value), seed=int(dp("seed", 0).value),
         ).validate()
+        if self.cfg.mode in ("lossy", "ch_lossy"):
+            # torch (the core's corruption) before the first message, not on it (~1.6 s here), and
+            # one thread: its default pool spins on the cores the vehicles' nodes need (measured:
+            # the lossy link's p50 latency 7-22 ms with it, the first frame +1.6 s)
+            import torch
+
+            torch.set_num_threads(1)
         self.diag_period = float(dp("diag_period", 1.0).value)
         self.stats_file = StatusFile(str(dp("stats_out", "").value))
         queue_size = int(dp("queue_size", 16).value)
