@@ -314,3 +314,20 @@ def test_baseline_fusion_with_lcrn_equals_offline_batch(setup):
     assert det.boxes.shape == ref_boxes.shape and len(ref_boxes) > 0
     np.testing.assert_allclose(det.boxes, ref_boxes, atol=1e-4, rtol=0)
     np.testing.assert_allclose(det.scores, ref_scores, atol=1e-5, rtol=0)
+
+
+def test_warm_up_leaves_results_unchanged(setup):
+    cfg, model = setup["cfg"], setup["model"]
+    own, clean = setup["own"], setup["clean"]
+    cav = CavProcessor(model, cfg)
+    before = cav.process(setup["frame"].frames[1].points, POSES[3], POSES[0]).data
+    assert cav.warm_up() > 0
+    assert cav.process(setup["frame"].frames[1].points, POSES[3], POSES[0]).data == before
+    ego = EgoProcessor(model, cfg, workers=2)
+    try:
+        ref = ego.detect(own, [("3", clean[1], None), ("7", clean[2], None)])
+        assert ego.warm_up(2) > 0
+        det = ego.detect(own, [("3", clean[1], None), ("7", clean[2], None)])
+    finally:
+        ego.close()
+    assert np.array_equal(det.boxes, ref.boxes) and np.array_equal(det.scores, ref.scores)

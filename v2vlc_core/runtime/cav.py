@@ -107,6 +107,14 @@ def encode_pillars(model, pillars: Pillars, device=None) -> torch.Tensor:
                         torch.from_numpy(coords).to(dev), 1)
 
 
+def warm_up_scan(cfg, n: int = 4000, seed: int = 0) -> np.ndarray:
+    """A seeded synthetic scan (n, 4) inside the pillar range, for warming a processor up."""
+    r = cfg.pillars.lidar_range
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array([r[0], r[1], r[2], 0.0]), np.array([r[3], r[4], r[5], 1.0])
+    return (lo + (hi - lo) * rng.random((n, 4))).astype(np.float32)
+
+
 class CavProcessor:
     """The CAV node's computation: scan + poses -> :class:`FeaturePayload`.
 
@@ -126,6 +134,15 @@ class CavProcessor:
         self.cfg = cfg
         self.codec = codec
         self.shape = tuple(int(s) for s in cfg.feature_shape)
+
+    def warm_up(self) -> float:
+        """Run one synthetic scan through :meth:`process` (the first call of each convolution
+        builds its kernels: ~0.1-0.4 s that would otherwise land on the first real frame).
+        Returns the seconds it took."""
+        t0 = time.perf_counter()
+        pose = [0.0, 0.0, 1.8, 0.0, 0.0, 0.0]
+        self.process(warm_up_scan(self.cfg), pose, pose)
+        return time.perf_counter() - t0
 
     def feature(self, points_sensor, cav_pose6, ego_pose6, timings: dict | None = None) -> torch.Tensor:
         """The shared feature (C, H, W) float32 of this CAV's scan on the ego grid.

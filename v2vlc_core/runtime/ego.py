@@ -45,7 +45,7 @@ import numpy as np
 import torch
 
 from ..scenes.opv2v import _cav_sort_key  # the scene reader's CAV order, reused on purpose
-from .cav import RuntimeInputError, encode_pillars, pillarize_test, points_to_ego_frame
+from .cav import RuntimeInputError, encode_pillars, pillarize_test, points_to_ego_frame, warm_up_scan
 
 
 def sort_cav_ids(ids) -> list[str]:
@@ -364,6 +364,19 @@ class EgoProcessor:
         if workers < 0:
             raise RuntimeInputError(f"EgoProcessor: workers must be >= 0, got {workers}")
         self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="fusion") if workers else None
+
+    def warm_up(self, n_cavs: int = 1) -> float:
+        """One synthetic frame (own feature of a synthetic scan, ``n_cavs`` copies of it as CAV
+        features) through every step, in the workers too: the first call of each convolution
+        builds its kernels, which would otherwise land on the first real frame. Returns seconds."""
+        t0 = time.perf_counter()
+        own = self.own_feature(warm_up_scan(self.cfg))
+        frame = self.new_frame()
+        self.set_ego(frame, own)
+        for i in range(max(0, int(n_cavs))):
+            self.add_cav(frame, f"warm_up_{i}", own[0], None)
+        self.finish(frame)
+        return time.perf_counter() - t0
 
     def close(self) -> None:
         """Stop the worker threads (pending steps are finished first)."""

@@ -66,6 +66,7 @@ class CavNode(Node):
         torch.set_num_threads(max(1, threads))
         model, cfg, _ = load_model(ckpt)
         self.proc = CavProcessor(model, cfg, codec=codec)
+        warm = self.proc.warm_up()   # before `ready`: the first real scan must not pay for it
         self.frame_id = f"cav_{self.ego}_lidar"
 
         self.scans: OrderedDict[int, object] = OrderedDict()
@@ -86,7 +87,7 @@ class CavNode(Node):
                        "feature": feature_topic}
         self.timer = self.create_timer(0.2, self._write_status)
         self.get_logger().info(f"cav_node {self.vid} -> ego {self.ego}: {self.topics}, codec {codec}, "
-                               f"feature {self.proc.shape}")
+                               f"feature {self.proc.shape}, warmed up in {warm:.2f} s")
 
     # -------------------------------------------------------------------- inputs
     def _bound(self, d: OrderedDict, what: str) -> None:

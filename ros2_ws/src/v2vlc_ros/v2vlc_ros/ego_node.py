@@ -119,6 +119,7 @@ class EgoNode(Node):
         self.ego = EgoProcessor(model, cfg, cav_order=self.gather.expected, workers=max(0, workers))
         self.validator = FeatureValidator(cfg.feature_shape, self.cav_ids, self.vid, max_age_s=max_age,
                                           max_future_s=max_future)
+        warm = self.ego.warm_up(len(self.cav_ids))   # before `ready`: not on the first real frame
         self.frame_id = f"cav_{self.vid}_lidar"
         self.results = open(results_out, "w") if results_out else None
 
@@ -145,7 +146,8 @@ class EgoNode(Node):
         self.timer = self.create_timer(0.005, self._poll)
         self.status_timer = self.create_timer(0.2, lambda: self.status.write(self.stats()))
         self.get_logger().info(f"ego_node {self.vid}: expects {self.gather.expected}, deadline {deadline} s, "
-                               f"strict {strict}, feature {tuple(cfg.feature_shape)}, out {det_topic}")
+                               f"strict {strict}, feature {tuple(cfg.feature_shape)}, out {det_topic}, "
+                               f"warmed up in {warm:.2f} s")
 
     # ------------------------------------------------------------------ own scan
     def _on_pose(self, msg) -> None:
