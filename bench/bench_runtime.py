@@ -149,8 +149,8 @@ print(time.perf_counter() - t)
 def measure_parallel_speedup(cpus: int, iters: int = 60) -> dict:
     """How much faster ``cpus`` single-threaded processes get through conv work than one: the
     same loop alone, then in ``cpus`` processes at once; speedup = cpus * t_alone / t_together
-    (``cpus`` on a machine whose CPUs are really independent; on this VM's 2 vCPUs it was
-    measured at ~1.2-1.4)."""
+    (``cpus`` when the CPUs are really independent; this VM's 2 vCPUs gave 1.93-1.98; shared or
+    hyper-threaded cores give less)."""
     import subprocess
 
     def run(n: int) -> float:
