@@ -505,9 +505,10 @@ class EgoProcessor:
     def finish(self, frame: FrameFusion, cav_ids=None) -> Detections:
         """Fuse the frame's ego with the CAVs ``cav_ids`` (default: all added; stacked in the
         deterministic order), then head + decode; first waits for the frame's early steps.
-        Timings: ``intra_ms`` (the ego's early step), ``prepare_wait_ms`` (that wait), ``prepare_ms`` (repair + attention of those
-        CAVs, whenever it ran), ``prepare_last_ms`` (that of the last one added), ``fuse_ms`` (the
-        sum and F), ``head_ms``, ``decode_ms``."""
+        Timings: ``intra_ms`` (the ego's early step), ``prepare_wait_ms`` (the wait for the early
+        steps), ``prepare_ms`` (repair + attention of those CAVs, whenever it ran),
+        ``prepare_last_ms`` (that of the last one added), ``fuse_ms`` (the sum and F),
+        ``head_ms``, ``decode_ms``."""
         if frame.ego is None:
             raise RuntimeInputError("EgoProcessor.finish: the frame has no ego feature")
         ids = list(frame.cavs) if cav_ids is None else [str(c) for c in cav_ids]

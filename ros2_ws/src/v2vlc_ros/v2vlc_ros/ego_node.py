@@ -14,8 +14,8 @@ delivered or ``deadline_s`` after the ego's own scan (``strict``: wait for all, 
 ego are not fused (the offline rule; at most ``max_cav`` agents, in the offline stacking order).
 Fusion runs step by step as inputs arrive (``EgoProcessor.set_ego`` / ``add_cav``: V2VAM's
 intra-vehicle attention on the own feature, LCRN repair + inter-vehicle attention per CAV
-feature, in ``fusion_workers`` threads); when the frame is ready ``EgoProcessor.finish`` sums, pools, runs the head and decodes
-(+ NMS), and for EVERY scan publishes:
+feature, in ``fusion_workers`` threads); when the frame is ready ``EgoProcessor.finish`` sums,
+pools, runs the head and decodes (+ NMS), and for EVERY scan publishes:
 
   ``/cav_<ego>/detections``   v2vlc_msgs/Detection3DArray (scene-file ego LiDAR frame; fused and
                               missing vehicle ids)
@@ -27,8 +27,9 @@ feature, in ``fusion_workers`` threads); when the frame is ready ``EgoProcessor.
 Parameters: ``vehicle_id`` (the ego id), ``cav_ids`` (expected CAV ids), ``checkpoint``,
 ``deadline_s`` (0.1), ``strict`` (false), ``give_up_s`` (10.0; <= 0: never), ``max_age_s`` (2.0),
 ``max_future_s`` (0.5), ``threads`` (1, torch threads per step), ``fusion_workers`` (2: threads
-running the early fusion steps side by side; 0 = in the executor thread), ``results_out`` (JSON lines, one per frame: boxes at full
-precision, scores, ids, timings - the supervisor's source), ``status_out`` (JSON status file;
+running the early fusion steps side by side; 0 = in the executor thread), ``results_out`` (JSON
+lines, one per frame: boxes at full precision, scores, ids, timings - the supervisor's source),
+``status_out`` (JSON status file;
 ``ready`` once every CAV feature topic has a publisher - the link). Prints ``EGO_NODE_STATS <json>`` at shutdown.
 
 Start::
