@@ -35,6 +35,20 @@ def _scan(rng, n=4000):
     return pts
 
 
+def _firing_detector(config: str):
+    """(cfg, a seeded eval-mode CooperativeDetector of ``config``) whose head fires on a few % of
+    the anchors, so decode and NMS are exercised."""
+    cfg = load_config(config)
+    torch.manual_seed(0)
+    model = CooperativeDetector(cfg).eval()
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        model.anchor_head.cls.weight.normal_(0, 1.0, generator=g)
+        model.anchor_head.cls.bias.fill_(-1.5)
+        model.anchor_head.reg.weight.normal_(0, 0.05, generator=g)
+    return cfg, model
+
+
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("rt") / "scen"
@@ -43,14 +57,7 @@ def setup(tmp_path_factory):
            "angle": [0.0, 15.0, 0.0]}
     for cid, pose in POSES.items():
         write_cav_frame(root, cid, 0, _scan(rng), {"lidar_pose": pose, "vehicles": {100: car}})
-    cfg = load_config("cpu_v2vam_lcrn")
-    torch.manual_seed(0)
-    model = CooperativeDetector(cfg).eval()
-    g = torch.Generator().manual_seed(1)
-    with torch.no_grad():  # a head that fires on a few % of anchors, so NMS/decode are exercised
-        model.anchor_head.cls.weight.normal_(0, 1.0, generator=g)
-        model.anchor_head.cls.bias.fill_(-1.5)
-        model.anchor_head.reg.weight.normal_(0, 0.05, generator=g)
+    cfg, model = _firing_detector("cpu_v2vam_lcrn")
     frame = build_cooperative_frame(Scenario(root), 0, max_cav=cfg.data.max_cav, comm_range=cfg.data.comm_range)
     assert frame.cav_ids == [0, 3, 7]
     batch = make_batch([frame.points_ego], [frame.gt_boxes], cfg, train=False)
@@ -289,14 +296,7 @@ def test_step_by_step_fusion_rejects_misuse(setup):
 def test_baseline_fusion_with_lcrn_equals_offline_batch(setup):
     """A fusion that does not split per CAV (AveFuse): LCRN runs per CAV as features arrive,
     the fusion at finish on the stacked agents - the same boxes as the offline batch."""
-    cfg = load_config("cpu_avefuse_lcrn")
-    torch.manual_seed(0)
-    model = CooperativeDetector(cfg).eval()
-    g = torch.Generator().manual_seed(1)
-    with torch.no_grad():
-        model.anchor_head.cls.weight.normal_(0, 1.0, generator=g)
-        model.anchor_head.cls.bias.fill_(-1.5)
-        model.anchor_head.reg.weight.normal_(0, 0.05, generator=g)
+    cfg, model = _firing_detector("cpu_avefuse_lcrn")
     ego = EgoProcessor(model, cfg, workers=2)
     assert not ego.incremental
     clean = setup["clean"]

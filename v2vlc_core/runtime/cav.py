@@ -136,9 +136,9 @@ class CavProcessor:
         self.shape = tuple(int(s) for s in cfg.feature_shape)
 
     def warm_up(self) -> float:
-        """Run one synthetic scan through :meth:`process` (the first call of each convolution
-        builds its kernels: ~0.1-0.4 s that would otherwise land on the first real frame).
-        Returns the seconds it took."""
+        """Run one synthetic scan through :meth:`process`: the first call of each convolution
+        sets up its kernels, which would otherwise land on the first real frame (0.03-0.07 s per
+        CAV node here, the log line says). Returns the seconds it took."""
         t0 = time.perf_counter()
         pose = [0.0, 0.0, 1.8, 0.0, 0.0, 0.0]
         self.process(warm_up_scan(self.cfg), pose, pose)
