@@ -38,14 +38,35 @@ def run_inference(model, loader, channel: str = "ideal", p: float | None = None,
                               progress=progress, desc=desc)[0]
 
 
+def ego_only_features(clean: torch.Tensor, record_len) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each sample reduced to its ego agent: (the ego rows of ``clean`` (B, C, H, W), record_len
+    all ones (B,)). The cooperation control: the same model with every CAV feature removed, fed to
+    ``model.forward_features`` exactly like a batch built from the ego agent alone."""
+    rl = torch.as_tensor(record_len, dtype=torch.long).reshape(-1).cpu()
+    starts = torch.cumsum(rl, 0) - rl  # the ego is the first agent of each sample
+    return clean[starts.to(clean.device)], torch.ones_like(rl)
+
+
+def _job(job) -> tuple[str, float | None, bool]:
+    """(channel, p, ego_only) of a job given as (channel, p) or (channel, p, ego_only)."""
+    if len(job) == 2:
+        return job[0], job[1], False
+    channel, p, ego_only = job
+    return channel, p, bool(ego_only)
+
+
 @torch.no_grad()
 def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, progress: bool = True,
                        desc: str = "eval") -> list[list[dict]]:
-    """``run_inference`` for several (channel, p) jobs in one pass over the loader: every frame is
-    encoded once and then run under each job. Each job has its own generator seeded by `seed`,
-    so job j gives exactly what ``run_inference(..., channel=c_j, p=p_j, seed=seed)`` gives.
+    """``run_inference`` for several jobs in one pass over the loader: every frame is encoded once
+    and then run under each job. A job is ``(channel, p)`` or ``(channel, p, ego_only)``;
+    ``ego_only=True`` runs the same model on each sample's ego feature alone
+    (:func:`ego_only_features`; no CAVs, so the channel does nothing) against the same
+    cooperative ground truth. Each job has its own generator seeded by `seed`, so job j gives
+    exactly what ``run_inference(..., channel=c_j, p=p_j, seed=seed)`` gives.
     ``infer_ms`` of a frame is its encode time plus the job's own time (a full single-job frame)."""
     model.eval()
+    jobs = [_job(j) for j in jobs]
     gens = [torch.Generator().manual_seed(seed) for _ in jobs]
     frames: list[list[dict]] = [[] for _ in jobs]
     bar = tqdm(loader, desc=desc, unit="batch", disable=not progress, leave=False)
@@ -53,9 +74,13 @@ def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, prog
         t0 = time.perf_counter()
         clean = model.encode_batch(batch)
         t_encode = time.perf_counter() - t0
-        for j, (channel, p) in enumerate(jobs):
+        for j, (channel, p, ego_only) in enumerate(jobs):
             t1 = time.perf_counter()
-            dets = model.decode(model.forward_features(clean, batch["record_len"], channel, p, gens[j]))
+            feats, record_len = (ego_only_features(clean, batch["record_len"]) if ego_only
+                                 else (clean, batch["record_len"]))
+            # ego-only: no CAV left to corrupt, so the channel is ideal whatever the job names
+            dets = model.decode(model.forward_features(feats, record_len, "ideal" if ego_only else channel,
+                                                       None if ego_only else p, gens[j]))
             dt = (t_encode + time.perf_counter() - t1) / max(1, len(dets))
             for b, (boxes, scores) in enumerate(dets):
                 meta = batch["meta"][b]
@@ -64,7 +89,8 @@ def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, prog
                     gt = filter_to_range(gt, eval_range)
                 frames[j].append({
                     "scenario": meta["scenario"], "timestamp": meta["timestamp"], "ego_id": meta["ego_id"],
-                    "cav_ids": meta["cav_ids"], "pred_boxes": np.asarray(boxes, dtype=np.float64),
+                    "cav_ids": meta["cav_ids"][:1] if ego_only else meta["cav_ids"],
+                    "pred_boxes": np.asarray(boxes, dtype=np.float64),
                     "pred_scores": np.asarray(scores, dtype=np.float64), "gt_boxes": gt.astype(np.float64),
                     "infer_ms": dt * 1000.0,
                 })
@@ -88,27 +114,38 @@ def frames_to_json(frames: list[dict]) -> list[dict]:
 
 
 def result_record(frames: list[dict], cfg: ExperimentConfig, state: dict, channel: str, p: float | None,
-                  seed: int, checkpoint, data_dir, started: float, opencood_order: bool = False) -> dict:
-    """The evaluation JSON (`v2vlc eval --json`, the study's evals/): AP plus what produced it."""
+                  seed: int, checkpoint, data_dir, started: float, opencood_order: bool = False,
+                  ego_only: bool = False) -> dict:
+    """The evaluation JSON (`v2vlc eval --json`, the study's evals/): AP plus what produced it.
+    ``ego_only``: the frames come from an ego-only job (no CAVs, so no channel): the record says
+    ``"ego_only": true``, channel ``"none"`` and p None."""
     result = summarise(frames, opencood_order=opencood_order)
+    if ego_only:
+        channel, p_field = "none", None
+    else:
+        p_field = "U[0,1]" if (p is None and channel != "ideal") else (0.0 if channel == "ideal" else p)
     result.update({
         "method": cfg.name, "scheme": state.get("scheme", "unknown"), "channel": channel,
-        "p": "U[0,1]" if (p is None and channel != "ideal") else (0.0 if channel == "ideal" else p),
+        "p": p_field,
         "seed": seed, "checkpoint": str(checkpoint), "data": str(data_dir),
         "feature_range": state.get("feature_range"),
         "infer_ms_mean": float(np.mean([f["infer_ms"] for f in frames])) if frames else 0.0,
         "wall_s": round(time.perf_counter() - started, 2)})
+    if ego_only:
+        result["ego_only"] = True
     return result
 
 
 def evaluate_checkpoint(ckpt: str | Path, data_dir: str | Path, channel: str = "ideal", p: float | None = None,
                         seed: int = 0, opencood_order: bool = False, max_frames: int = 0,
-                        batch_size: int = 1, progress: bool = True):
-    """Load a checkpoint, evaluate it on a split; returns (result dict, frames)."""
+                        batch_size: int = 1, progress: bool = True, ego_only: bool = False):
+    """Load a checkpoint, evaluate it on a split; returns (result dict, frames). ``ego_only``: the
+    same model with every CAV removed (:func:`ego_only_features`; channel and p unused)."""
     from ..checkpoint import load_model
 
     model, cfg, state = load_model(ckpt)
     loader = make_loader(data_dir, cfg, train=False, batch_size=batch_size, max_frames=max_frames)
     t0 = time.perf_counter()
-    frames = run_inference(model, loader, channel=channel, p=p, seed=seed, progress=progress)
-    return result_record(frames, cfg, state, channel, p, seed, ckpt, data_dir, t0, opencood_order), frames
+    frames = run_inference_jobs(model, loader, [(channel, p, ego_only)], seed=seed, progress=progress)[0]
+    return result_record(frames, cfg, state, channel, p, seed, ckpt, data_dir, t0, opencood_order,
+                         ego_only=ego_only), frames
