@@ -1,4 +1,5 @@
-"""`v2vlc eval`: AP of a checkpoint on a split under an ideal / lossy / ch_lossy channel."""
+"""`v2vlc eval`: AP of a checkpoint on a split under an ideal / lossy / ch_lossy channel, and the
+cooperation controls (ego-only run, cooperation gain with bootstrap intervals, repair quality)."""
 
 from __future__ import annotations
 
@@ -7,39 +8,130 @@ def register(sub):
     p = sub.add_parser("eval", help="evaluate a checkpoint: AP@0.3/0.5/0.7 under a channel",
                        description="Rotated-BEV IoU AP (VOC all-point), detections sorted globally by "
                        "score unless --opencood-order. Ground truth: the union of the vehicles the "
-                       "in-range CAVs see, fully inside the config's evaluation range.")
+                       "in-range CAVs see, fully inside the config's evaluation range. "
+                       "--ego-only, --cooperation and --repair-stats are the cooperation controls.")
     p.add_argument("checkpoint", help="checkpoint file (carries its config)")
     p.add_argument("--data", required=True, help="split folder (OPV2V layout)")
-    p.add_argument("--channel", default="ideal", choices=["ideal", "lossy", "ch_lossy"])
+    p.add_argument("--channel", default=None, choices=["ideal", "lossy", "ch_lossy"],
+                   help="default: ideal; lossy with --p-sweep or --repair-stats")
     p.add_argument("--p", type=float, default=None,
                    help="fixed loss probability; default: p ~ U[0,1] per CAV per frame (the paper's test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the channel's random generator")
     p.add_argument("--max-frames", type=int, default=0, help="evaluate at most this many frames")
     p.add_argument("--opencood-order", action="store_true",
                    help="OpenCOOD's per-frame TP/FP ordering instead of the global sort by score")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--ego-only", action="store_true",
+                      help="the same model with every CAV removed (each sample its ego alone), "
+                      "against the same cooperative ground truth")
+    mode.add_argument("--cooperation", action="store_true",
+                      help="the channel's run and the ego-only run on the same frames: cooperation_gain "
+                      "= AP(with CAVs) - AP(ego only) with a 95 %% paired bootstrap interval")
+    mode.add_argument("--repair-stats", action="store_true",
+                      help="repair quality per p over every CAV feature: relative L1 of repaired / "
+                      "received / zeros vs clean, correlation with the clean feature")
+    p.add_argument("--p-sweep", default=None, metavar="P,P,...",
+                   help="comma list of fixed p (e.g. 0,0.1,0.5,1) for --cooperation or --repair-stats")
+    p.add_argument("--bootstrap", type=int, default=None, metavar="N",
+                   help="bootstrap resamples of --cooperation (default 1000)")
+    p.add_argument("--bootstrap-seed", type=int, default=None, help="seed of the bootstrap (default 0)")
     p.add_argument("--json", default=None, help="write the result JSON here")
     p.add_argument("--dump-detections", default=None, help="write per-frame predictions and GT (JSON)")
     p.set_defaults(func=_run)
 
 
-def _run(args):
-    import json
-    from pathlib import Path
+def parse_p_sweep(text: str) -> list[float]:
+    """The --p-sweep comma list as floats in [0, 1]; ConfigError naming the bad item otherwise."""
+    import math
 
     from ..errors import ConfigError
-    from ..eval.evaluate import evaluate_checkpoint, frames_to_json
+
+    items = [t.strip() for t in str(text).split(",")]
+    if not any(items):
+        raise ConfigError(f"--p-sweep needs a comma list of loss probabilities in [0, 1], e.g. 0,0.1,0.5; got {text!r}")
+    out = []
+    for t in items:
+        try:
+            v = float(t)
+        except ValueError:
+            raise ConfigError(f"--p-sweep: {t!r} is not a number (a comma list such as 0,0.1,0.5 is expected)") from None
+        if math.isnan(v) or not 0.0 <= v <= 1.0:
+            raise ConfigError(f"--p-sweep: {t} is outside [0, 1] (loss probabilities)")
+        out.append(v)
+    return out
+
+
+def _check(args):
+    """Validate the flag combination; returns (channel, list of p to run)."""
+    from ..errors import ConfigError
 
     if args.p is not None and not 0.0 <= args.p <= 1.0:
         raise ConfigError(f"--p must be in [0, 1], got {args.p}")
-    result, frames = evaluate_checkpoint(args.checkpoint, args.data, channel=args.channel, p=args.p,
-                                         seed=args.seed, opencood_order=args.opencood_order,
+    sweep = parse_p_sweep(args.p_sweep) if args.p_sweep is not None else None
+    if sweep is not None and not (args.cooperation or args.repair_stats):
+        raise ConfigError("--p-sweep goes with --cooperation or --repair-stats (plain AP at one p: --p)")
+    if sweep is not None and args.p is not None:
+        raise ConfigError("give either --p or --p-sweep, not both")
+    if (args.bootstrap is not None or args.bootstrap_seed is not None) and not args.cooperation:
+        raise ConfigError("--bootstrap / --bootstrap-seed go with --cooperation")
+    if args.bootstrap is not None and args.bootstrap < 1:
+        raise ConfigError(f"--bootstrap must be >= 1 resample, got {args.bootstrap}")
+    if args.ego_only and ((args.channel or "ideal") != "ideal" or args.p is not None):
+        raise ConfigError("--ego-only runs the model without CAVs, so --channel / --p do not apply "
+                          "(--cooperation runs a channel and the ego-only control together)")
+    if args.dump_detections and (args.cooperation or args.repair_stats):
+        raise ConfigError("--dump-detections goes with a plain or --ego-only eval, not --cooperation / --repair-stats")
+    channel = args.channel or ("lossy" if (args.repair_stats or sweep is not None) else "ideal")
+    if args.repair_stats and channel == "ideal":
+        raise ConfigError("--repair-stats needs a lossy channel (--channel lossy or ch_lossy): "
+                          "the ideal channel leaves nothing to repair")
+    if sweep is not None and channel == "ideal":
+        raise ConfigError("--p-sweep needs --channel lossy or ch_lossy (the ideal channel has no p)")
+    return channel, sweep if sweep is not None else [args.p]
+
+
+def _write(path, text: str) -> None:
+    from pathlib import Path
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(text + "\n")
+
+
+def _run(args):
+    import json
+    import sys
+
+    channel, ps = _check(args)
+    if args.cooperation:
+        from ..eval.controls import cooperation_checkpoint, cooperation_lines
+
+        result = cooperation_checkpoint(args.checkpoint, args.data, channel=channel, ps=ps, seed=args.seed,
+                                        bootstrap=1000 if args.bootstrap is None else args.bootstrap,
+                                        bootstrap_seed=args.bootstrap_seed or 0,
+                                        opencood_order=args.opencood_order, max_frames=args.max_frames)
+        lines, frames = cooperation_lines(result), None
+    elif args.repair_stats:
+        from ..eval.controls import repair_lines, repair_stats_checkpoint
+
+        result = repair_stats_checkpoint(args.checkpoint, args.data, channel=channel, ps=ps, seed=args.seed,
                                          max_frames=args.max_frames)
+        lines, frames = repair_lines(result), None
+    else:
+        from ..eval.evaluate import evaluate_checkpoint
+
+        result, frames = evaluate_checkpoint(args.checkpoint, args.data, channel=channel, p=args.p,
+                                             seed=args.seed, opencood_order=args.opencood_order,
+                                             max_frames=args.max_frames, ego_only=args.ego_only)
+        lines = []
+    # NaN is not JSON: undefined statistics are None already
     text = json.dumps(result, indent=2)
     print(text)
+    for line in lines:
+        print(line, file=sys.stderr)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
+        _write(args.json, text)
     if args.dump_detections:
-        Path(args.dump_detections).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.dump_detections).write_text(json.dumps(frames_to_json(frames)) + "\n")
+        from ..eval.evaluate import frames_to_json
+
+        _write(args.dump_detections, json.dumps(frames_to_json(frames)))
     return 0
