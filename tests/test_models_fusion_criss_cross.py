@@ -169,3 +169,26 @@ def test_residual_form_starts_as_pass_through_and_keeps_full_context():
         rcc.gammas.zero_()
     out = rcc(q, kv, key_log_scale=u, uncertainty_weight=1.0)
     assert torch.all(out[0, :, 2, 3] == 0) and torch.equal(out[0, :, 0, 0], kv[0, :, 0, 0])
+
+
+def test_null_key_takes_the_weight_of_uniformly_uncertain_keys():
+    ref = _seeded(CrissCrossAttention(4, 2), 7)
+    block = CrissCrossAttention(4, 2, null_key=True).double()
+    block.load_state_dict(ref.state_dict() | {"null_logit": torch.zeros((), dtype=torch.float64)})
+    q, kv = _rand(1, 4, 3, 5, seed=8), _rand(1, 4, 3, 5, seed=9)
+    with torch.no_grad():
+        # with the null key at logit -inf it is the plain pass
+        block.null_logit.fill_(float("-inf"))
+        torch.testing.assert_close(block(q, kv), ref(q, kv))
+        block.null_logit.zero_()
+        # the null key is one more softmax entry with a zero value
+        _, _, logits = _masked_full_attention(ref, q, kv)
+        full = torch.cat([logits, torch.zeros(logits.shape[:-1] + (1,), dtype=logits.dtype)], -1)
+        a = torch.softmax(full, -1)[..., :-1]
+        v = ref.value(kv).flatten(2)
+        expect = torch.einsum("nij,ncj->nci", a, v).view(1, 4, 3, 5)
+        torch.testing.assert_close(block(q, kv), expect)
+        # a bias that pushes EVERY key down sends the weight to the null key: output -> 0
+        far = torch.full((1, 1, 3, 5), -60.0, dtype=torch.float64)
+        assert float(block(q, kv, logit_bias=far).abs().max()) < 1e-12
+        assert float(ref(q, kv, logit_bias=far).abs().max()) > 1e-3  # without it: unchanged mix

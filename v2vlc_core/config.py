@@ -22,6 +22,7 @@ CONFIG_DIR = Path(__file__).parent / "configs"
 
 FUSION_METHODS = ("none", "avefuse", "fcooper", "attfuse", "v2vnet", "v2vam")
 CHANNEL_MODES = ("ideal", "lossy", "ch_lossy")
+LCRN_DESIGNS = ("kernel", "element")
 
 
 @dataclass
@@ -116,6 +117,13 @@ class FusionConfig:
     inter_residual: bool = True
     pool_kernel: int = 3  # V2VAM's F: window of its stride-1 max and average pooling (cells)
     out_norm: bool = True  # V2VAM's F: BatchNorm between its conv and ReLU
+    # V2VAM's inter branch with uncertainty: one extra "null" key with a zero value in every
+    # softmax, so keys that are all uncertain hand their weight to nothing instead of to each
+    # other (the bias -s log b alone only re-weights keys RELATIVE to each other)
+    null_key: bool = False
+    # false: the model never sees a CAV (each sample reduced to its ego before the channel; the
+    # cooperative ground truth unchanged) - the capacity-matched ego-only control of a fusion model
+    cavs: bool = True
 
     def validate(self, where):
         _check(self.method in FUSION_METHODS, where, "method", f"must be one of {FUSION_METHODS}")
@@ -134,10 +142,15 @@ class LCRNConfig:
     kernel_size: int = 5
     base_channels: int = 64
     uncertainty: bool = True  # also predict a per-location repair uncertainty (log scale)
+    # "kernel": the paper's LCRN (one k x k kernel per location, shared by all channels);
+    # "element": ours - a per-element lost/kept prediction, kept elements pass, lost ones are
+    # filled from kept neighbours (models/lcrn.py)
+    design: str = "kernel"
 
     def validate(self, where):
         _check(self.kernel_size >= 1 and self.kernel_size % 2 == 1, where, "kernel_size", "must be odd")
         _check(self.base_channels >= 1, where, "base_channels", "must be >= 1")
+        _check(self.design in LCRN_DESIGNS, where, "design", f"must be one of {LCRN_DESIGNS}")
 
 
 @dataclass
@@ -168,9 +181,12 @@ class LossConfig:
     smooth_l1_beta: float = 1.0 / 9.0
     det_weight: float = 1.0
     repair_weight: float = 0.1
+    # element-aware LCRN only: weight of the binary cross-entropy of its per-element lost/kept
+    # prediction against the channel's true mask (known in training)
+    mask_weight: float = 1.0
 
     def validate(self, where):
-        for key in ("cls_weight", "reg_weight", "det_weight", "repair_weight"):
+        for key in ("cls_weight", "reg_weight", "det_weight", "repair_weight", "mask_weight"):
             _check(getattr(self, key) >= 0, where, key, "must be >= 0")
         _check(0 < self.focal_alpha < 1, where, "focal_alpha", "must be in (0, 1)")
         _check(self.smooth_l1_beta > 0, where, "smooth_l1_beta", "must be > 0")
@@ -207,6 +223,9 @@ class TrainConfig:
     val_every_epochs: int = 1
     val_max_frames: int = 0  # 0: the whole validation split
     num_workers: int = 0
+    # a checkpoint whose weights start this run (every tensor whose name and shape match; the
+    # rest keeps its seeded init), e.g. a Scheme I model fine-tuned under loss; "" = none
+    init_from: str = ""
 
     def validate(self, where):
         _check(self.epochs >= 1 and self.batch_size >= 1, where, "epochs/batch_size", "must be >= 1")

@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from ..config import ExperimentConfig
 from ..data.dataset import Collate, CoopDataset
+from ..models.fusion import ego_only_features
 from .ap import evaluate as ap_evaluate
 from .ap import filter_to_range
 
@@ -36,15 +37,6 @@ def run_inference(model, loader, channel: str = "ideal", p: float | None = None,
     """
     return run_inference_jobs(model, loader, [(channel, p)], seed=seed, eval_range=eval_range,
                               progress=progress, desc=desc)[0]
-
-
-def ego_only_features(clean: torch.Tensor, record_len) -> tuple[torch.Tensor, torch.Tensor]:
-    """Each sample reduced to its ego agent: (the ego rows of ``clean`` (B, C, H, W), record_len
-    all ones (B,)). The cooperation control: the same model with every CAV feature removed, fed to
-    ``model.forward_features`` exactly like a batch built from the ego agent alone."""
-    rl = torch.as_tensor(record_len, dtype=torch.long).reshape(-1).cpu()
-    starts = torch.cumsum(rl, 0) - rl  # the ego is the first agent of each sample
-    return clean[starts.to(clean.device)], torch.ones_like(rl)
 
 
 def _job(job) -> tuple[str, float | None, bool]:

@@ -91,9 +91,13 @@ class CrissCrossAttention(nn.Module):
     Args:
         channels: C of both inputs and of the output (V keeps C channels, as in the paper).
         qk_channels: d_k of the query/key projections (default C // 8, at least 1, as CCNet).
+        null_key: add one key with a learned logit (from 0) and a zero value to every softmax.
+            A logit bias only moves keys relative to each other; with the null key, keys that
+            are ALL down-weighted (a CAV whose whole cross is uncertain) give their weight to
+            nothing, so the pass outputs ~0 instead of a mix of unreliable values.
     """
 
-    def __init__(self, channels: int, qk_channels: int | None = None):
+    def __init__(self, channels: int, qk_channels: int | None = None, null_key: bool = False):
         super().__init__()
         if channels < 1:
             raise AttentionInputError(f"CrissCrossAttention: channels must be >= 1, got {channels}")
@@ -103,6 +107,18 @@ class CrissCrossAttention(nn.Module):
         self.query = nn.Conv2d(channels, d, 1)
         self.key = nn.Conv2d(channels, d, 1)
         self.value = nn.Conv2d(channels, channels, 1)
+        self.null_logit = nn.Parameter(torch.zeros(())) if null_key else None
+
+    def attention_weights(
+        self, query_feat: torch.Tensor, kv_feat: torch.Tensor, logit_bias: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Softmax weights (N, H, W, W + H) of the criss-cross keys; with the null key they sum
+        to 1 minus the null key's weight."""
+        logits = self.attention_logits(query_feat, kv_feat, logit_bias)
+        if self.null_logit is None:
+            return torch.softmax(logits, dim=-1)
+        null = self.null_logit.expand(logits.shape[:-1] + (1,))
+        return torch.softmax(torch.cat([logits, null], dim=-1), dim=-1)[..., :-1]
 
     def attention_logits(
         self, query_feat: torch.Tensor, kv_feat: torch.Tensor, logit_bias: torch.Tensor | None = None
@@ -132,7 +148,7 @@ class CrissCrossAttention(nn.Module):
             raise AttentionInputError(f"criss-cross attention: expected {self.channels} channels, got {c}")
         _check_maps("logit_bias", logit_bias, n, h, w)
         _check_maps("carry", carry, n, h, w)
-        weights = torch.softmax(self.attention_logits(query_feat, kv_feat, logit_bias), dim=-1)
+        weights = self.attention_weights(query_feat, kv_feat, logit_bias)
         out = criss_cross_aggregate(weights, self.value(kv_feat))
         if carry is None:
             return out
@@ -158,13 +174,14 @@ class RecurrentCrissCross(nn.Module):
     feature at its own criss-cross (V2VAM's intra branch supplies the full ego context).
     """
 
-    def __init__(self, channels: int, qk_channels: int | None = None, passes: int = 2, residual: bool = False):
+    def __init__(self, channels: int, qk_channels: int | None = None, passes: int = 2, residual: bool = False,
+                 null_key: bool = False):
         super().__init__()
         if passes < 1:
             raise AttentionInputError(f"RecurrentCrissCross: passes must be >= 1, got {passes}")
         self.passes = passes
         self.residual = bool(residual)
-        self.blocks = nn.ModuleList(CrissCrossAttention(channels, qk_channels) for _ in range(passes))
+        self.blocks = nn.ModuleList(CrissCrossAttention(channels, qk_channels, null_key) for _ in range(passes))
         # CCNet's module form: out = kv + gamma * attention(q, kv), gamma learned from 0, so an
         # untrained module passes its key/value source through instead of mixing every location
         # with its whole row and column (which erases localisation and stalls detector training).

@@ -34,7 +34,7 @@ from ..channel.corruption import corrupt_shared
 from ..config import CHANNEL_MODES, ExperimentConfig
 from ..errors import ConfigError
 from .backbone import BaseBEVBackbone, ShrinkHeader
-from .fusion import build_fusion, non_ego_mask
+from .fusion import build_fusion, ego_only_features, non_ego_mask
 from .head import (
     AnchorHead,
     assign_targets,
@@ -44,7 +44,7 @@ from .head import (
     sigmoid_focal_loss,
     smooth_l1_box_loss,
 )
-from .lcrn import LCRN, repair_l1_loss, repair_laplace_nll
+from .lcrn import LCRN, ElementLCRN, lost_mask_bce, repair_l1_loss, repair_laplace_nll
 from .pillars import PillarVFE, PointPillarScatter
 
 
@@ -62,8 +62,7 @@ class CooperativeDetector(nn.Module):
         self.shrink = ShrinkHeader(self.backbone.out_channels, bc.shrink_channels, bc.shrink_stride)
         c, h, w = cfg.feature_shape
         self.channels = c
-        self.lcrn = (LCRN(c, kernel_size=cfg.lcrn.kernel_size, base_channels=cfg.lcrn.base_channels,
-                          predict_uncertainty=cfg.lcrn.uncertainty) if cfg.lcrn.enabled else None)
+        self.lcrn = build_lcrn(cfg) if cfg.lcrn.enabled else None
         self.fusion = build_fusion(cfg.fusion.method, c, **_fusion_options(cfg))
         n_a = len(cfg.head.anchor_yaws_deg)
         self.anchor_head = AnchorHead(c, n_a)
@@ -93,10 +92,10 @@ class CooperativeDetector(nn.Module):
         uncertainty = None
         if self.lcrn is not None:
             cav = torch.nonzero(non_ego_mask(record_len)).reshape(-1)
-            repaired, log_scale = self.repair(features[cav])
-            features = features.index_copy(0, cav, repaired)
-            aux = {"repaired": repaired, "log_scale": log_scale, "uncertainty": log_scale}
-            uncertainty = self.fusion_uncertainty(log_scale)
+            aux = self.repair_parts(features[cav])
+            features = features.index_copy(0, cav, aux["repaired"])
+            aux["uncertainty"] = aux["log_scale"]
+            uncertainty = self.fusion_uncertainty(aux["log_scale"])
         fused = self.fusion(features, record_len, uncertainty=uncertainty)
         return fused, aux
 
@@ -106,6 +105,14 @@ class CooperativeDetector(nn.Module):
         if self.lcrn is None:
             return cav_features, None
         return self.lcrn(cav_features)
+
+    def repair_parts(self, cav_features: torch.Tensor) -> dict:
+        """LCRN outputs of received CAV features: ``repaired``, ``log_scale`` and, for the
+        element-aware LCRN with CAVs present, ``lost_logits`` and ``kept`` (see models/lcrn.py)."""
+        if isinstance(self.lcrn, ElementLCRN) and cav_features.shape[0] > 0:
+            return self.lcrn.repair_parts(cav_features)
+        repaired, log_scale = self.repair(cav_features)
+        return {"repaired": repaired, "log_scale": log_scale}
 
     def fusion_uncertainty(self, log_scale):
         """What the fusion module receives as ``uncertainty``: the LCRN log-scale when
@@ -149,13 +156,15 @@ class CooperativeDetector(nn.Module):
             raise ConfigError(f"detector.forward: channel must be one of {CHANNEL_MODES}, got {channel!r}")
         dev = self.anchors.device
         record_len = torch.as_tensor(record_len, dtype=torch.long).reshape(-1)
-        received, p_used, _ = corrupt_shared(clean, record_len, channel, p=p, value_range=self.value_range,
-                                             generator=generator)
+        if not self.cfg.fusion.cavs:
+            clean, record_len = ego_only_features(clean, record_len)
+        received, p_used, lost = corrupt_shared(clean, record_len, channel, p=p, value_range=self.value_range,
+                                                generator=generator)
         rl_dev = record_len.to(dev)
         fused, aux = self.fuse(received, rl_dev)
         cls, reg = self.head(fused)
         out = {"cls": cls, "reg": reg, "record_len": rl_dev, "clean": clean, "received": received,
-               "p_used": p_used, "cav_index": torch.nonzero(non_ego_mask(rl_dev)).reshape(-1)}
+               "p_used": p_used, "lost_mask": lost, "cav_index": torch.nonzero(non_ego_mask(rl_dev)).reshape(-1)}
         out.update(aux)
         return out
 
@@ -172,13 +181,18 @@ class CooperativeDetector(nn.Module):
         reg = smooth_l1_box_loss(codes, targets, labels, lc.smooth_l1_beta)
         det = lc.cls_weight * cls + lc.reg_weight * reg
         repair = det.new_zeros(())
+        lost_bce = det.new_zeros(())
         if self.lcrn is not None and out.get("repaired") is not None and out["repaired"].shape[0] > 0:
             clean_cav = out["clean"][out["cav_index"]].detach()
             repair = repair_l1_loss(out["repaired"], clean_cav)
-            if out.get("log_scale") is not None:
+            if out.get("lost_logits_stages") is not None:
+                truth = out["lost_mask"][out["cav_index"]]
+                stages = out["lost_logits_stages"]
+                lost_bce = sum(lost_mask_bce(logits, truth) for logits in stages) / len(stages)
+            elif out.get("log_scale") is not None:
                 repair = repair + repair_laplace_nll(out["repaired"].detach(), clean_cav, out["log_scale"])
-        total = lc.det_weight * det + lc.repair_weight * repair
-        return total, {"cls": cls, "reg": reg, "det": det, "repair": repair, "total": total}
+        total = lc.det_weight * det + lc.repair_weight * repair + lc.mask_weight * lost_bce
+        return total, {"cls": cls, "reg": reg, "det": det, "repair": repair, "mask": lost_bce, "total": total}
 
     @torch.no_grad()
     def decode(self, out: dict):
@@ -186,6 +200,16 @@ class CooperativeDetector(nn.Module):
         pp = self.cfg.postprocess
         return decode_predictions(out["cls"], out["reg"], self.anchors, pp.score_threshold, pp.nms_iou,
                                   pp.max_boxes)
+
+
+def build_lcrn(cfg: ExperimentConfig) -> nn.Module:
+    """The repair network of ``cfg.lcrn.design``: the paper's kernel LCRN or our element-aware one."""
+    c = cfg.feature_shape[0]
+    lc = cfg.lcrn
+    if lc.design == "element":
+        return ElementLCRN(c, kernel_size=lc.kernel_size, base_channels=lc.base_channels,
+                           predict_uncertainty=lc.uncertainty)
+    return LCRN(c, kernel_size=lc.kernel_size, base_channels=lc.base_channels, predict_uncertainty=lc.uncertainty)
 
 
 def _fusion_options(cfg: ExperimentConfig) -> dict:
@@ -197,4 +221,4 @@ def _fusion_options(cfg: ExperimentConfig) -> dict:
             "uncertainty": cfg.fusion.uncertainty, "passes": cfg.fusion.passes,
             "residual": cfg.fusion.residual, "inter_residual": cfg.fusion.inter_residual,
             "pool_kernel": cfg.fusion.pool_kernel,
-            "out_norm": cfg.fusion.out_norm}
+            "out_norm": cfg.fusion.out_norm, "null_key": cfg.fusion.null_key}

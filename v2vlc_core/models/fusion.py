@@ -293,3 +293,12 @@ __all__ = [
     "sample_index",
     "split_by_sample",
 ]
+
+
+def ego_only_features(clean: torch.Tensor, record_len) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each sample reduced to its ego agent: (the ego rows of ``clean`` (B, C, H, W), record_len
+    all ones (B,)). The cooperation control: the same model with every CAV feature removed, fed to
+    ``model.forward_features`` exactly like a batch built from the ego agent alone."""
+    rl = torch.as_tensor(record_len, dtype=torch.long).reshape(-1).cpu()
+    starts = torch.cumsum(rl, 0) - rl  # the ego is the first agent of each sample
+    return clean[starts.to(clean.device)], torch.ones_like(rl)

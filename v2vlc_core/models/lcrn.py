@@ -130,6 +130,46 @@ class _ConvBlock(nn.Sequential):
         )
 
 
+class UNetTrunk(nn.Module):
+    """The repair networks' encoder-decoder with skip connections: (N, C, H, W) -> (N, base, H, W).
+
+    Level l works at stride 2^l with base * 2^l channels; the decoder resizes each upsampled map
+    to its skip's size, so any H, W (odd included) works."""
+
+    def __init__(self, channels: int, base_channels: int, levels: int):
+        super().__init__()
+        widths = [base_channels * 2**i for i in range(levels)]
+        self.enc = nn.ModuleList([_ConvBlock(channels, widths[0])])
+        self.down = nn.ModuleList()
+        for i in range(1, levels):
+            self.down.append(nn.Conv2d(widths[i - 1], widths[i - 1], 3, stride=2, padding=1))
+            self.enc.append(_ConvBlock(widths[i - 1], widths[i]))
+        self.dec = nn.ModuleList(
+            _ConvBlock(widths[i] + widths[i - 1], widths[i - 1]) for i in range(levels - 1, 0, -1)
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        skips = []
+        h = self.enc[0](x)
+        for down, enc in zip(self.down, self.enc[1:]):
+            skips.append(h)
+            h = enc(down(h))
+        for dec in self.dec:
+            skip = skips.pop()
+            h = F.interpolate(h, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            h = dec(torch.cat([h, skip], 1))
+        return h
+
+
+def _trunk_keys_hook(state_dict, prefix, *args):
+    """Checkpoints written before the U-Net moved into ``trunk`` name its layers
+    ``<prefix>enc.*`` / ``down.*`` / ``dec.*``; rename them so those checkpoints still load."""
+    for key in [k for k in state_dict if k.startswith(prefix)]:
+        rest = key[len(prefix):]
+        if rest.split(".", 1)[0] in ("enc", "down", "dec"):
+            state_dict[prefix + "trunk." + rest] = state_dict.pop(key)
+
+
 class LCRN(nn.Module):
     """LC-aware repair network.
 
@@ -167,15 +207,9 @@ class LCRN(nn.Module):
         self.kernel_norm = kernel_norm
         self.predict_uncertainty = predict_uncertainty
         self.max_log_scale = float(max_log_scale)
-        widths = [base_channels * 2**i for i in range(levels)]
-        self.enc = nn.ModuleList([_ConvBlock(channels, widths[0])])
-        self.down = nn.ModuleList()
-        for i in range(1, levels):
-            self.down.append(nn.Conv2d(widths[i - 1], widths[i - 1], 3, stride=2, padding=1))
-            self.enc.append(_ConvBlock(widths[i - 1], widths[i]))
-        self.dec = nn.ModuleList(
-            _ConvBlock(widths[i] + widths[i - 1], widths[i - 1]) for i in range(levels - 1, 0, -1)
-        )
+        self.trunk = UNetTrunk(channels, base_channels, levels)
+        self._register_load_state_dict_pre_hook(_trunk_keys_hook)
+        widths = [base_channels]
         kk = kernel_size * kernel_size
         self.kernel_head = nn.Conv2d(widths[0], kk, 1)
         nn.init.zeros_(self.kernel_head.weight)
@@ -190,15 +224,7 @@ class LCRN(nn.Module):
 
     def predict(self, x: torch.Tensor):
         """Return (kernels (N, k*k, H, W) after normalisation, raw log-scale or None)."""
-        skips = []
-        h = self.enc[0](x)
-        for down, enc in zip(self.down, self.enc[1:]):
-            skips.append(h)
-            h = enc(down(h))
-        for dec in self.dec:
-            skip = skips.pop()
-            h = F.interpolate(h, size=skip.shape[-2:], mode="bilinear", align_corners=False)
-            h = dec(torch.cat([h, skip], 1))
+        h = self.trunk(x)
         kernels = self.kernel_head(h)
         if self.kernel_norm == "softmax":
             kernels = torch.softmax(kernels, dim=1)
@@ -217,3 +243,133 @@ class LCRN(nn.Module):
             return x, empty
         kernels, log_scale = self.predict(x)
         return apply_kernels(x, kernels, self.kernel_size), log_scale
+
+
+def lost_mask_bce(lost_logits: torch.Tensor, lost_mask: torch.Tensor) -> torch.Tensor:
+    """Mean binary cross-entropy of the element-aware LCRN's lost/kept logits (N, C, H, W)
+    against the channel's true mask of replaced elements (N, C, H, W) bool."""
+    if lost_logits.shape != lost_mask.shape:
+        raise RepairInputError(
+            f"lost_mask_bce: shapes differ, {tuple(lost_logits.shape)} vs {tuple(lost_mask.shape)}"
+        )
+    return F.binary_cross_entropy_with_logits(lost_logits, lost_mask.to(lost_logits.dtype))
+
+
+class _KeptStage(nn.Module):
+    """One detection stage of ElementLCRN: a U-Net over its input, then one small MLP per channel
+    (grouped 1x1 convs) on channel c's element x, x over the map's maximum, log x, [x == 0] and
+    ``context`` features the U-Net decodes for c -> kept logit of every element. Each channel has
+    its own clean distribution, so each gets its own threshold function."""
+
+    own_inputs = 4
+
+    def __init__(self, in_channels: int, channels: int, base_channels: int, levels: int, hidden: int, context: int):
+        super().__init__()
+        self.context = context
+        self.trunk = UNetTrunk(in_channels, base_channels, levels)
+        self.context_head = nn.Conv2d(base_channels, context * channels, 1)
+        self.kept_head = nn.Sequential(
+            nn.Conv2d((self.own_inputs + context) * channels, hidden * channels, 1, groups=channels),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(hidden * channels, channels, 1, groups=channels),
+        )
+
+    def forward(self, inp: torch.Tensor, own: torch.Tensor):
+        """inp: the U-Net's input; own (N, C, 4, H, W) the per-element inputs -> (logits, trunk output)."""
+        h = self.trunk(inp)
+        n, c, _, hh, ww = own.shape
+        ctx = self.context_head(h).view(n, c, self.context, hh, ww)
+        return self.kept_head(torch.cat([own, ctx], 2).view(n, -1, hh, ww)), h
+
+
+class ElementLCRN(nn.Module):
+    """Element-aware LC repair network (our design; ``lcrn.design: element``).
+
+    Why not the paper's kernel alone: the Lossy channel replaces single ELEMENTS (one channel at
+    one location) by noise, and the paper's kernel is shared by all C channels of a location, so
+    it can only weight whole neighbourhoods - it cannot drop the noisy channels of a location and
+    keep its clean ones. Trained under loss it learned to shrink everything (kernels summing to
+    ~0.08: the zero predictor; shared/notes/lossy-feature-statistics.md). Noise is, however, very
+    detectable per element (a clean zero that turned positive, a value far above the clean
+    distribution), so this network predicts per element:
+
+        k[n,c,y,x] = sigmoid(kept logit)   probability that the element arrived intact
+        fill       = ReLU(K * (k . S) + D)  K: the paper's per-location k x k kernel, applied to
+                                            the KEPT part of the input only; D: a per-element
+                                            correction decoded from the U-Net (zero at init)
+        S_hat      = k . S + (1 - k) . fill
+
+    Kept elements pass through unchanged, lost ones are rebuilt from kept neighbours and from the
+    other channels. The kept probabilities come from ``stages`` detection stages (``_KeptStage``):
+    stage 1 looks at the damaged feature; every later stage at [k . S, k] of the stage before,
+    where the noise it found is already removed, so its context is far cleaner (measured on real
+    shared features: see the LCRN notes in docs/). Every stage's logits are trained by a BCE
+    against the channel's true mask (``lost_mask_bce``; the mask is known in training), the
+    repaired feature by the paper's L1.
+
+    The uncertainty it exports is ``log_scale = -log(mean_c k)``: minus the log of the predicted
+    share of intact channels at each location (0 on a clean location, up to -log(1e-3) where
+    everything is lost), so V2VAM's bias ``-s log_scale`` and gate ``exp(-s log_scale)`` weigh
+    each CAV location by (intact share)^s.
+    """
+
+    min_kept_share = 1e-3
+
+    def __init__(self, channels: int, kernel_size: int = 5, base_channels: int = 32, levels: int = 3,
+                 predict_uncertainty: bool = True, hidden: int = 16, context: int = 8, stages: int = 2):
+        super().__init__()
+        if kernel_size < 1 or kernel_size % 2 == 0:
+            raise ConfigError(f"model.lcrn.kernel_size: must be a positive odd integer, got {kernel_size}")
+        if levels not in (1, 2, 3, 4):
+            raise ConfigError(f"model.lcrn.levels: must be 1..4, got {levels}")
+        if stages < 1:
+            raise ConfigError(f"model.lcrn.stages: must be >= 1, got {stages}")
+        self.channels = channels
+        self.kernel_size = kernel_size
+        self.predict_uncertainty = predict_uncertainty
+        self.stages = nn.ModuleList(
+            _KeptStage(channels if i == 0 else 2 * channels, channels, base_channels, levels, hidden, context)
+            for i in range(stages))
+        kk = kernel_size * kernel_size
+        self.kernel_head = nn.Conv2d(base_channels, kk, 1)
+        nn.init.zeros_(self.kernel_head.weight)
+        with torch.no_grad():
+            self.kernel_head.bias.fill_(1.0 / kk)  # fill starts as the mean of the kept neighbourhood
+        self.fill_head = nn.Conv2d(base_channels, channels, 1)
+        nn.init.zeros_(self.fill_head.weight)
+        nn.init.zeros_(self.fill_head.bias)
+
+    def repair_parts(self, x: torch.Tensor) -> dict:
+        """All outputs for damaged features x (N, C, H, W): ``repaired``, ``kept`` (N, C, H, W)
+        probabilities of the last stage, ``lost_logits`` (N, C, H, W) (minus its kept logits),
+        ``lost_logits_stages`` (every stage's), ``log_scale`` (N, 1, H, W) or None."""
+        if x.dim() != 4 or x.shape[1] != self.channels:
+            raise RepairInputError(f"ElementLCRN: expected input (N, {self.channels}, H, W), got {tuple(x.shape)}")
+        top = x.detach().amax(dim=(1, 2, 3), keepdim=True).clamp_min(1e-6)
+        # the shared feature is a ReLU output, exactly 0 at half its elements, while the channel's
+        # noise is continuous and never exactly 0: [x == 0] marks an element as intact for sure
+        own = torch.stack([x, x / top, torch.log(x.clamp_min(1e-3)), (x == 0).to(x.dtype)], 2)
+        inp = x
+        lost_stages = []
+        for stage in self.stages:
+            kept_logits, h = stage(inp, own)
+            lost_stages.append(-kept_logits)
+            kept = torch.sigmoid(kept_logits)
+            inp = torch.cat([kept * x, kept], 1)
+        kept_part = kept * x
+        fill = F.relu(apply_kernels(kept_part, self.kernel_head(h), self.kernel_size) + self.fill_head(h))
+        repaired = kept_part + (1.0 - kept) * fill
+        log_scale = None
+        if self.predict_uncertainty:
+            share = kept.mean(1, keepdim=True).clamp_min(self.min_kept_share)
+            log_scale = -torch.log(share)
+        return {"repaired": repaired, "kept": kept, "lost_logits": lost_stages[-1],
+                "lost_logits_stages": tuple(lost_stages), "log_scale": log_scale}
+
+    def forward(self, x: torch.Tensor):
+        """Repair damaged features x (N, C, H, W) -> (repaired (N, C, H, W), log_scale (N, 1, H, W) or None)."""
+        if x.dim() == 4 and x.shape[0] == 0:
+            empty = x.new_zeros((0, 1) + tuple(x.shape[2:])) if self.predict_uncertainty else None
+            return x, empty
+        parts = self.repair_parts(x)
+        return parts["repaired"], parts["log_scale"]

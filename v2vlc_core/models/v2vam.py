@@ -69,6 +69,10 @@ class V2VAM(nn.Module):
             detection loss / validation AP@0.5 after 3 epochs): 1.22 / 0.10 with it, 0.93 / 0.25
             without it. With LCRN (pass-through gated) no gain: 0.73 / 0.41 vs 0.65 / 0.37 after 4.
         out_norm: BatchNorm between F's conv and its ReLU (default; the backbone's conv form).
+        null_key: the inter branch's softmax gets a null key (zero value, learned logit), so a
+            CAV whose keys are all uncertain contributes ~nothing (``attention.CrissCrossAttention``);
+            with the uncertainty gate on the pass-through, a fully lost CAV then leaves A_inter ~0,
+            the ego-only output.
     """
 
     def __init__(
@@ -87,6 +91,7 @@ class V2VAM(nn.Module):
         residual: bool = True,
         out_norm: bool = True,
         inter_residual: bool = True,
+        null_key: bool = False,
     ):
         super().__init__()
         for key, val in (("intra_off", intra_off), ("inter_off", inter_off)):
@@ -105,7 +110,7 @@ class V2VAM(nn.Module):
         self.inter_off = inter_off
         self.pool_kernel = pool_kernel
         self.intra_att = RecurrentCrissCross(channels, qk_channels, passes, residual) if self.use_intra else None
-        self.inter_att = (RecurrentCrissCross(channels, qk_channels, passes, residual and inter_residual)
+        self.inter_att = (RecurrentCrissCross(channels, qk_channels, passes, residual and inter_residual, null_key)
                           if self.use_inter else None)
         if self.use_inter and self.use_uncertainty:
             # softplus^-1(init): s = softplus(alpha) stays positive while training

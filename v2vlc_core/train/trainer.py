@@ -64,6 +64,10 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
     # Seeded model init: identical weights on every rank and for every rerun.
     torch.manual_seed(tc.seed)
     model = CooperativeDetector(cfg).to(device)
+    if tc.init_from:
+        loaded, kept = init_weights_from(model, tc.init_from)
+        if is_main:
+            log(f"initialised {loaded} tensors from {tc.init_from}; {kept} keep their seeded init")
     optim = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(optim, step_size=lr_step_epochs(tc.lr_step_epochs, tc.epochs, n_epochs),
                                             gamma=tc.lr_gamma)
@@ -168,6 +172,25 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
         dist.barrier()
         dist.destroy_process_group()
     return history
+
+
+def init_weights_from(model: torch.nn.Module, checkpoint: str | Path) -> tuple[int, int]:
+    """Copy into ``model`` every tensor of ``checkpoint`` whose name and shape match (e.g. the
+    encoder, fusion and head of a Scheme I model into a model that adds a repair network);
+    returns (tensors loaded, model tensors left at their init). A relative path is looked up
+    from the working directory, then from the repository root (``v2vlc_core/checkpoints/...``)."""
+    path = Path(checkpoint)
+    if not path.is_file() and not path.is_absolute():
+        path = Path(__file__).resolve().parents[2] / checkpoint
+    if not path.is_file():
+        raise ConfigError(f"train.init_from: no checkpoint at {checkpoint}")
+    source = read_checkpoint(path)["model"]
+    own = model.state_dict()
+    match = {k: v for k, v in source.items() if k in own and own[k].shape == v.shape}
+    if not match:
+        raise ConfigError(f"train.init_from: {checkpoint} shares no tensor (name and shape) with this model")
+    model.load_state_dict(match, strict=False)
+    return len(match), len(own) - len(match)
 
 
 def lr_step_epochs(step: int, config_epochs: int, n_epochs: int) -> int:
