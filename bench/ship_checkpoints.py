@@ -3,7 +3,11 @@
     .venv/bin/python bench/ship_checkpoints.py [--data data/twin] [--epochs N] [--runs runs/ship]
 
 One documented command for the shipped models (README "Shipped checkpoints"):
-- cpu_v2vam_lcrn__lossy.pt : the default, V2VAM + LCRN trained in Scheme II;
+- cpu_v2vam_elcrn__lossy.pt : the default, ours: V2VAM + element-aware LCRN, fine-tuned in Scheme II
+  from cpu_v2vam__ideal.pt (so that one is trained first);
+- cpu_v2vam_elcrn_ego__lossy.pt : its capacity-matched ego-only control (same architecture, init and
+  schedule, never sees a CAV);
+- cpu_v2vam_lcrn__lossy.pt : the paper's V2VAM + LCRN trained in Scheme II;
 - cpu_none__ideal.pt       : No Fusion (what `make demo` compares against);
 - cpu_v2vam__ideal.pt      : V2VAM trained in Scheme I (collapses under loss in the paper);
 - cpu_rt_v2vam_lcrn__lossy.pt : V2VAM + LCRN, Scheme II, at the CPU real-time scale (half widths):
@@ -31,6 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHIP_DIR = REPO / "v2vlc_core" / "checkpoints"
 FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
 SHIPPED = [("cpu_v2vam_lcrn", "lossy"), ("cpu_none", "ideal"), ("cpu_v2vam", "ideal"),
+           ("cpu_v2vam_elcrn", "lossy"), ("cpu_v2vam_elcrn_ego", "lossy"),
            ("cpu_rt_v2vam_lcrn", "lossy"), ("cpu_rt_none", "ideal")]
 
 

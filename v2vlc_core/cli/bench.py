@@ -13,6 +13,7 @@ BENCHES = {
     "twin": ("bench_twin.py", "digital-twin generation speed (frames/s per CAV) at the default LiDAR"),
     "pillarize": ("bench_pillarize.py", "pillarisation time of one 32-beam scan, and forward timings"),
     "runtime": ("bench_runtime.py", "the ROS 2 graph: per-stage and end-to-end latency, bytes, overhead"),
+    "cooperation": ("bench_cooperation.py", "cooperation gain vs the same model ego-only, per p, repair quality"),
 }
 
 
@@ -22,7 +23,7 @@ def bench_dir() -> Path:
 
 
 def register(sub):
-    p = sub.add_parser("bench", help="run a benchmark (models, twin, pillarize, runtime)",
+    p = sub.add_parser("bench", help="run a benchmark (models, twin, pillarize, runtime, cooperation)",
                        description="Run one of the repository's benchmarks; extra arguments go to it.")
     g = p.add_subparsers(dest="bench_name", metavar="BENCHMARK")
     p.set_defaults(group_parser=p)

@@ -1,0 +1,141 @@
+"""Cooperation under loss: does a model really use the other vehicles? (issue 11's targets)
+
+    v2vlc bench cooperation -- [--checkpoint CKPT] [--reference CKPT] [--control CKPT]
+                               [--splits DIR ...] [--json OUT]
+
+For each split (default: the twin test split and the held-out town style of data/twin2):
+- the cooperation gain (AP with CAVs minus AP of the SAME model fed only the ego, same frames and
+  ground truth; 95 % paired bootstrap over scenes, then frames) under Lossy with p ~ U[0,1] per
+  CAV per frame, and at every fixed p in 0, 0.1, ..., 1.0 (p = 0 is the ideal channel: nothing is
+  replaced), all in one pass over the split (``eval.controls.cooperation_checkpoint``);
+- the same at the ideal channel for ``--reference`` (Scheme I V2VAM: the cooperation a clean
+  channel allows), and the ratio of the two ideal gains;
+- AP of ``--control`` (the capacity-matched ego-only model, trained without CAVs) under Lossy,
+  when given, next to the checkpoint's own ego-only AP;
+- the repair quality at p = 0.1, 0.3, 0.5, 0.7, 1.0 (``eval.controls.repair_stats_checkpoint``).
+Then every target of issue 11 is printed as met / not met with the numbers behind it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+CK = REPO / "v2vlc_core" / "checkpoints"
+SWEEP = [round(0.1 * i, 1) for i in range(11)]
+REPAIR_PS = (0.1, 0.3, 0.5, 0.7, 1.0)
+
+
+def _gain(run: dict, key: str) -> dict:
+    return run["cooperation_gain"][key]
+
+
+def measure(ckpt, reference, control, split, bootstrap: int) -> dict:
+    """All measurements of one split (see the module docstring)."""
+    from v2vlc_core.eval.controls import cooperation_checkpoint, repair_stats_checkpoint
+    from v2vlc_core.eval.evaluate import evaluate_checkpoint
+
+    coop = cooperation_checkpoint(ckpt, split, channel="lossy", ps=[None] + SWEEP, bootstrap=bootstrap,
+                                  progress=False)
+    ref = cooperation_checkpoint(reference, split, channel="ideal", bootstrap=bootstrap, progress=False)
+    out = {"split": str(split), "frames": coop["frames"], "scenes": coop["scenes"],
+           "ego_only": {k: coop["ego_only"][k] for k in ("ap_30", "ap_50", "ap_70")},
+           "lossy": {k: coop["runs"][0][k] for k in ("ap_30", "ap_50", "ap_70", "cooperation_gain")},
+           "sweep": [{"p": p, "ap_50": r["ap_50"], "ap_70": r["ap_70"], "cooperation_gain": r["cooperation_gain"]}
+                     for p, r in zip(SWEEP, coop["runs"][1:])],
+           "reference": {"checkpoint": str(reference), "ap_50": ref["runs"][0]["ap_50"],
+                         "ap_70": ref["runs"][0]["ap_70"], "ego_only_ap_50": ref["ego_only"]["ap_50"],
+                         "ego_only_ap_70": ref["ego_only"]["ap_70"], "cooperation_gain": ref["cooperation_gain"]},
+           "repair": repair_stats_checkpoint(ckpt, split, ps=REPAIR_PS, progress=False)["per_p"]}
+    if control:
+        res, _ = evaluate_checkpoint(control, split, channel="lossy", p=None, seed=0, progress=False)
+        out["control"] = {"checkpoint": str(control), **{k: res[k] for k in ("ap_30", "ap_50", "ap_70")}}
+    return out
+
+
+def targets(split: dict) -> list[tuple[str, bool, str]]:
+    """(target, met, numbers) rows of issue 11 for one split."""
+    rows = []
+    g = split["lossy"]["cooperation_gain"]
+    for key, need in (("ap_50", 0.10), ("ap_70", 0.05)):
+        v = g[key]
+        rows.append((f"Lossy U[0,1] gain {key} >= {need:.2f}, interval above 0",
+                     v["value"] >= need and v["lo"] > 0,
+                     f"{v['value']:+.3f} [{v['lo']:+.3f}, {v['hi']:+.3f}]"))
+    worst = min(split["sweep"], key=lambda s: s["cooperation_gain"]["ap_50"]["lo"])
+    lo = worst["cooperation_gain"]["ap_50"]["lo"]
+    rows.append(("every fixed p: AP@0.5 gain lower bound > -0.01", lo > -0.01,
+                 f"lowest bound {lo:+.3f} at p = {worst['p']:g}"))
+    ideal = split["sweep"][0]["cooperation_gain"]
+    for key in ("ap_50", "ap_70"):
+        keep = [s for s in split["sweep"] if s["p"] <= 0.3]
+        base = ideal[key]["value"]
+        ratios = [s["cooperation_gain"][key]["value"] / base if base > 0 else float("nan") for s in keep]
+        rows.append((f"p <= 0.3 keeps >= 70 % of the ideal gain ({key})", bool(ratios) and min(ratios) >= 0.7,
+                     ", ".join(f"p={s['p']:g}: {r:.2f}" for s, r in zip(keep, ratios))))
+        ref = split["reference"]["cooperation_gain"][key]["value"]
+        ratio = base / ref if ref > 0 else float("nan")
+        rows.append((f"ideal gain >= 70 % of Scheme I V2VAM's ({key})", ratio >= 0.7,
+                     f"{base:+.3f} / {ref:+.3f} = {ratio:.2f}"))
+    rep = {round(r["p"], 1): r for r in split["repair"]}
+    r3, r7 = rep[0.3], rep[0.7]
+    rows.append(("repair p=0.3: corr >= 0.8", (r3["corr_repaired"] or 0) >= 0.8, f"{r3['corr_repaired']:.3f}"))
+    rows.append(("repair p=0.3: rel L1 <= 0.5 of zeros'", r3["repaired_over_zero"] <= 0.5,
+                 f"{r3['repaired_over_zero']:.3f}"))
+    rows.append(("repair p=0.7: corr >= 0.5", (r7["corr_repaired"] or 0) >= 0.5, f"{r7['corr_repaired']:.3f}"))
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", default=str(CK / "cpu_v2vam_elcrn__lossy.pt"))
+    ap.add_argument("--reference", default=str(CK / "cpu_v2vam__ideal.pt"),
+                    help="Scheme I model whose ideal-channel gain is the yardstick")
+    ap.add_argument("--control", default=None, help="capacity-matched ego-only checkpoint (optional)")
+    ap.add_argument("--splits", nargs="+", default=["data/twin2/test", "data/twin2/test_heldout"])
+    ap.add_argument("--bootstrap", type=int, default=1000)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    for path in [args.checkpoint, args.reference, *args.splits] + ([args.control] if args.control else []):
+        if not Path(path).exists():
+            print(f"bench cooperation: {path} does not exist (generate the splits with `v2vlc scenes "
+                  "generate`, see README)", file=sys.stderr)
+            return 2
+    t0 = time.perf_counter()
+    result = {"checkpoint": args.checkpoint, "machine": f"{platform.platform()}, {platform.python_version()}",
+              "splits": []}
+    all_met = True
+    for split in args.splits:
+        print(f"[cooperation] {split} ...", file=sys.stderr, flush=True)
+        m = measure(args.checkpoint, args.reference, args.control, split, args.bootstrap)
+        m["targets"] = [{"target": t, "met": ok, "numbers": n} for t, ok, n in targets(m)]
+        result["splits"].append(m)
+        e, lo = m["ego_only"], m["lossy"]
+        print(f"\n{split} ({m['frames']} frames, {m['scenes']} scenes): Lossy U[0,1] AP@0.5 / AP@0.7 "
+              f"{lo['ap_50']:.3f} / {lo['ap_70']:.3f}, same model ego-only {e['ap_50']:.3f} / {e['ap_70']:.3f}"
+              + (f", capacity-matched ego-only model {m['control']['ap_50']:.3f} / {m['control']['ap_70']:.3f}"
+                 if "control" in m else ""))
+        print("  p     AP@0.5  gain [95 % interval]       AP@0.7  gain [95 % interval]")
+        for s in m["sweep"]:
+            g5, g7 = s["cooperation_gain"]["ap_50"], s["cooperation_gain"]["ap_70"]
+            print(f"  {s['p']:.1f}   {s['ap_50']:.3f}  {g5['value']:+.3f} [{g5['lo']:+.3f}, {g5['hi']:+.3f}]   "
+                  f"{s['ap_70']:.3f}  {g7['value']:+.3f} [{g7['lo']:+.3f}, {g7['hi']:+.3f}]")
+        for row in m["targets"]:
+            all_met &= row["met"]
+            print(f"  [{'met' if row['met'] else 'NOT met'}] {row['target']}: {row['numbers']}")
+    result["wall_s"] = round(time.perf_counter() - t0, 1)
+    result["all_targets_met"] = all_met
+    print(f"\nall targets met: {all_met} ({result['wall_s']} s)")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
