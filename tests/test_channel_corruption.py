@@ -204,3 +204,18 @@ def test_measure_value_range():
         measure_value_range([])
     with pytest.raises(V2VLCError):
         measure_value_range([torch.tensor([float("nan")])])
+
+
+def test_corrupt_shared_ideal_share_curriculum():
+    feats = torch.rand(401, 2, 3, 3, generator=torch.Generator().manual_seed(1))
+    rl = torch.tensor([401])  # one ego, 400 CAVs
+    # ideal_share 0 draws exactly what the plain call draws (earlier seeded runs repeat)
+    a = corrupt_shared(feats, rl, "lossy", generator=torch.Generator().manual_seed(2))
+    b = corrupt_shared(feats, rl, "lossy", generator=torch.Generator().manual_seed(2), ideal_share=0.0)
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+    out, p_used, mask = corrupt_shared(feats, rl, "lossy", generator=torch.Generator().manual_seed(2),
+                                       ideal_share=0.25)
+    intact = p_used[1:] == 0
+    assert 0.18 < float(intact.float().mean()) < 0.32  # ~ a quarter of the CAVs arrive intact
+    assert torch.equal(out[1:][intact], feats[1:][intact]) and not mask[1:][intact].any()
+    assert float(p_used[1:][~intact].mean()) == pytest.approx(0.5, abs=0.06)  # the rest: U[0,1]

@@ -198,9 +198,13 @@ class ChannelConfig:
 
     train_mode: str = "lossy"  # the corruption Scheme II trains with: lossy | ch_lossy
     value_range: typing.Any = "auto"  # "auto" (each transmitted feature's own min/max) or [lo, hi]
+    # Scheme II curriculum: the share of training CAV features that arrive intact (p = 0); the
+    # rest draw p ~ U[0,1] (0: the paper's U[0,1]). Evaluation never uses it.
+    train_ideal_share: float = 0.0
 
     def validate(self, where):
         _check(self.train_mode in ("lossy", "ch_lossy"), where, "train_mode", "must be lossy or ch_lossy")
+        _check(0.0 <= self.train_ideal_share < 1.0, where, "train_ideal_share", "must be in [0, 1)")
         ok = self.value_range == "auto" or (
             isinstance(self.value_range, list) and len(self.value_range) == 2
             and all(isinstance(v, int | float) for v in self.value_range)

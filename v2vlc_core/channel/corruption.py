@@ -192,6 +192,7 @@ def corrupt_shared(
     p: float | None = None,
     value_range="auto",
     generator: torch.Generator | None = None,
+    ideal_share: float = 0.0,
 ):
     """Apply a lossy channel to the shared features of every non-ego agent.
 
@@ -205,6 +206,9 @@ def corrupt_shared(
         value_range: ``(lo, hi)`` (measured, e.g. the paper's (0, 29.5)) or ``"auto"``
             (each CAV's own clean-feature min/max).
         generator: explicit ``torch.Generator``; required unless mode is ``"ideal"``.
+        ideal_share: with ``p=None``, each CAV's p is 0 (its feature arrives intact) with this
+            probability and ~ U[0,1] otherwise (a training curriculum; 0: the paper's U[0,1], and
+            then no extra numbers are drawn, so earlier seeded runs repeat exactly).
 
     Returns:
         ``(corrupted (A,C,H,W), p_used (A,) float32 with 0 for egos, mask (A,C,H,W) bool of
@@ -231,6 +235,9 @@ def corrupt_shared(
         return features.clone(), p_used, mask
     if p is None:
         ps = torch.rand(n, generator=g, device=g.device, dtype=torch.float32).cpu()
+        if ideal_share > 0:
+            intact = torch.rand(n, generator=g, device=g.device, dtype=torch.float32).cpu() < ideal_share
+            ps = ps.masked_fill(intact, 0.0)
     else:
         ps = torch.full((n,), _check_p(p, where), dtype=torch.float32)
     idx = cav_idx.to(features.device)

@@ -124,7 +124,8 @@ class CooperativeDetector(nn.Module):
         return self.anchor_head(fused)
 
     def forward(self, batch: dict, channel: str | None = None, p: float | None = None,
-                generator: torch.Generator | None = None, channel_mode: str | None = None) -> dict:
+                generator: torch.Generator | None = None, channel_mode: str | None = None,
+                ideal_share: float = 0.0) -> dict:
         """Run the detector on a batch (data.batch / data.dataset layout).
 
         Args:
@@ -137,7 +138,8 @@ class CooperativeDetector(nn.Module):
             fusion aux (``repaired``, ``log_scale`` with LCRN).
         """
         mode = channel_mode or channel or "ideal"
-        return self.forward_features(self.encode_batch(batch), batch["record_len"], mode, p, generator)
+        return self.forward_features(self.encode_batch(batch), batch["record_len"], mode, p, generator,
+                                     ideal_share)
 
     def encode_batch(self, batch: dict) -> torch.Tensor:
         """The clean shared features (A, C, H, W) of a batch (step 1 of the data flow)."""
@@ -148,7 +150,7 @@ class CooperativeDetector(nn.Module):
                            torch.as_tensor(batch["coords"], device=dev), num_agents)
 
     def forward_features(self, clean: torch.Tensor, record_len, channel: str = "ideal", p: float | None = None,
-                         generator: torch.Generator | None = None) -> dict:
+                         generator: torch.Generator | None = None, ideal_share: float = 0.0) -> dict:
         """Steps 2-4 (channel, repair + fusion, head) on already encoded clean features; the
         same output dict as :meth:`forward`. Lets an evaluation encode a frame once and run it
         under several channels."""
@@ -159,7 +161,7 @@ class CooperativeDetector(nn.Module):
         if not self.cfg.fusion.cavs:
             clean, record_len = ego_only_features(clean, record_len)
         received, p_used, lost = corrupt_shared(clean, record_len, channel, p=p, value_range=self.value_range,
-                                                generator=generator)
+                                                generator=generator, ideal_share=ideal_share)
         rl_dev = record_len.to(dev)
         fused, aux = self.fuse(received, rl_dev)
         cls, reg = self.head(fused)
