@@ -1,7 +1,7 @@
 """Cooperation under loss: does a model really use the other vehicles? (issue 11's targets)
 
     v2vlc bench cooperation -- [--checkpoint CKPT] [--reference CKPT] [--control CKPT]
-                               [--splits DIR ...] [--json OUT]
+                               [--compare CKPT ...] [--splits DIR ...] [--json OUT] [--plot PNG]
 
 For each split (default: the twin test split and the held-out town style of data/twin2):
 - the cooperation gain (AP with CAVs minus AP of the SAME model fed only the ego, same frames and
@@ -14,6 +14,8 @@ For each split (default: the twin test split and the held-out town style of data
   when given, next to the checkpoint's own ego-only AP;
 - the repair quality at p = 0.1, 0.3, 0.5, 0.7, 1.0 (``eval.controls.repair_stats_checkpoint``).
 Then every target of issue 11 is printed as met / not met with the numbers behind it.
+``--compare`` adds other checkpoints' Lossy sweeps (e.g. the paper's LCRN and Scheme I V2VAM) to
+the JSON and to ``--plot``, a picture of the cooperation gain against p with its intervals.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ def measure(ckpt, reference, control, split, bootstrap: int) -> dict:
     coop = cooperation_checkpoint(ckpt, split, channel="lossy", ps=[None] + SWEEP, bootstrap=bootstrap,
                                   progress=False)
     ref = cooperation_checkpoint(reference, split, channel="ideal", bootstrap=bootstrap, progress=False)
-    out = {"split": str(split), "frames": coop["frames"], "scenes": coop["scenes"],
+    out = {"split": str(split), "method": coop["method"], "frames": coop["frames"], "scenes": coop["scenes"],
            "ego_only": {k: coop["ego_only"][k] for k in ("ap_30", "ap_50", "ap_70")},
            "lossy": {k: coop["runs"][0][k] for k in ("ap_30", "ap_50", "ap_70", "cooperation_gain")},
            "sweep": [{"p": p, "ap_50": r["ap_50"], "ap_70": r["ap_70"], "cooperation_gain": r["cooperation_gain"]}
@@ -56,6 +58,51 @@ def measure(ckpt, reference, control, split, bootstrap: int) -> dict:
         res, _ = evaluate_checkpoint(control, split, channel="lossy", p=None, seed=0, progress=False)
         out["control"] = {"checkpoint": str(control), **{k: res[k] for k in ("ap_30", "ap_50", "ap_70")}}
     return out
+
+
+def sweep_only(ckpt, split, bootstrap: int) -> dict:
+    """A checkpoint's Lossy sweep (cooperation gain per fixed p), for --compare."""
+    from v2vlc_core.eval.controls import cooperation_checkpoint
+
+    coop = cooperation_checkpoint(ckpt, split, channel="lossy", ps=SWEEP, bootstrap=bootstrap, progress=False)
+    return {"checkpoint": str(ckpt), "method": coop["method"], "scheme": coop["scheme"],
+            "ego_only": {k: coop["ego_only"][k] for k in ("ap_50", "ap_70")},
+            "sweep": [{"p": p, "ap_50": r["ap_50"], "ap_70": r["ap_70"], "cooperation_gain": r["cooperation_gain"]}
+                      for p, r in zip(SWEEP, coop["runs"])]}
+
+
+def plot(result: dict, path: str) -> None:
+    """Cooperation gain (AP@0.5 and AP@0.7) against p, one panel per split and threshold, the
+    checkpoint and every --compare checkpoint, shaded 95 % intervals; 0 = the model's own ego-only."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    splits = result["splits"]
+    fig, axes = plt.subplots(len(splits), 2, figsize=(10, 3.6 * len(splits)), squeeze=False)
+    colours = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
+    for row, split in enumerate(splits):
+        curves = [(f"{split.get('method', Path(result['checkpoint']).stem)} (checked)", split["sweep"])]
+        curves += [(f"{c['method']} ({c['scheme']})", c["sweep"]) for c in split.get("compare", [])]
+        for col, key in enumerate(("ap_50", "ap_70")):
+            ax = axes[row][col]
+            for (label, sweep), colour in zip(curves, colours):
+                ps = [s["p"] for s in sweep]
+                g = [s["cooperation_gain"][key] for s in sweep]
+                ax.plot(ps, [x["value"] for x in g], "o-", ms=3, color=colour, label=label)
+                ax.fill_between(ps, [x["lo"] for x in g], [x["hi"] for x in g], color=colour, alpha=0.18)
+            ax.axhline(0.0, color="black", lw=0.8)
+            ax.set_title(f"{Path(split['split']).name}: gain in {key.replace('ap_', 'AP@0.')} over own ego-only")
+            ax.set_xlabel("Lossy p (fixed for every CAV)")
+            ax.grid(alpha=0.3)
+        axes[row][0].set_ylabel("AP with CAVs - AP ego-only")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(3, len(labels)), frameon=False)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def targets(split: dict) -> list[tuple[str, bool, str]]:
@@ -97,11 +144,13 @@ def main(argv=None) -> int:
     ap.add_argument("--reference", default=str(CK / "cpu_v2vam__ideal.pt"),
                     help="Scheme I model whose ideal-channel gain is the yardstick")
     ap.add_argument("--control", default=None, help="capacity-matched ego-only checkpoint (optional)")
+    ap.add_argument("--compare", nargs="*", default=[], help="other checkpoints whose Lossy sweeps to add")
     ap.add_argument("--splits", nargs="+", default=["data/twin2/test", "data/twin2/test_heldout"])
+    ap.add_argument("--plot", default=None, help="write the gain-vs-p picture here (PNG)")
     ap.add_argument("--bootstrap", type=int, default=1000)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    for path in [args.checkpoint, args.reference, *args.splits] + ([args.control] if args.control else []):
+    for path in [args.checkpoint, args.reference, *args.splits, *args.compare] + ([args.control] if args.control else []):
         if not Path(path).exists():
             print(f"bench cooperation: {path} does not exist (generate the splits with `v2vlc scenes "
                   "generate`, see README)", file=sys.stderr)
@@ -114,6 +163,7 @@ def main(argv=None) -> int:
         print(f"[cooperation] {split} ...", file=sys.stderr, flush=True)
         m = measure(args.checkpoint, args.reference, args.control, split, args.bootstrap)
         m["targets"] = [{"target": t, "met": ok, "numbers": n} for t, ok, n in targets(m)]
+        m["compare"] = [sweep_only(c, split, args.bootstrap) for c in args.compare]
         result["splits"].append(m)
         e, lo = m["ego_only"], m["lossy"]
         print(f"\n{split} ({m['frames']} frames, {m['scenes']} scenes): Lossy U[0,1] AP@0.5 / AP@0.7 "
@@ -134,6 +184,9 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    if args.plot:
+        plot(result, args.plot)
+        print(f"picture: {args.plot}")
     return 0
 
 
