@@ -55,8 +55,14 @@ def measure(ckpt, reference, control, split, bootstrap: int) -> dict:
                          "ego_only_ap_70": ref["ego_only"]["ap_70"], "cooperation_gain": ref["cooperation_gain"]},
            "repair": repair_stats_checkpoint(ckpt, split, ps=REPAIR_PS, progress=False)["per_p"]}
     if control:
-        res, _ = evaluate_checkpoint(control, split, channel="lossy", p=None, seed=0, progress=False)
-        out["control"] = {"checkpoint": str(control), **{k: res[k] for k in ("ap_30", "ap_50", "ap_70")}}
+        from v2vlc_core.eval.bootstrap import bootstrap_ap_difference
+
+        # the checked model's Lossy frames again (same seed: the very run above) against the control's
+        _, mine = evaluate_checkpoint(ckpt, split, channel="lossy", p=None, seed=0, progress=False)
+        res, theirs = evaluate_checkpoint(control, split, channel="lossy", p=None, seed=0, progress=False)
+        diff = bootstrap_ap_difference(mine, theirs, bootstrap=bootstrap)
+        out["control"] = {"checkpoint": str(control), **{k: res[k] for k in ("ap_30", "ap_50", "ap_70")},
+                          "difference": {k: diff[k] for k in ("ap_30", "ap_50", "ap_70")}}
     return out
 
 
@@ -69,40 +75,6 @@ def sweep_only(ckpt, split, bootstrap: int) -> dict:
             "ego_only": {k: coop["ego_only"][k] for k in ("ap_50", "ap_70")},
             "sweep": [{"p": p, "ap_50": r["ap_50"], "ap_70": r["ap_70"], "cooperation_gain": r["cooperation_gain"]}
                       for p, r in zip(SWEEP, coop["runs"])]}
-
-
-def plot(result: dict, path: str) -> None:
-    """Cooperation gain (AP@0.5 and AP@0.7) against p, one panel per split and threshold, the
-    checkpoint and every --compare checkpoint, shaded 95 % intervals; 0 = the model's own ego-only."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    splits = result["splits"]
-    fig, axes = plt.subplots(len(splits), 2, figsize=(10, 3.6 * len(splits)), squeeze=False)
-    colours = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
-    for row, split in enumerate(splits):
-        curves = [(f"{split.get('method', Path(result['checkpoint']).stem)} (checked)", split["sweep"])]
-        curves += [(f"{c['method']} ({c['scheme']})", c["sweep"]) for c in split.get("compare", [])]
-        for col, key in enumerate(("ap_50", "ap_70")):
-            ax = axes[row][col]
-            for (label, sweep), colour in zip(curves, colours):
-                ps = [s["p"] for s in sweep]
-                g = [s["cooperation_gain"][key] for s in sweep]
-                ax.plot(ps, [x["value"] for x in g], "o-", ms=3, color=colour, label=label)
-                ax.fill_between(ps, [x["lo"] for x in g], [x["hi"] for x in g], color=colour, alpha=0.18)
-            ax.axhline(0.0, color="black", lw=0.8)
-            ax.set_title(f"{Path(split['split']).name}: gain in {key.replace('ap_', 'AP@0.')} over own ego-only")
-            ax.set_xlabel("Lossy p (fixed for every CAV)")
-            ax.grid(alpha=0.3)
-        axes[row][0].set_ylabel("AP with CAVs - AP ego-only")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(3, len(labels)), frameon=False)
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def targets(split: dict) -> list[tuple[str, bool, str]]:
@@ -170,6 +142,10 @@ def main(argv=None) -> int:
               f"{lo['ap_50']:.3f} / {lo['ap_70']:.3f}, same model ego-only {e['ap_50']:.3f} / {e['ap_70']:.3f}"
               + (f", capacity-matched ego-only model {m['control']['ap_50']:.3f} / {m['control']['ap_70']:.3f}"
                  if "control" in m else ""))
+        if "control" in m:
+            d5, d7 = m["control"]["difference"]["ap_50"], m["control"]["difference"]["ap_70"]
+            print(f"  checked model minus the capacity-matched control: AP@0.5 {d5['value']:+.3f} "
+                  f"[{d5['lo']:+.3f}, {d5['hi']:+.3f}], AP@0.7 {d7['value']:+.3f} [{d7['lo']:+.3f}, {d7['hi']:+.3f}]")
         print("  p     AP@0.5  gain [95 % interval]       AP@0.7  gain [95 % interval]")
         for s in m["sweep"]:
             g5, g7 = s["cooperation_gain"]["ap_50"], s["cooperation_gain"]["ap_70"]
@@ -185,7 +161,9 @@ def main(argv=None) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     if args.plot:
-        plot(result, args.plot)
+        from v2vlc_core.viz.cooperation import plot_cooperation
+
+        plot_cooperation(result, args.plot)
         print(f"picture: {args.plot}")
     return 0
 

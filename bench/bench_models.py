@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 METHODS = ["cpu_none", "cpu_avefuse", "cpu_fcooper", "cpu_attfuse", "cpu_v2vnet", "cpu_v2vam",
-           "cpu_v2vam_wo_intra", "cpu_v2vam_wo_inter", "cpu_avefuse_lcrn", "cpu_v2vam_lcrn"]
+           "cpu_v2vam_wo_intra", "cpu_v2vam_wo_inter", "cpu_avefuse_lcrn", "cpu_v2vam_lcrn", "cpu_v2vam_elcrn"]
 
 
 def _synthetic_agents(cfg, n_agents, rng):

@@ -93,3 +93,44 @@ def test_study_run_rejects_bad_arguments_before_any_work(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--epochs must be >= 1" in err and "unknown run id(s) ['cpu_nope__ideal']" in err
     assert not data.exists() and not (tmp_path / "s").exists()
+
+
+def _gain(v, half=0.02):
+    return {"value": v, "lo": v - half, "hi": v + half, "a": 0.5 + v, "b": 0.5}
+
+
+def _cooperation():
+    sweep = [{"p": round(0.1 * i, 1), "ap_50": 0.6 - 0.01 * i, "ap_70": 0.3,
+              "cooperation_gain": {"ap_50": _gain(0.1 - 0.01 * i), "ap_70": _gain(0.05)}} for i in range(11)]
+    split = {"split": "data/twin2/test", "method": "cpu_v2vam_elcrn", "frames": 80, "scenes": 4,
+             "ego_only": {"ap_30": 0.6, "ap_50": 0.47, "ap_70": 0.28},
+             "lossy": {"ap_30": 0.7, "ap_50": 0.546, "ap_70": 0.319,
+                       "cooperation_gain": {"ap_50": _gain(0.073), "ap_70": _gain(0.04)}},
+             "sweep": sweep,
+             "reference": {"ap_50": 0.646, "ap_70": 0.364, "cooperation_gain": {"ap_50": _gain(0.26), "ap_70": _gain(0.19)}},
+             "control": {"ap_50": 0.481, "ap_70": 0.299, "difference": {"ap_50": _gain(0.065), "ap_70": _gain(0.02)}},
+             "repair": [{"p": p, "rel_l1_repaired": 0.5, "rel_l1_received": 5.0, "repaired_over_zero": 0.5,
+                         "corr_repaired": 0.74, "corr_received": None} for p in (0.1, 0.3, 0.7)],
+             "targets": [{"target": "gain >= 0.10", "met": False, "numbers": "+0.073"},
+                         {"target": "never below ego-only", "met": True, "numbers": "-0.001"}],
+             "compare": [{"method": "cpu_v2vam_lcrn", "scheme": "lossy", "sweep": sweep}]}
+    return {"checkpoint": "x.pt", "machine": "test", "splits": [split]}
+
+
+def test_report_cooperation_section(tmp_path):
+    res, coop = tmp_path / "results.json", tmp_path / "coop.json"
+    res.write_text(json.dumps(_results()))
+    coop.write_text(json.dumps(_cooperation()))
+    text = write_report(res, tmp_path / "docs" / "RESULTS.md", cooperation=coop).read_text()
+    assert "## Cooperation controls" in text
+    assert "| cpu_v2vam_elcrn, Lossy p ~ U[0,1] | 0.546 | 0.319 | +0.073 [+0.053, +0.093] |" in text
+    assert "checked model minus it: +0.065 [+0.045, +0.085]" in text
+    assert "- **not met**: gain >= 0.10 (+0.073)" in text and "- met: never below ego-only" in text
+    assert "| 0.1 | 0.500 | 5.000 | 0.500 | 0.740 | – |" in text  # an undefined correlation prints as –
+    assert (tmp_path / "docs" / "figures" / "cooperation_vs_loss.png").stat().st_size > 10_000
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"splits": [{"split": "x"}]}))
+    out = tmp_path / "docs2" / "RESULTS.md"
+    with pytest.raises(ResultsFormatError, match="not a `v2vlc bench cooperation` result"):
+        write_report(res, out, cooperation=bad)
+    assert not out.exists() and not (tmp_path / "docs2").exists()  # nothing written

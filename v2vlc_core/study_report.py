@@ -156,14 +156,86 @@ def _longer_section(base: dict, longer_path: Path, out_md: Path) -> list[str]:
     return lines + [""]
 
 
+def _interval(g: dict) -> str:
+    return f"{g['value']:+.3f} [{g['lo']:+.3f}, {g['hi']:+.3f}]"
+
+
+def load_cooperation(path: str | Path) -> dict:
+    """A ``v2vlc bench cooperation --json`` result, checked for the keys the report reads."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+        for split in data["splits"]:
+            for key in ("split", "frames", "ego_only", "lossy", "sweep", "reference", "repair", "targets"):
+                split[key]  # noqa: B018 - presence check
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ResultsFormatError(f"{path}: not a `v2vlc bench cooperation` result ({exc})") from exc
+    return data
+
+
+def _cooperation_section(path: Path, out_md: Path) -> list[str]:
+    """The cooperation controls: gain over the same model ego-only (with intervals) per split, under
+    Lossy U[0,1] and per fixed p, against the capacity-matched control and Scheme I V2VAM, the
+    repair quality, issue 11's targets met or not, and the gain-vs-p picture."""
+    from .viz.cooperation import plot_cooperation
+
+    data = load_cooperation(path)
+    png = out_md.parent / "figures" / "cooperation_vs_loss.png"
+    plot_cooperation(data, png)
+    lines = ["## Cooperation controls: does the model use the other vehicles?", "",
+             f"From `v2vlc bench cooperation` (`{path}`; checkpoint `{data['checkpoint']}`, {data['machine']}). "
+             "Cooperation gain = AP with CAVs minus AP of the SAME model fed only the ego's feature, on the "
+             "same frames and ground truth; brackets: 95 % paired bootstrap interval over scenes, then frames. "
+             "An interval that contains 0 is a tie.", ""]
+    for split in data["splits"]:
+        name = Path(split["split"]).name
+        lo, e, ref = split["lossy"], split["ego_only"], split["reference"]
+        lines += [f"### {name} ({split['frames']} frames)", "",
+                  "| run | AP@0.5 | AP@0.7 | gain AP@0.5 | gain AP@0.7 |", "|---|---|---|---|---|",
+                  f"| {split.get('method', 'checked model')}, Lossy p ~ U[0,1] | {lo['ap_50']:.3f} | {lo['ap_70']:.3f} | "
+                  f"{_interval(lo['cooperation_gain']['ap_50'])} | {_interval(lo['cooperation_gain']['ap_70'])} |",
+                  f"| the same model, ego only | {e['ap_50']:.3f} | {e['ap_70']:.3f} | 0 | 0 |"]
+        if "control" in split:
+            c = split["control"]
+            d = c.get("difference")
+            lines.append(f"| capacity-matched ego-only model (trained without CAVs), Lossy | {c['ap_50']:.3f} | "
+                         f"{c['ap_70']:.3f} | " + (f"checked model minus it: {_interval(d['ap_50'])} | "
+                                                  f"{_interval(d['ap_70'])} |" if d else "- | - |"))
+        lines += [f"| Scheme I V2VAM, ideal channel | {ref['ap_50']:.3f} | {ref['ap_70']:.3f} | "
+                  f"{_interval(ref['cooperation_gain']['ap_50'])} | {_interval(ref['cooperation_gain']['ap_70'])} |",
+                  "", "Gain per fixed p (p = 0: nothing replaced, the ideal channel):", "",
+                  "| p | " + " | ".join(f"{s['p']:g}" for s in split["sweep"]) + " |",
+                  "|---|" + "---|" * len(split["sweep"])]
+        for key in ("ap_50", "ap_70"):
+            lines.append(f"| gain {key.replace('ap_', 'AP@0.')} | " + " | ".join(
+                _interval(s["cooperation_gain"][key]).replace(" [", "<br>[") for s in split["sweep"]) + " |")
+        for comp in split.get("compare", []):
+            lines.append(f"| {comp['method']} ({comp['scheme']}) AP@0.5 | " + " | ".join(
+                f"{s['cooperation_gain']['ap_50']['value']:+.3f}" for s in comp["sweep"]) + " |")
+        lines += ["", "Repair quality over every CAV feature (relative L1 to the clean feature; zeros = 1):", "",
+                  "| p | rel L1 repaired | rel L1 received | repaired / zeros | corr repaired | corr received |",
+                  "|---|---|---|---|---|---|"]
+        for r in split["repair"]:
+            lines.append(f"| {r['p']:g} | {r['rel_l1_repaired']:.3f} | {r['rel_l1_received']:.3f} | "
+                         f"{r['repaired_over_zero']:.3f} | {_fmt(r['corr_repaired'])} | {_fmt(r['corr_received'])} |")
+        lines += ["", "Targets (issue 11):", ""]
+        lines += [f"- {'met' if t['met'] else '**not met**'}: {t['target']} ({t['numbers']})" for t in split["targets"]]
+        lines.append("")
+    lines += [f"![cooperation gain versus p]({png.relative_to(out_md.parent)})", ""]
+    return lines
+
+
 def write_report(results_path: str | Path, out_md: str | Path, discussion: str | None = None,
-                 longer: str | Path | None = None) -> Path:
+                 longer: str | Path | None = None, cooperation: str | Path | None = None) -> Path:
     """Write the results page (tables + curves) from results.json; returns its path.
 
     ``longer``: results.json of a longer-schedule study of some Scheme II rows (a section of its own).
+    ``cooperation``: a ``v2vlc bench cooperation --json`` result (the cooperation-controls section).
     """
     results_path, out_md = Path(results_path), Path(out_md)
     results = load_results(results_path)
+    if cooperation:
+        load_cooperation(cooperation)  # checked before anything is written
     evals = results["evals"]
     png = out_md.parent / "figures" / "ap_vs_loss.png"
     plot_curves(results, png)
@@ -199,6 +271,8 @@ def write_report(results_path: str | Path, out_md: str | Path, discussion: str |
     lines += ["", "Every evaluation's own command is stored with it in results.json (`evals[].command`).", ""]
     if longer:
         lines += _longer_section(results, Path(longer), out_md)
+    if cooperation:
+        lines += _cooperation_section(Path(cooperation), out_md)
     if discussion:
         lines += ["## Discussion", "", discussion.strip(), ""]
     out_md.parent.mkdir(parents=True, exist_ok=True)

@@ -33,6 +33,8 @@ def register(sub):
                      help="a hand-written discussion to include (skipped if missing)")
     rep.add_argument("--longer", default=None,
                      help="results.json of a longer-schedule run of some Table IV rows (own section)")
+    rep.add_argument("--cooperation", default=None,
+                     help="`v2vlc bench cooperation --json` result: the cooperation-controls section")
     rep.set_defaults(func=_report)
 
 
@@ -63,6 +65,6 @@ def _report(args):
 
     disc = Path(args.discussion)
     out = write_report(args.results, args.out, discussion=disc.read_text() if disc.is_file() else None,
-                       longer=args.longer)
+                       longer=args.longer, cooperation=args.cooperation)
     print(f"wrote {out}")
     return 0
