@@ -174,3 +174,34 @@ def test_fully_lost_cavs_leave_the_ego_only_output():
         coop = model.forward_features(clean, torch.tensor([3]), "lossy", 1.0, torch.Generator().manual_seed(0))
         alone = model.forward_features(clean[:1], torch.tensor([1]), "ideal")
     torch.testing.assert_close(coop["cls"], alone["cls"], atol=1e-4, rtol=0)
+
+
+def test_cavs_judged_almost_all_lost_are_not_fused_offline_or_live():
+    from v2vlc_core.runtime.ego import EgoProcessor
+
+    model, cfg = _tiny("cpu_v2vam_elcrn", min_intact_share=0.2)
+    c, h, w = cfg.feature_shape
+    clean = _clean(3, c, h, w, seed=7)
+    clean[2] += 50.0  # CAV 2 looks all lost to the repair below
+    real = model.lcrn.repair_parts
+
+    def judged(x):  # the real repair, with kept = 0.01 for a map whose mean is huge
+        parts = real(x)
+        lost = (x.mean(dim=(1, 2, 3)) > 20.0).view(-1, 1, 1, 1)
+        kept = torch.where(lost, torch.full_like(parts["kept"], 0.01), parts["kept"])
+        return parts | {"kept": kept, "log_scale": -torch.log(kept.mean(1, keepdim=True))}
+
+    model.lcrn.repair_parts = judged
+    with torch.no_grad():
+        assert model.usable_cavs(model.repair_parts(clean[1:])["log_scale"]).tolist() == [True, False]
+        both = model.forward_features(clean, torch.tensor([3]), "ideal")
+        first = model.forward_features(clean[:2], torch.tensor([2]), "ideal")
+        ego_alone = model.forward_features(clean[:1], torch.tensor([1]), "ideal")
+        two = torch.cat([clean[:1], clean[2:], clean[:1], clean[1:2]])  # sample 1: ego + lost CAV; 2: ego + CAV
+        batch = model.forward_features(two, torch.tensor([2, 2]), "ideal")
+        live = EgoProcessor(model, cfg).detect(clean[:1], [("3", clean[1], None), ("7", clean[2], None)])
+    torch.testing.assert_close(both["cls"], first["cls"])  # the lost CAV left out = fused without it
+    torch.testing.assert_close(batch["cls"][0], ego_alone["cls"][0])  # its sample falls back to the ego
+    torch.testing.assert_close(batch["cls"][1], first["cls"][0])
+    assert live.fused_ids == ["3"]
+    torch.testing.assert_close(torch.as_tensor(live.scores), torch.as_tensor(model.decode(first)[0][1]))

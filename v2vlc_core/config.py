@@ -124,6 +124,9 @@ class FusionConfig:
     # false: the model never sees a CAV (each sample reduced to its ego before the channel; the
     # cooperative ground truth unchanged) - the capacity-matched ego-only control of a fusion model
     cavs: bool = True
+    # element-aware LCRN only: a CAV whose predicted intact share (mean over its feature) is below
+    # this is not fused at all - the sample falls back to the ego alone (0: every CAV is fused)
+    min_intact_share: float = 0.0
 
     def validate(self, where):
         _check(self.method in FUSION_METHODS, where, "method", f"must be one of {FUSION_METHODS}")
@@ -132,6 +135,7 @@ class FusionConfig:
                "must be a positive odd integer")
         _check(self.method != "v2vam" or self.intra or self.inter, where, "intra/inter",
                "V2VAM needs at least one of its two branches")
+        _check(0.0 <= self.min_intact_share < 1.0, where, "min_intact_share", "must be in [0, 1)")
 
 
 @dataclass
@@ -275,6 +279,10 @@ class ExperimentConfig:
             value = getattr(self, f.name)
             if hasattr(value, "validate"):
                 value.validate(f"{where}: {f.name}")
+        if self.fusion.min_intact_share > 0:
+            _check(self.lcrn.enabled and self.lcrn.design == "element" and self.lcrn.uncertainty,
+                   f"{where}: fusion", "min_intact_share", "needs the element-aware LCRN (lcrn.design: "
+                   "element, lcrn.uncertainty: true), whose uncertainty is the intact share")
         if self.fusion.method == "v2vam" and self.fusion.uncertainty:
             _check(self.lcrn.enabled and self.lcrn.uncertainty, f"{where}: fusion", "uncertainty",
                    "uncertainty-aware V2VAM needs lcrn.enabled and lcrn.uncertainty (the uncertainty "

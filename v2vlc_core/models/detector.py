@@ -96,8 +96,32 @@ class CooperativeDetector(nn.Module):
             features = features.index_copy(0, cav, aux["repaired"])
             aux["uncertainty"] = aux["log_scale"]
             uncertainty = self.fusion_uncertainty(aux["log_scale"])
+            if self.cfg.fusion.min_intact_share > 0 and cav.numel() > 0:
+                features, record_len, uncertainty = self._drop_lost_cavs(features, record_len, cav,
+                                                                         aux["log_scale"], uncertainty)
         fused = self.fusion(features, record_len, uncertainty=uncertainty)
         return fused, aux
+
+    def usable_cavs(self, log_scale: torch.Tensor | None) -> torch.Tensor:
+        """(N,) bool: which repaired CAV features are fused. With ``fusion.min_intact_share`` a CAV
+        whose predicted intact share (the element-aware LCRN's exp(-log_scale), averaged over its
+        map) is below it is left out; otherwise all. One rule for offline batches and the runtime."""
+        n = 0 if log_scale is None else log_scale.shape[0]
+        keep = torch.ones(n, dtype=torch.bool, device=self.anchors.device)
+        if self.cfg.fusion.min_intact_share > 0 and n:
+            keep = torch.exp(-log_scale).mean(dim=(1, 2, 3)) >= self.cfg.fusion.min_intact_share
+        return keep
+
+    def _drop_lost_cavs(self, features, record_len, cav, log_scale, uncertainty):
+        """Features, record_len and fusion uncertainty without the CAVs ``usable_cavs`` rejects."""
+        keep_cav = self.usable_cavs(log_scale)
+        if bool(keep_cav.all()):
+            return features, record_len, uncertainty
+        keep = torch.ones(features.shape[0], dtype=torch.bool, device=features.device)
+        keep[cav] = keep_cav
+        sid = torch.repeat_interleave(torch.arange(record_len.numel(), device=record_len.device), record_len)
+        record_len = torch.bincount(sid[keep], minlength=record_len.numel())
+        return features[keep], record_len, (None if uncertainty is None else uncertainty[keep_cav])
 
     def repair(self, cav_features: torch.Tensor):
         """LCRN repair of received CAV features (N, C, H, W) -> (repaired, log-scale (N, 1, H, W)

@@ -520,6 +520,10 @@ class EgoProcessor:
         t_wait = time.perf_counter()
         for task in frame.tasks:
             task.result()   # re-raises a failed step
+        if parts and parts[0].log_scale is not None:   # CAVs the repair finds almost all lost: not fused
+            keep = self.model.usable_cavs(torch.cat([p.log_scale for p in parts], 0)).tolist()
+            order = [c for c, k in zip(order, keep) if k]
+            parts = [p for p, k in zip(parts, keep) if k]
         t0 = time.perf_counter()
         if self.incremental:
             a_inter = torch.zeros_like(frame.ego)
