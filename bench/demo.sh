@@ -35,13 +35,21 @@ out, scene = Path(sys.argv[1]), sys.argv[2]
 rows = [("No Fusion, real-time scale (offline)", json.loads((out / "nofusion_rt.json").read_text())),
         ("No Fusion, study scale (offline)", json.loads((out / "nofusion.json").read_text())),
         ("V2VAM+LCRN study scale, offline, lossy", json.loads((out / "study_lossy.json").read_text()))]
+graph = {}
 for name in ("ideal", "lossy", "packet"):
-    d = json.loads((out / f"{name}.json").read_text())
+    d = graph[name] = json.loads((out / f"{name}.json").read_text())
     rows.append((f"V2VAM+LCRN-rt ROS graph, {name}", {**d["ap"], "e2e": d["end_to_end_ms"].get("p50")}))
 print(f"{'method / channel':40s} AP@0.3  AP@0.5  AP@0.7  e2e p50 ms")
 for n, r in rows:
     e = r.get("e2e")
     print(f"{n:40s} {r['ap_30']:.4f}  {r['ap_50']:.4f}  {r['ap_70']:.4f}  {'' if e is None else f'{e:.0f}'}")
+print("\ncooperation through the graph: the same model on the ego alone, and the gain (95 % bootstrap over frames)")
+for name, d in graph.items():
+    if "cooperation_gain" not in d:
+        continue
+    e, g5, g7 = d["ap_ego_only"], d["cooperation_gain"]["ap_50"], d["cooperation_gain"]["ap_70"]
+    print(f"  {name:7s} ego only AP@0.5 {e['ap_50']:.4f} AP@0.7 {e['ap_70']:.4f}; gain AP@0.5 {g5['value']:+.4f} "
+          f"[{g5['lo']:+.4f}, {g5['hi']:+.4f}], AP@0.7 {g7['value']:+.4f} [{g7['lo']:+.4f}, {g7['hi']:+.4f}]")
 from v2vlc_core.scenes.cooperative import build_cooperative_frame
 from v2vlc_core.scenes.opv2v import Scenario
 from v2vlc_core.viz.bev import draw_bev

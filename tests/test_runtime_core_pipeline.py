@@ -270,6 +270,11 @@ def test_step_by_step_fusion_is_detect_in_any_arrival_order(setup, workers):
         alone = EgoProcessor(model, cfg).detect(own, [("7", clean[2], None)])
         assert sub.fused_ids == ["7"] and np.array_equal(sub.boxes, alone.boxes)
         assert sub.timings["prepare_ms"] > 0 and sub.timings["prepare_last_ms"] <= sub.timings["prepare_ms"]
+        # the cooperation control of that frame: the same model on the ego alone, as detect(own, [])
+        boxes, scores = ego.ego_only(frame)
+        none = EgoProcessor(model, cfg).detect(own, [])
+        assert np.array_equal(boxes, none.boxes) and np.array_equal(scores, none.scores)
+        assert none.fused_ids == []
     finally:
         ego.close()
 

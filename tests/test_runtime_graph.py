@@ -104,6 +104,15 @@ def test_ideal_strict_graph_equals_offline_eval(world):
                                    np.asarray(o["gt_boxes"]).reshape(-1, 7), atol=1e-5)
     for k in ("ap_30", "ap_50", "ap_70"):
         assert res["ap"][k] == pytest.approx(off_res[k], abs=1e-9)
+    # the cooperation control through the graph: the ego node's ego-only output is the offline one
+    from v2vlc_core.eval.evaluate import evaluate_checkpoint
+
+    alone, _ = evaluate_checkpoint(world["ckpt"], world["split"], ego_only=True, progress=False)
+    for k in ("ap_30", "ap_50", "ap_70"):
+        assert res["ap_ego_only"][k] == pytest.approx(alone[k], abs=1e-6)
+        g = res["cooperation_gain"][k]
+        assert g["value"] == pytest.approx(res["ap"][k] - alone[k], abs=1e-6) and g["lo"] <= g["value"] <= g["hi"]
+    assert "cooperation gain AP@0.5" in log
     # the recorder wrote a readable ros2 MCAP with every detection message
     from mcap.reader import make_reader
 

@@ -549,6 +549,22 @@ class EgoProcessor:
                                    "fuse_ms": (t1 - t0) * 1e3, "head_ms": (t2 - t1) * 1e3,
                                    "decode_ms": (t3 - t2) * 1e3})
 
+    @torch.no_grad()
+    def ego_only(self, frame: FrameFusion) -> tuple[np.ndarray, np.ndarray]:
+        """The same model's output for the frame's ego alone (no CAV: the cooperation control,
+        what ``detect(ego, [])`` gives), reusing the frame's intra-vehicle step: (boxes, scores)."""
+        if frame.ego is None:
+            raise RuntimeInputError("EgoProcessor.ego_only: the frame has no ego feature")
+        for task in frame.tasks:
+            task.result()
+        if self.incremental:
+            context = frame.context if frame.context is not None else self.model.fusion.ego_context(frame.ego)
+            fused = self.model.fusion.combine(context, torch.zeros_like(frame.ego))
+        else:
+            fused = self.model.fusion(frame.ego, torch.ones(1, dtype=torch.long, device=frame.ego.device))
+        cls, reg = self.model.head(fused)
+        return self.model.decode({"cls": cls, "reg": reg})[0]
+
     def detect(self, ego_feature, cav_features) -> Detections:
         """Fuse and detect one frame in one call (:meth:`set_ego`, :meth:`add_cav` for each,
         :meth:`finish`).

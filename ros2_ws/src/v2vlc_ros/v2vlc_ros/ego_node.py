@@ -29,6 +29,8 @@ Parameters: ``vehicle_id`` (the ego id), ``cav_ids`` (expected CAV ids), ``check
 ``max_future_s`` (0.5), ``threads`` (1, torch threads per step), ``fusion_workers`` (2: threads
 running the early fusion steps side by side; 0 = in the executor thread), ``results_out`` (JSON
 lines, one per frame: boxes at full precision, scores, ids, timings - the supervisor's source),
+``ego_only_control`` (true: after publishing, also run the same model on the ego alone and write
+those boxes to ``results_out`` - the supervisor's cooperation gain; never delays the detections),
 ``status_out`` (JSON status file;
 ``ready`` once every CAV feature topic has a publisher - the link). Prints ``EGO_NODE_STATS <json>`` at shutdown.
 
@@ -103,6 +105,7 @@ class EgoNode(Node):
         det_topic = str(dp("detections_topic", f"/cav_{self.vid}/detections").value)
         marker_topic = str(dp("markers_topic", f"/cav_{self.vid}/markers").value)
         results_out = str(dp("results_out", "").value)
+        self.ego_only_control = bool(dp("ego_only_control", True).value)
         self.status = StatusFile(str(dp("status_out", "").value))
 
         import torch
@@ -301,6 +304,11 @@ class EgoNode(Node):
             self.timings[k].append(v)
         self.counts[f"frames_{fr.reason}"] += 1
         self.counts["cavs_fused"] += len(det.fused_ids)
+        control = {}
+        if self.results is not None and self.ego_only_control:   # after publishing: off the critical path
+            eb, es = self.ego.ego_only(fz)
+            control = {"ego_only_boxes": [[float(v) for v in b] for b in eb],
+                       "ego_only_scores": [float(v) for v in es]}
         if self.results is not None:
             self.results.write(json.dumps({
                 "stamp_ns": fr.stamp_ns, "ego_id": self.vid, "fused_ids": arr.fused_vehicle_ids,
@@ -308,7 +316,7 @@ class EgoNode(Node):
                 "pred_boxes": [[float(v) for v in b] for b in det.boxes],
                 "pred_scores": [float(v) for v in det.scores], "t_pub_ns": t_pub_ns,
                 "t_scan_rx_ns": fr.ego["t_rx_ns"], "t_ready_ns": t_ready_ns, "timings_ms": timings,
-                "cavs": cav_meta}) + "\n")
+                "cavs": cav_meta, **control}) + "\n")
             self.results.flush()
         self._diagnostics(arr, timings, cav_meta)
 

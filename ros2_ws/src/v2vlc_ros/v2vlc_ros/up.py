@@ -369,6 +369,18 @@ class Supervisor:
         for d, e in zip(dump, extra):
             d.update(e)
         ap = summarise(frames) if (frames and have_gt) else None
+        coop = None
+        if ap and all("ego_only_boxes" in r for r in res):
+            # the cooperation control through the graph: the ego node's own ego-only output per frame
+            from v2vlc_core.eval.bootstrap import bootstrap_ap_difference
+
+            alone = [{**f, "pred_boxes": np.asarray(r["ego_only_boxes"], dtype=np.float64).reshape(-1, 7),
+                      "pred_scores": np.asarray(r["ego_only_scores"], dtype=np.float64)} for f, r in zip(frames, res)]
+            diff = bootstrap_ap_difference(frames, alone)
+            coop = {"ap_ego_only": summarise(alone),
+                    "cooperation_gain": {k: diff[k] for k in ("ap_30", "ap_50", "ap_70")},
+                    "definition": "AP(fused) - AP(the same model on the ego alone, same frames); 95 % "
+                                  "paired bootstrap over the frames"}
         e2e = [e["timings_ms"]["end_to_end_ms"] for e in extra if e["timings_ms"]["end_to_end_ms"] is not None]
 
         def pct(v):
@@ -385,7 +397,7 @@ class Supervisor:
                    "method": cfg.name, "channel": self.sc["channel"], "strict": self.sc["strict"],
                    "deadline_s": self.sc["deadline_s"], "ego_id": self.ego, "cav_ids": self.cavs,
                    "domains": self.domains, "frames_expected": self.n_frames, "frames_out": len(frames),
-                   "ap": ap, "latency_ms": latency, "end_to_end_ms": pct(e2e), "run_s": round(t_run, 3),
+                   "ap": ap, **(coop or {}), "latency_ms": latency, "end_to_end_ms": pct(e2e), "run_s": round(t_run, 3),
                    "record": self.sc["record"], "nodes": nodes, "links": links, "exit_codes": codes,
                    "frames": dump}
         Path(self.sc["json"]).parent.mkdir(parents=True, exist_ok=True)
@@ -393,6 +405,11 @@ class Supervisor:
         if ap:
             self.say(f"AP@0.3 {ap['ap_30']:.4f}  AP@0.5 {ap['ap_50']:.4f}  AP@0.7 {ap['ap_70']:.4f} "
                      f"({len(frames)} frames)")
+        if coop:
+            g5, g7, e = coop["cooperation_gain"]["ap_50"], coop["cooperation_gain"]["ap_70"], coop["ap_ego_only"]
+            self.say(f"same model, ego only: AP@0.5 {e['ap_50']:.4f}  AP@0.7 {e['ap_70']:.4f}; cooperation gain "
+                     f"AP@0.5 {g5['value']:+.4f} [{g5['lo']:+.4f}, {g5['hi']:+.4f}], AP@0.7 {g7['value']:+.4f} "
+                     f"[{g7['lo']:+.4f}, {g7['hi']:+.4f}]")
         if e2e:
             self.say(f"end-to-end latency p50 {np.percentile(e2e, 50):.1f} ms, p99 {np.percentile(e2e, 99):.1f} ms")
         self.say(f"wrote {self.sc['json']} and {self.sc['record']}")
