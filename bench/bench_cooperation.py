@@ -40,7 +40,6 @@ def _gain(run: dict, key: str) -> dict:
 def measure(ckpt, reference, control, split, bootstrap: int) -> dict:
     """All measurements of one split (see the module docstring)."""
     from v2vlc_core.eval.controls import cooperation_checkpoint, repair_stats_checkpoint
-    from v2vlc_core.eval.evaluate import evaluate_checkpoint
 
     coop = cooperation_checkpoint(ckpt, split, channel="lossy", ps=[None] + SWEEP, bootstrap=bootstrap,
                                   progress=False)
@@ -55,26 +54,36 @@ def measure(ckpt, reference, control, split, bootstrap: int) -> dict:
                          "ego_only_ap_70": ref["ego_only"]["ap_70"], "cooperation_gain": ref["cooperation_gain"]},
            "repair": repair_stats_checkpoint(ckpt, split, ps=REPAIR_PS, progress=False)["per_p"]}
     if control:
-        from v2vlc_core.eval.bootstrap import bootstrap_ap_difference
-
-        # the checked model's Lossy frames again (same seed: the very run above) against the control's
-        _, mine = evaluate_checkpoint(ckpt, split, channel="lossy", p=None, seed=0, progress=False)
-        res, theirs = evaluate_checkpoint(control, split, channel="lossy", p=None, seed=0, progress=False)
-        diff = bootstrap_ap_difference(mine, theirs, bootstrap=bootstrap)
-        out["control"] = {"checkpoint": str(control), **{k: res[k] for k in ("ap_30", "ap_50", "ap_70")},
-                          "difference": {k: diff[k] for k in ("ap_30", "ap_50", "ap_70")}}
+        out["control"] = versus(ckpt, control, split, bootstrap)
     return out
 
 
-def sweep_only(ckpt, split, bootstrap: int) -> dict:
-    """A checkpoint's Lossy sweep (cooperation gain per fixed p), for --compare."""
+def versus(ckpt, other, split, bootstrap: int) -> dict:
+    """AP of ``other`` under Lossy U[0,1] and the paired difference checked minus other: the same
+    frames and, with the same seed and data, the same corruption draws for both models."""
+    from v2vlc_core.eval.bootstrap import bootstrap_ap_difference
+    from v2vlc_core.eval.evaluate import evaluate_checkpoint
+
+    _, mine = evaluate_checkpoint(ckpt, split, channel="lossy", p=None, seed=0, progress=False)
+    res, theirs = evaluate_checkpoint(other, split, channel="lossy", p=None, seed=0, progress=False)
+    diff = bootstrap_ap_difference(mine, theirs, bootstrap=bootstrap)
+    return {"checkpoint": str(other), **{k: res[k] for k in ("ap_30", "ap_50", "ap_70")},
+            "difference": {k: diff[k] for k in ("ap_30", "ap_50", "ap_70")}}
+
+
+def compared(checked, ckpt, split, bootstrap: int) -> dict:
+    """Another checkpoint for --compare: its cooperation gain under Lossy U[0,1] and per fixed p,
+    and the checked model's paired AP difference to it under Lossy U[0,1]."""
     from v2vlc_core.eval.controls import cooperation_checkpoint
 
-    coop = cooperation_checkpoint(ckpt, split, channel="lossy", ps=SWEEP, bootstrap=bootstrap, progress=False)
+    coop = cooperation_checkpoint(ckpt, split, channel="lossy", ps=[None] + SWEEP, bootstrap=bootstrap,
+                                  progress=False)
     return {"checkpoint": str(ckpt), "method": coop["method"], "scheme": coop["scheme"],
             "ego_only": {k: coop["ego_only"][k] for k in ("ap_50", "ap_70")},
+            "lossy": {k: coop["runs"][0][k] for k in ("ap_50", "ap_70", "cooperation_gain")},
             "sweep": [{"p": p, "ap_50": r["ap_50"], "ap_70": r["ap_70"], "cooperation_gain": r["cooperation_gain"]}
-                      for p, r in zip(SWEEP, coop["runs"])]}
+                      for p, r in zip(SWEEP, coop["runs"][1:])],
+            "checked_minus_this": versus(checked, ckpt, split, bootstrap)["difference"]}
 
 
 def targets(split: dict) -> list[tuple[str, bool, str]]:
@@ -135,7 +144,7 @@ def main(argv=None) -> int:
         print(f"[cooperation] {split} ...", file=sys.stderr, flush=True)
         m = measure(args.checkpoint, args.reference, args.control, split, args.bootstrap)
         m["targets"] = [{"target": t, "met": ok, "numbers": n} for t, ok, n in targets(m)]
-        m["compare"] = [sweep_only(c, split, args.bootstrap) for c in args.compare]
+        m["compare"] = [compared(args.checkpoint, c, split, args.bootstrap) for c in args.compare]
         result["splits"].append(m)
         e, lo = m["ego_only"], m["lossy"]
         print(f"\n{split} ({m['frames']} frames, {m['scenes']} scenes): Lossy U[0,1] AP@0.5 / AP@0.7 "
@@ -151,6 +160,13 @@ def main(argv=None) -> int:
             g5, g7 = s["cooperation_gain"]["ap_50"], s["cooperation_gain"]["ap_70"]
             print(f"  {s['p']:.1f}   {s['ap_50']:.3f}  {g5['value']:+.3f} [{g5['lo']:+.3f}, {g5['hi']:+.3f}]   "
                   f"{s['ap_70']:.3f}  {g7['value']:+.3f} [{g7['lo']:+.3f}, {g7['hi']:+.3f}]")
+        for c in m["compare"]:
+            g5, g7 = c["lossy"]["cooperation_gain"]["ap_50"], c["lossy"]["cooperation_gain"]["ap_70"]
+            d5, d7 = c["checked_minus_this"]["ap_50"], c["checked_minus_this"]["ap_70"]
+            print(f"  vs {c['method']} ({c['scheme']}): its Lossy AP@0.5 / AP@0.7 {c['lossy']['ap_50']:.3f} / "
+                  f"{c['lossy']['ap_70']:.3f}, its gain {g5['value']:+.3f} [{g5['lo']:+.3f}, {g5['hi']:+.3f}] / "
+                  f"{g7['value']:+.3f} [{g7['lo']:+.3f}, {g7['hi']:+.3f}]; checked minus it {d5['value']:+.3f} "
+                  f"[{d5['lo']:+.3f}, {d5['hi']:+.3f}] / {d7['value']:+.3f} [{d7['lo']:+.3f}, {d7['hi']:+.3f}]")
         for row in m["targets"]:
             all_met &= row["met"]
             print(f"  [{'met' if row['met'] else 'NOT met'}] {row['target']}: {row['numbers']}")

@@ -113,7 +113,10 @@ def _cooperation():
                          "corr_repaired": 0.74, "corr_received": None} for p in (0.1, 0.3, 0.7)],
              "targets": [{"target": "gain >= 0.10", "met": False, "numbers": "+0.073"},
                          {"target": "never below ego-only", "met": True, "numbers": "-0.001"}],
-             "compare": [{"method": "cpu_v2vam_lcrn", "scheme": "lossy", "sweep": sweep}]}
+             "compare": [{"method": "cpu_v2vam_lcrn", "scheme": "lossy", "sweep": sweep,
+                          "lossy": {"ap_50": 0.491, "ap_70": 0.299,
+                                    "cooperation_gain": {"ap_50": _gain(0.012), "ap_70": _gain(0.005)}},
+                          "checked_minus_this": {"ap_50": _gain(0.055), "ap_70": _gain(0.02)}}]}
     return {"checkpoint": "x.pt", "machine": "test", "splits": [split]}
 
 
@@ -125,6 +128,7 @@ def test_report_cooperation_section(tmp_path):
     assert "## Cooperation controls" in text
     assert "| cpu_v2vam_elcrn, Lossy p ~ U[0,1] | 0.546 | 0.319 | +0.073 [+0.053, +0.093] |" in text
     assert "checked model minus it: +0.065 [+0.045, +0.085]" in text
+    assert "| cpu_v2vam_lcrn (lossy) | 0.491 | 0.299 | +0.012 [-0.008, +0.032] |" in text
     assert "- **not met**: gain >= 0.10 (+0.073)" in text and "- met: never below ego-only" in text
     assert "| 0.1 | 0.500 | 5.000 | 0.500 | 0.740 | – |" in text  # an undefined correlation prints as –
     assert (tmp_path / "docs" / "figures" / "cooperation_vs_loss.png").stat().st_size > 10_000

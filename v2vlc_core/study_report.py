@@ -212,6 +212,16 @@ def _cooperation_section(path: Path, out_md: Path) -> list[str]:
         for comp in split.get("compare", []):
             lines.append(f"| {comp['method']} ({comp['scheme']}) AP@0.5 | " + " | ".join(
                 f"{s['cooperation_gain']['ap_50']['value']:+.3f}" for s in comp["sweep"]) + " |")
+        if split.get("compare"):
+            lines += ["", "Other models under Lossy p ~ U[0,1] (their own gain, and the checked model's paired "
+                      "AP difference to each):", "",
+                      "| model | AP@0.5 | AP@0.7 | its gain AP@0.5 | its gain AP@0.7 | checked minus it AP@0.5 | AP@0.7 |",
+                      "|---|---|---|---|---|---|---|"]
+            for comp in split["compare"]:
+                lo_c, d = comp["lossy"], comp["checked_minus_this"]
+                lines.append(f"| {comp['method']} ({comp['scheme']}) | {lo_c['ap_50']:.3f} | {lo_c['ap_70']:.3f} | "
+                             f"{_interval(lo_c['cooperation_gain']['ap_50'])} | {_interval(lo_c['cooperation_gain']['ap_70'])} | "
+                             f"{_interval(d['ap_50'])} | {_interval(d['ap_70'])} |")
         lines += ["", "Repair quality over every CAV feature (relative L1 to the clean feature; zeros = 1):", "",
                   "| p | rel L1 repaired | rel L1 received | repaired / zeros | corr repaired | corr received |",
                   "|---|---|---|---|---|---|"]
