@@ -10,8 +10,11 @@ One documented command for the shipped models (README "Shipped checkpoints"):
 - cpu_v2vam_lcrn__lossy.pt : the paper's V2VAM + LCRN trained in Scheme II;
 - cpu_none__ideal.pt       : No Fusion (what `make demo` compares against);
 - cpu_v2vam__ideal.pt      : V2VAM trained in Scheme I (collapses under loss in the paper);
-- cpu_rt_v2vam_lcrn__lossy.pt : V2VAM + LCRN, Scheme II, at the CPU real-time scale (half widths):
+- cpu_rt_v2vam_lcrn__lossy.pt : the paper's V2VAM + LCRN, Scheme II, at the CPU real-time scale
+  (half widths);
   the runtime graph's default (scenarios/, `v2vlc bench runtime`);
+- cpu_rt_v2vam__ideal.pt : V2VAM, Scheme I, at that scale (the ideal-channel yardstick there, and
+  the start of cpu_rt_v2vam_elcrn, which is not shipped: see README);
 - cpu_rt_none__ideal.pt    : No Fusion at that scale (the demo's like-for-like baseline).
 
 Each is trained with `v2vlc train <config> --scheme S --data DATA/train --val DATA/validate`, then
@@ -36,7 +39,7 @@ SHIP_DIR = REPO / "v2vlc_core" / "checkpoints"
 FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
 SHIPPED = [("cpu_v2vam_lcrn", "lossy"), ("cpu_none", "ideal"), ("cpu_v2vam", "ideal"),
            ("cpu_v2vam_elcrn", "lossy"), ("cpu_v2vam_elcrn_ego", "lossy"),
-           ("cpu_rt_v2vam_lcrn", "lossy"), ("cpu_rt_none", "ideal")]
+           ("cpu_rt_v2vam_lcrn", "lossy"), ("cpu_rt_none", "ideal"), ("cpu_rt_v2vam", "ideal")]
 
 
 def main(argv=None) -> int:
