@@ -37,9 +37,10 @@ def _gain(run: dict, key: str) -> dict:
     return run["cooperation_gain"][key]
 
 
-def measure(ckpt, reference, control, split, bootstrap: int) -> dict:
+def measure(ckpt, reference, control, split, bootstrap: int, no_fusion=None) -> dict:
     """All measurements of one split (see the module docstring)."""
     from v2vlc_core.eval.controls import cooperation_checkpoint, repair_stats_checkpoint
+    from v2vlc_core.eval.evaluate import evaluate_checkpoint
 
     coop = cooperation_checkpoint(ckpt, split, channel="lossy", ps=[None] + SWEEP, bootstrap=bootstrap,
                                   progress=False)
@@ -53,6 +54,9 @@ def measure(ckpt, reference, control, split, bootstrap: int) -> dict:
                          "ap_70": ref["runs"][0]["ap_70"], "ego_only_ap_50": ref["ego_only"]["ap_50"],
                          "ego_only_ap_70": ref["ego_only"]["ap_70"], "cooperation_gain": ref["cooperation_gain"]},
            "repair": repair_stats_checkpoint(ckpt, split, ps=REPAIR_PS, progress=False)["per_p"]}
+    if no_fusion:
+        res, _ = evaluate_checkpoint(no_fusion, split, channel="ideal", progress=False)
+        out["no_fusion"] = {"checkpoint": str(no_fusion), **{k: res[k] for k in ("ap_30", "ap_50", "ap_70")}}
     if control:
         out["control"] = versus(ckpt, control, split, bootstrap)
     return out
@@ -110,6 +114,15 @@ def targets(split: dict) -> list[tuple[str, bool, str]]:
         ratio = base / ref if ref > 0 else float("nan")
         rows.append((f"ideal gain >= 70 % of Scheme I V2VAM's ({key})", ratio >= 0.7,
                      f"{base:+.3f} / {ref:+.3f} = {ratio:.2f}"))
+    if "no_fusion" in split:
+        # the paper's own ratio, (0.783 - 0.602) / (0.861 - 0.602): both gains over NO FUSION (0.602),
+        # not over each model's own ego-only output (which differ: a Scheme I model's is weak)
+        nf = split["no_fusion"]
+        for key in ("ap_50", "ap_70"):
+            mine, ref = split["sweep"][0][key] - nf[key], split["reference"][key] - nf[key]
+            ratio = mine / ref if ref > 0 else float("nan")
+            rows.append((f"(paper's definition) ideal gain over No Fusion >= 70 % of Scheme I V2VAM's ({key})",
+                         ratio >= 0.7, f"{mine:+.3f} / {ref:+.3f} = {ratio:.2f}"))
     rep = {round(r["p"], 1): r for r in split["repair"]}
     r3, r7 = rep[0.3], rep[0.7]
     rows.append(("repair p=0.3: corr >= 0.8", (r3["corr_repaired"] or 0) >= 0.8, f"{r3['corr_repaired']:.3f}"))
@@ -129,20 +142,32 @@ def main(argv=None) -> int:
     ap.add_argument("--splits", nargs="+", default=["data/twin2/test", "data/twin2/test_heldout"])
     ap.add_argument("--plot", default=None, help="write the gain-vs-p picture here (PNG)")
     ap.add_argument("--bootstrap", type=int, default=1000)
+    ap.add_argument("--no-fusion", default=str(CK / "cpu_none__ideal.pt"),
+                    help="No Fusion checkpoint for the paper's form of the ideal-gain ratio")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--merge", nargs="+", default=None,
+                    help="only merge these per-split result files (one run per split, e.g. in parallel) "
+                         "into --json / --plot")
     args = ap.parse_args(argv)
-    for path in [args.checkpoint, args.reference, *args.splits, *args.compare] + ([args.control] if args.control else []):
+    for path in [args.checkpoint, args.reference, *args.splits, *args.compare, *(args.merge or [])] + \
+            ([args.control] if args.control else []) + ([args.no_fusion] if args.no_fusion else []):
         if not Path(path).exists():
             print(f"bench cooperation: {path} does not exist (generate the splits with `v2vlc scenes "
                   "generate`, see README)", file=sys.stderr)
             return 2
+    if args.merge:
+        parts = [json.loads(Path(f).read_text()) for f in args.merge]
+        result = {**parts[0], "splits": [s for part in parts for s in part["splits"]],
+                  "wall_s": sum(part["wall_s"] for part in parts),
+                  "all_targets_met": all(part["all_targets_met"] for part in parts)}
+        return _write(result, args)
     t0 = time.perf_counter()
     result = {"checkpoint": args.checkpoint, "machine": f"{platform.platform()}, {platform.python_version()}",
               "splits": []}
     all_met = True
     for split in args.splits:
         print(f"[cooperation] {split} ...", file=sys.stderr, flush=True)
-        m = measure(args.checkpoint, args.reference, args.control, split, args.bootstrap)
+        m = measure(args.checkpoint, args.reference, args.control, split, args.bootstrap, args.no_fusion)
         m["targets"] = [{"target": t, "met": ok, "numbers": n} for t, ok, n in targets(m)]
         m["compare"] = [compared(args.checkpoint, c, split, args.bootstrap) for c in args.compare]
         result["splits"].append(m)
@@ -173,6 +198,10 @@ def main(argv=None) -> int:
     result["wall_s"] = round(time.perf_counter() - t0, 1)
     result["all_targets_met"] = all_met
     print(f"\nall targets met: {all_met} ({result['wall_s']} s)")
+    return _write(result, args)
+
+
+def _write(result: dict, args) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")

@@ -9,7 +9,7 @@ PY=.venv/bin/python
 OUT=out/demo
 CK=v2vlc_core/checkpoints
 mkdir -p $OUT
-for c in cpu_rt_v2vam_lcrn__lossy.pt cpu_rt_none__ideal.pt cpu_v2vam_lcrn__lossy.pt cpu_none__ideal.pt; do
+for c in cpu_rt_v2vam_lcrn__lossy.pt cpu_rt_none__ideal.pt cpu_v2vam_elcrn__lossy.pt cpu_v2vam_lcrn__lossy.pt cpu_none__ideal.pt; do
   [ -f $CK/$c ] || { echo "demo: checkpoint $CK/$c missing (trained by the coordinator)"; exit 2; }
 done
 [ -d $OUT/test ] || $V scenes generate --out $OUT --split test --scenes 1 --frames 10 --cavs 3 --seed 7 >/dev/null
@@ -27,6 +27,7 @@ offline_eval() {  # progress bars to a log; on failure show its end
 offline_eval $CK/cpu_rt_none__ideal.pt --json $OUT/nofusion_rt.json
 offline_eval $CK/cpu_none__ideal.pt --json $OUT/nofusion.json
 offline_eval $CK/cpu_v2vam_lcrn__lossy.pt --channel lossy --json $OUT/study_lossy.json
+offline_eval $CK/cpu_v2vam_elcrn__lossy.pt --channel lossy --cooperation --bootstrap 300 --json $OUT/ours_lossy.json
 $PY - "$OUT" "$SCENE" <<'PY'
 import json, sys
 from pathlib import Path
@@ -35,6 +36,9 @@ out, scene = Path(sys.argv[1]), sys.argv[2]
 rows = [("No Fusion, real-time scale (offline)", json.loads((out / "nofusion_rt.json").read_text())),
         ("No Fusion, study scale (offline)", json.loads((out / "nofusion.json").read_text())),
         ("V2VAM+LCRN study scale, offline, lossy", json.loads((out / "study_lossy.json").read_text()))]
+ours = json.loads((out / "ours_lossy.json").read_text())
+rows.append(("ours (V2VAM+eLCRN), offline, lossy", ours["runs"][0]))
+rows.append(("ours, the same model ego only, offline", ours["ego_only"]))
 graph = {}
 for name in ("ideal", "lossy", "packet"):
     d = graph[name] = json.loads((out / f"{name}.json").read_text())
