@@ -201,7 +201,19 @@ def main(argv=None) -> int:
     return _write(result, args)
 
 
+def _relative(value):
+    """Paths inside the repository written relative to it (the JSON is committed)."""
+    if isinstance(value, dict):
+        return {k: _relative(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_relative(v) for v in value]
+    if isinstance(value, str) and value.startswith(str(REPO) + "/"):
+        return value[len(str(REPO)) + 1:]
+    return value
+
+
 def _write(result: dict, args) -> int:
+    result = _relative(result)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
