@@ -205,3 +205,30 @@ def test_cavs_judged_almost_all_lost_are_not_fused_offline_or_live():
     torch.testing.assert_close(batch["cls"][1], first["cls"][0])
     assert live.fused_ids == ["3"]
     torch.testing.assert_close(torch.as_tensor(live.scores), torch.as_tensor(model.decode(first)[0][1]))
+
+
+def test_init_from_copies_every_matching_tensor(tmp_path):
+    import pytest
+
+    from v2vlc_core.checkpoint import save_checkpoint
+    from v2vlc_core.errors import ConfigError
+    from v2vlc_core.train.trainer import init_weights_from
+
+    source, source_cfg = _tiny("cpu_v2vam_elcrn", uncertainty=False, null_key=False, min_intact_share=0.0)
+    raw = source_cfg.to_dict()
+    raw["lcrn"]["enabled"] = False  # a Scheme I V2VAM: no repair network
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(1)
+        plain = CooperativeDetector(config_from_dict(raw, where="test"))
+    save_checkpoint(tmp_path / "plain.pt", plain, plain.cfg, scheme="ideal", epoch=0, history={})
+    target, _ = _tiny("cpu_v2vam_elcrn")
+    before = {k: v.clone() for k, v in target.state_dict().items()}
+    loaded, kept = init_weights_from(target, tmp_path / "plain.pt")
+    after = target.state_dict()
+    assert loaded > 0 and kept > 0 and loaded + kept == len(after)
+    for k, v in plain.state_dict().items():
+        if k in after and after[k].shape == v.shape:
+            assert torch.equal(after[k], v), k
+    assert all(torch.equal(after[k], before[k]) for k in after if k.startswith("lcrn."))  # new: own init
+    with pytest.raises(ConfigError, match="no checkpoint"):
+        init_weights_from(target, tmp_path / "missing.pt")

@@ -22,6 +22,12 @@ the NLL only trains the scale head to predict the expected absolute repair error
 feature is a target and is detached too: the encoder is trained by the detection loss only
 (the repair loss must not be able to shrink the features to make repair easier).
 
+With the element-aware LCRN (``lcrn.design: element``, ours) the repair part is the paper's L1
+plus ``mask_weight`` times the mean BCE of every detection stage's lost/kept logits against the
+channel's true mask (``out["lost_mask"]``; part ``mask``); ``fusion.min_intact_share`` leaves out
+the CAVs it judges almost entirely lost (``usable_cavs``), and ``fusion.cavs: false`` reduces every
+sample to its ego (the capacity-matched ego-only control).
+
 A sample with ``record_len == 1`` is ego-only (No Fusion for that sample).
 """
 
