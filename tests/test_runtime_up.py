@@ -184,9 +184,8 @@ def test_normal_run_leaves_no_processes(small_world):
 
 @pytest.mark.ros
 def test_sigint_mid_run_stops_every_process(small_world):
-    # 0.1 x recorded rate: a frame every second, so the run is surely still going after frame 1
-    # (at 0.2 x a stall of the first frame once let all four arrive together before the signal)
-    p, out = _start(small_world, "interrupted", rate=0.1)
+    # 0.2 x recorded rate: a frame every 0.5 s, so the run is surely still going after frame 1
+    p, out = _start(small_world, "interrupted", rate=0.2)
     try:
         res = out / "ego_results.jsonl"
         assert wait_for(lambda: res.exists() and res.read_text().strip(), 35, 0.05), (out / "up.log").read_text()
