@@ -463,6 +463,9 @@ def main(argv=None) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
+    # explicitly: a process started in the background by a non-interactive shell (`v2vlc up ... &`
+    # in a script, CI) inherits SIGINT as ignored, and Ctrl-C / kill -INT would not stop the graph
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     return sup.run()
 
 
