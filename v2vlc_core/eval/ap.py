@@ -106,6 +106,39 @@ def _key(thr: float) -> str:
     return f"ap_{int(round(thr * 100)):02d}"
 
 
+def check_thresholds(iou_thresholds: Sequence[float], where: str) -> list[float]:
+    """The IoU thresholds as floats, each in (0, 1]; EvalError naming ``where`` otherwise."""
+    thrs = [float(t) for t in iou_thresholds]
+    if not thrs or any(not (0.0 < t <= 1.0) for t in thrs):
+        raise EvalError(f"{where}: iou_thresholds must be in (0, 1], got {list(iou_thresholds)}")
+    return thrs
+
+
+def match_frames(frames: Iterable[dict], iou_thresholds: Sequence[float], eval_range=None, where: str = "ap"):
+    """Per frame ``(sorted_scores (K,), tp (T, K) bool, n_gt)``: :func:`match_frame` on each frame
+    dict (``pred_boxes``, ``pred_scores``, ``gt_boxes``), predictions and GT first restricted to
+    ``eval_range`` when given. The per-frame step of :func:`evaluate`, shared with the bootstrap."""
+    for fi, fr in enumerate(frames):
+        try:
+            pb, ps, gb = fr["pred_boxes"], fr["pred_scores"], fr["gt_boxes"]
+        except (KeyError, TypeError) as exc:
+            raise EvalError(f"{where}: frame {fi} needs keys pred_boxes, pred_scores, gt_boxes ({exc})") from exc
+        pb = _boxes(pb, f"frame {fi} pred_boxes")
+        gb = _boxes(gb, f"frame {fi} gt_boxes")
+        ps = np.asarray(ps if ps is not None else np.zeros(0), dtype=np.float64).reshape(-1)
+        if eval_range is not None:
+            if ps.shape[0] != pb.shape[0]:
+                raise EvalError(f"{where}: frame {fi}: {pb.shape[0]} pred_boxes but {ps.shape[0]} pred_scores")
+            keep = in_range_mask(pb, eval_range)
+            pb, ps = pb[keep], ps[keep]
+            gb = filter_to_range(gb, eval_range)
+        try:
+            s, tp = match_frame(pb, ps, gb, iou_thresholds)
+        except EvalError as exc:
+            raise EvalError(f"frame {fi}: {exc}") from exc
+        yield s, tp, gb.shape[0]
+
+
 def evaluate(frames: Iterable[dict], iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7),
              opencood_order: bool = False, eval_range=None) -> dict:
     """AP over frames, each ``{"pred_boxes" (K,7), "pred_scores" (K,), "gt_boxes" (M,7)}``.
@@ -121,32 +154,13 @@ def evaluate(frames: Iterable[dict], iou_thresholds: Sequence[float] = (0.3, 0.5
         ``{"ap_30", "ap_50", "ap_70", "n_gt", "n_pred", "n_frames", "no_gt", "order",
         "iou_thresholds", "precision_recall": {"ap_50": {"precision", "recall", "scores"}, ...}}``.
     """
-    thrs = [float(t) for t in iou_thresholds]
-    if not thrs or any(not (0.0 < t <= 1.0) for t in thrs):
-        raise EvalError(f"ap: iou_thresholds must be in (0, 1], got {list(iou_thresholds)}")
+    thrs = check_thresholds(iou_thresholds, "ap")
     all_scores, all_tp = [], []
     n_gt = n_frames = 0
-    for fi, fr in enumerate(frames):
-        try:
-            pb, ps, gb = fr["pred_boxes"], fr["pred_scores"], fr["gt_boxes"]
-        except (KeyError, TypeError) as exc:
-            raise EvalError(f"ap: frame {fi} needs keys pred_boxes, pred_scores, gt_boxes ({exc})") from exc
-        pb = _boxes(pb, f"frame {fi} pred_boxes")
-        gb = _boxes(gb, f"frame {fi} gt_boxes")
-        ps = np.asarray(ps if ps is not None else np.zeros(0), dtype=np.float64).reshape(-1)
-        if eval_range is not None:
-            if ps.shape[0] != pb.shape[0]:
-                raise EvalError(f"ap: frame {fi}: {pb.shape[0]} pred_boxes but {ps.shape[0]} pred_scores")
-            keep = in_range_mask(pb, eval_range)
-            pb, ps = pb[keep], ps[keep]
-            gb = filter_to_range(gb, eval_range)
-        try:
-            s, tp = match_frame(pb, ps, gb, thrs)
-        except EvalError as exc:
-            raise EvalError(f"frame {fi}: {exc}") from exc
+    for s, tp, n in match_frames(frames, thrs, eval_range=eval_range, where="ap"):
         all_scores.append(s)
         all_tp.append(tp)
-        n_gt += gb.shape[0]
+        n_gt += n
         n_frames += 1
     scores = np.concatenate(all_scores) if all_scores else np.zeros(0)
     tp = np.concatenate(all_tp, axis=1) if all_tp else np.zeros((len(thrs), 0), dtype=bool)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .ap import EvalError, _boxes, _key, match_frame, voc_ap
+from .ap import EvalError, _key, check_thresholds, match_frames, voc_ap
 
 IOU_THRESHOLDS = (0.3, 0.5, 0.7)
 
@@ -47,22 +47,12 @@ def precompute(frames: Sequence[dict], iou_thresholds: Sequence[float] = IOU_THR
     """Match every frame once (``ap.match_frame``, the rule of ``ap.evaluate``). Frames are dump
     dicts with ``pred_boxes``, ``pred_scores``, ``gt_boxes`` (already restricted to the evaluation
     range, as ``run_inference`` gives them)."""
-    thrs = tuple(float(t) for t in iou_thresholds)
-    if not thrs or any(not (0.0 < t <= 1.0) for t in thrs):
-        raise EvalError(f"bootstrap: iou_thresholds must be in (0, 1], got {list(iou_thresholds)}")
+    thrs = tuple(check_thresholds(iou_thresholds, "bootstrap"))
     scores, tps, n_gt, offsets = [], [], [], [0]
-    for fi, fr in enumerate(frames):
-        try:
-            pb, ps, gb = fr["pred_boxes"], fr["pred_scores"], fr["gt_boxes"]
-        except (KeyError, TypeError) as exc:
-            raise EvalError(f"bootstrap: frame {fi} needs keys pred_boxes, pred_scores, gt_boxes ({exc})") from exc
-        try:
-            s, tp = match_frame(pb, ps, gb, thrs)
-        except EvalError as exc:
-            raise EvalError(f"frame {fi}: {exc}") from exc
+    for s, tp, n in match_frames(frames, thrs, where="bootstrap"):
         scores.append(s)
         tps.append(tp)
-        n_gt.append(_boxes(gb, f"frame {fi} gt_boxes").shape[0])
+        n_gt.append(n)
         offsets.append(offsets[-1] + s.shape[0])
     return MatchedFrames(
         scores=np.concatenate(scores) if scores else np.zeros(0),
