@@ -40,7 +40,7 @@ from ..channel.corruption import corrupt_shared
 from ..config import CHANNEL_MODES, ExperimentConfig
 from ..errors import ConfigError
 from .backbone import BaseBEVBackbone, ShrinkHeader
-from .fusion import build_fusion, ego_only_features, non_ego_mask
+from .fusion import build_fusion, ego_only_features, non_ego_mask, sample_index
 from .head import (
     AnchorHead,
     assign_targets,
@@ -125,8 +125,7 @@ class CooperativeDetector(nn.Module):
             return features, record_len, uncertainty
         keep = torch.ones(features.shape[0], dtype=torch.bool, device=features.device)
         keep[cav] = keep_cav
-        sid = torch.repeat_interleave(torch.arange(record_len.numel(), device=record_len.device), record_len)
-        record_len = torch.bincount(sid[keep], minlength=record_len.numel())
+        record_len = torch.bincount(sample_index(record_len)[keep], minlength=record_len.numel())
         return features[keep], record_len, (None if uncertainty is None else uncertainty[keep_cav])
 
     def repair(self, cav_features: torch.Tensor):

@@ -275,6 +275,14 @@ def build_fusion(name: str, channels: int, **options) -> nn.Module:
     return cls(channels, **options)
 
 
+def ego_only_features(clean: torch.Tensor, record_len) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each sample reduced to its ego agent: (the ego rows of ``clean`` (B, C, H, W), record_len
+    all ones (B,)). The cooperation control: the same model with every CAV feature removed, fed to
+    ``model.forward_features`` exactly like a batch built from the ego agent alone."""
+    rl = torch.as_tensor(record_len, dtype=torch.long).reshape(-1).cpu()
+    return clean[ego_indices(rl).to(clean.device)], torch.ones_like(rl)
+
+
 __all__ = [
     "AttFuse",
     "AveFuse",
@@ -287,6 +295,7 @@ __all__ = [
     "cav_uncertainty",
     "check_record_len",
     "ego_indices",
+    "ego_only_features",
     "fusion_names",
     "non_ego_mask",
     "pad_by_sample",
@@ -294,11 +303,3 @@ __all__ = [
     "split_by_sample",
 ]
 
-
-def ego_only_features(clean: torch.Tensor, record_len) -> tuple[torch.Tensor, torch.Tensor]:
-    """Each sample reduced to its ego agent: (the ego rows of ``clean`` (B, C, H, W), record_len
-    all ones (B,)). The cooperation control: the same model with every CAV feature removed, fed to
-    ``model.forward_features`` exactly like a batch built from the ego agent alone."""
-    rl = torch.as_tensor(record_len, dtype=torch.long).reshape(-1).cpu()
-    starts = torch.cumsum(rl, 0) - rl  # the ego is the first agent of each sample
-    return clean[starts.to(clean.device)], torch.ones_like(rl)

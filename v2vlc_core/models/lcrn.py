@@ -161,6 +161,16 @@ class UNetTrunk(nn.Module):
         return h
 
 
+def _check_repair_args(kernel_size: int, levels: int, base_channels: int) -> None:
+    """The arguments both repair networks share: an odd kernel size, 1..4 U-Net levels, a width."""
+    if kernel_size < 1 or kernel_size % 2 == 0:
+        raise ConfigError(f"model.lcrn.kernel_size: must be a positive odd integer, got {kernel_size}")
+    if levels not in (1, 2, 3, 4):
+        raise ConfigError(f"model.lcrn.levels: must be 1..4, got {levels}")
+    if base_channels < 1:
+        raise ConfigError(f"model.lcrn.base_channels: must be >= 1, got {base_channels}")
+
+
 def _trunk_keys_hook(state_dict, prefix, *args):
     """Checkpoints written before the U-Net moved into ``trunk`` name its layers
     ``<prefix>enc.*`` / ``down.*`` / ``dec.*``; rename them so those checkpoints still load."""
@@ -194,14 +204,11 @@ class LCRN(nn.Module):
         max_log_scale: float = 8.0,
     ):
         super().__init__()
-        if kernel_size < 1 or kernel_size % 2 == 0:
-            raise ConfigError(f"model.lcrn.kernel_size: must be a positive odd integer, got {kernel_size}")
-        if levels not in (1, 2, 3, 4):
-            raise ConfigError(f"model.lcrn.levels: must be 1..4, got {levels}")
+        _check_repair_args(kernel_size, levels, base_channels)
         if kernel_norm not in _KERNEL_NORMS:
             raise ConfigError(f"model.lcrn.kernel_norm: {kernel_norm!r} is not one of {_KERNEL_NORMS}")
-        if base_channels < 1 or max_log_scale <= 0:
-            raise ConfigError("model.lcrn: base_channels must be >= 1 and max_log_scale > 0")
+        if max_log_scale <= 0:
+            raise ConfigError(f"model.lcrn: max_log_scale must be > 0, got {max_log_scale}")
         self.channels = channels
         self.kernel_size = kernel_size
         self.kernel_norm = kernel_norm
@@ -209,9 +216,8 @@ class LCRN(nn.Module):
         self.max_log_scale = float(max_log_scale)
         self.trunk = UNetTrunk(channels, base_channels, levels)
         self._register_load_state_dict_pre_hook(_trunk_keys_hook)
-        widths = [base_channels]
         kk = kernel_size * kernel_size
-        self.kernel_head = nn.Conv2d(widths[0], kk, 1)
+        self.kernel_head = nn.Conv2d(base_channels, kk, 1)
         nn.init.zeros_(self.kernel_head.weight)
         with torch.no_grad():
             bias = torch.zeros(kk)
@@ -220,7 +226,7 @@ class LCRN(nn.Module):
             elif kk > 1:
                 bias[kk // 2] = math.log(0.9 * (kk - 1) / 0.1)  # softmax weight 0.9 on the centre tap
             self.kernel_head.bias.copy_(bias)
-        self.scale_head = nn.Conv2d(widths[0], 1, 1) if predict_uncertainty else None
+        self.scale_head = nn.Conv2d(base_channels, 1, 1) if predict_uncertainty else None
 
     def predict(self, x: torch.Tensor):
         """Return (kernels (N, k*k, H, W) after normalisation, raw log-scale or None)."""
@@ -303,7 +309,7 @@ class ElementLCRN(nn.Module):
     other channels. The kept probabilities come from ``stages`` detection stages (``_KeptStage``):
     stage 1 looks at the damaged feature; every later stage at [k . S, k] of the stage before,
     where the noise it found is already removed, so its context is far cleaner (measured on real
-    shared features: see the LCRN notes in docs/). Every stage's logits are trained by a BCE
+    shared features: shared/notes/lossy-feature-statistics.md). Every stage's logits are trained by a BCE
     against the channel's true mask (``lost_mask_bce``; the mask is known in training), the
     repaired feature by the paper's L1.
 
@@ -318,10 +324,7 @@ class ElementLCRN(nn.Module):
     def __init__(self, channels: int, kernel_size: int = 5, base_channels: int = 32, levels: int = 3,
                  predict_uncertainty: bool = True, hidden: int = 16, context: int = 8, stages: int = 2):
         super().__init__()
-        if kernel_size < 1 or kernel_size % 2 == 0:
-            raise ConfigError(f"model.lcrn.kernel_size: must be a positive odd integer, got {kernel_size}")
-        if levels not in (1, 2, 3, 4):
-            raise ConfigError(f"model.lcrn.levels: must be 1..4, got {levels}")
+        _check_repair_args(kernel_size, levels, base_channels)
         if stages < 1:
             raise ConfigError(f"model.lcrn.stages: must be >= 1, got {stages}")
         self.channels = channels
