@@ -33,18 +33,31 @@ SWEEP = [round(0.1 * i, 1) for i in range(11)]
 REPAIR_PS = (0.1, 0.3, 0.5, 0.7, 1.0)
 
 
-def _gain(run: dict, key: str) -> dict:
-    return run["cooperation_gain"][key]
+def _coop(ckpt, split, channel, ps, bootstrap: int):
+    """(cooperation record, the frames of its first run) of a checkpoint on a split."""
+    from v2vlc_core.eval.controls import cooperation_frames, cooperation_record
+
+    cfg, state, runs, ego_frames, t0 = cooperation_frames(ckpt, split, channel=channel, ps=ps, progress=False)
+    return cooperation_record(runs, ego_frames, cfg, state, 0, ckpt, split, t0, bootstrap=bootstrap), runs[0][2]
 
 
-def measure(ckpt, reference, control, split, bootstrap: int, no_fusion=None) -> dict:
-    """All measurements of one split (see the module docstring)."""
-    from v2vlc_core.eval.controls import cooperation_checkpoint, repair_stats_checkpoint
+def _difference(mine, theirs, bootstrap: int) -> dict:
+    """Paired AP difference mine - theirs: the same frames and, with the same seed and data, the
+    same corruption draws for both models."""
+    from v2vlc_core.eval.bootstrap import bootstrap_ap_difference
+
+    diff = bootstrap_ap_difference(mine, theirs, bootstrap=bootstrap)
+    return {k: diff[k] for k in ("ap_30", "ap_50", "ap_70")}
+
+
+def measure(ckpt, reference, control, split, bootstrap: int, no_fusion=None):
+    """All measurements of one split (see the module docstring); returns (them, the checked
+    model's Lossy U[0,1] frames, for --compare)."""
+    from v2vlc_core.eval.controls import repair_stats_checkpoint
     from v2vlc_core.eval.evaluate import evaluate_checkpoint
 
-    coop = cooperation_checkpoint(ckpt, split, channel="lossy", ps=[None] + SWEEP, bootstrap=bootstrap,
-                                  progress=False)
-    ref = cooperation_checkpoint(reference, split, channel="ideal", bootstrap=bootstrap, progress=False)
+    coop, mine = _coop(ckpt, split, "lossy", [None] + SWEEP, bootstrap)
+    ref, _ = _coop(reference, split, "ideal", [None], bootstrap)
     out = {"split": str(split), "method": coop["method"], "frames": coop["frames"], "scenes": coop["scenes"],
            "ego_only": {k: coop["ego_only"][k] for k in ("ap_30", "ap_50", "ap_70")},
            "lossy": {k: coop["runs"][0][k] for k in ("ap_30", "ap_50", "ap_70", "cooperation_gain")},
@@ -58,36 +71,23 @@ def measure(ckpt, reference, control, split, bootstrap: int, no_fusion=None) -> 
         res, _ = evaluate_checkpoint(no_fusion, split, channel="ideal", progress=False)
         out["no_fusion"] = {"checkpoint": str(no_fusion), **{k: res[k] for k in ("ap_30", "ap_50", "ap_70")}}
     if control:
-        out["control"] = versus(ckpt, control, split, bootstrap)
-    return out
+        res, theirs = evaluate_checkpoint(control, split, channel="lossy", p=None, seed=0, progress=False)
+        out["control"] = {"checkpoint": str(control), **{k: res[k] for k in ("ap_30", "ap_50", "ap_70")},
+                          "difference": _difference(mine, theirs, bootstrap)}
+    return out, mine
 
 
-def versus(ckpt, other, split, bootstrap: int) -> dict:
-    """AP of ``other`` under Lossy U[0,1] and the paired difference checked minus other: the same
-    frames and, with the same seed and data, the same corruption draws for both models."""
-    from v2vlc_core.eval.bootstrap import bootstrap_ap_difference
-    from v2vlc_core.eval.evaluate import evaluate_checkpoint
-
-    _, mine = evaluate_checkpoint(ckpt, split, channel="lossy", p=None, seed=0, progress=False)
-    res, theirs = evaluate_checkpoint(other, split, channel="lossy", p=None, seed=0, progress=False)
-    diff = bootstrap_ap_difference(mine, theirs, bootstrap=bootstrap)
-    return {"checkpoint": str(other), **{k: res[k] for k in ("ap_30", "ap_50", "ap_70")},
-            "difference": {k: diff[k] for k in ("ap_30", "ap_50", "ap_70")}}
-
-
-def compared(checked, ckpt, split, bootstrap: int) -> dict:
+def compared(mine, ckpt, split, bootstrap: int) -> dict:
     """Another checkpoint for --compare: its cooperation gain under Lossy U[0,1] and per fixed p,
-    and the checked model's paired AP difference to it under Lossy U[0,1]."""
-    from v2vlc_core.eval.controls import cooperation_checkpoint
-
-    coop = cooperation_checkpoint(ckpt, split, channel="lossy", ps=[None] + SWEEP, bootstrap=bootstrap,
-                                  progress=False)
+    and the checked model's paired AP difference to it under Lossy U[0,1] (``mine``: the checked
+    model's Lossy U[0,1] frames of this split)."""
+    coop, theirs = _coop(ckpt, split, "lossy", [None] + SWEEP, bootstrap)
     return {"checkpoint": str(ckpt), "method": coop["method"], "scheme": coop["scheme"],
             "ego_only": {k: coop["ego_only"][k] for k in ("ap_50", "ap_70")},
             "lossy": {k: coop["runs"][0][k] for k in ("ap_50", "ap_70", "cooperation_gain")},
             "sweep": [{"p": p, "ap_50": r["ap_50"], "ap_70": r["ap_70"], "cooperation_gain": r["cooperation_gain"]}
                       for p, r in zip(SWEEP, coop["runs"][1:])],
-            "checked_minus_this": versus(checked, ckpt, split, bootstrap)["difference"]}
+            "checked_minus_this": _difference(mine, theirs, bootstrap)}
 
 
 def targets(split: dict) -> list[tuple[str, bool, str]]:
@@ -167,9 +167,9 @@ def main(argv=None) -> int:
     all_met = True
     for split in args.splits:
         print(f"[cooperation] {split} ...", file=sys.stderr, flush=True)
-        m = measure(args.checkpoint, args.reference, args.control, split, args.bootstrap, args.no_fusion)
+        m, mine = measure(args.checkpoint, args.reference, args.control, split, args.bootstrap, args.no_fusion)
         m["targets"] = [{"target": t, "met": ok, "numbers": n} for t, ok, n in targets(m)]
-        m["compare"] = [compared(args.checkpoint, c, split, args.bootstrap) for c in args.compare]
+        m["compare"] = [compared(mine, c, split, args.bootstrap) for c in args.compare]
         result["splits"].append(m)
         e, lo = m["ego_only"], m["lossy"]
         print(f"\n{split} ({m['frames']} frames, {m['scenes']} scenes): Lossy U[0,1] AP@0.5 / AP@0.7 "

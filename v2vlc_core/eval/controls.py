@@ -67,6 +67,17 @@ def cooperation_checkpoint(ckpt: str | Path, data_dir: str | Path, channel: str 
     """Load a checkpoint and measure its cooperation gain on a split: one run with CAVs per p in
     ``ps`` (None: p ~ U[0,1] per CAV per frame; ignored by the ideal channel) and the ego-only run,
     all in one pass (each frame encoded once). Returns :func:`cooperation_record`'s dict."""
+    cfg, state, runs, ego_frames, t0 = cooperation_frames(ckpt, data_dir, channel=channel, ps=ps, seed=seed,
+                                                          max_frames=max_frames, progress=progress)
+    return cooperation_record(runs, ego_frames, cfg, state, seed, ckpt, data_dir, t0, bootstrap=bootstrap,
+                              bootstrap_seed=bootstrap_seed, confidence=confidence, opencood_order=opencood_order)
+
+
+def cooperation_frames(ckpt: str | Path, data_dir: str | Path, channel: str = "ideal", ps=(None,), seed: int = 0,
+                       max_frames: int = 0, progress: bool = True):
+    """The frames behind :func:`cooperation_checkpoint`, for callers that also compare them with
+    another model's: ``(cfg, state, runs [(channel, p, frames)], ego_frames, started)``. Run j's
+    frames are exactly ``evaluate_checkpoint(ckpt, data_dir, channel, ps[j], seed)``'s."""
     from ..checkpoint import load_model
 
     model, cfg, state = load_model(ckpt)
@@ -76,8 +87,7 @@ def cooperation_checkpoint(ckpt: str | Path, data_dir: str | Path, channel: str 
     jobs = [(channel, p) for p in ps] + [("ideal", None, True)]
     per_job = run_inference_jobs(model, loader, jobs, seed=seed, progress=progress, desc="cooperation")
     runs = [(channel, p, frames) for p, frames in zip(ps, per_job[:-1])]
-    return cooperation_record(runs, per_job[-1], cfg, state, seed, ckpt, data_dir, t0, bootstrap=bootstrap,
-                              bootstrap_seed=bootstrap_seed, confidence=confidence, opencood_order=opencood_order)
+    return cfg, state, runs, per_job[-1], t0
 
 
 def _p_text(p) -> str:
