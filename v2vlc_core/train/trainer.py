@@ -120,7 +120,7 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
         for batch in bar:
             batch = _to_device(batch, device)
             out = train_model(batch, channel_mode=channel_mode, p=None, generator=channel_gen,
-                              ideal_share=cfg.channel.train_ideal_share if scheme == "lossy" else 0.0)
+                              ideal_share=cfg.channel.train_ideal_share)  # no effect in Scheme I (ideal)
             total, parts = model.loss(out, batch)
             optim.zero_grad(set_to_none=True)
             total.backward()
