@@ -56,3 +56,32 @@ def test_x1_to_x2_against_explicit_matrices():
     got = transform_points(x1_to_x2(a, b), np.array([[*in_a, 0.3]]))
     assert np.allclose(got[0, :3], (np.linalg.inv(tb) @ w)[:3]) and got[0, 3] == 0.3
     assert np.allclose(x1_to_x2(a, b) @ x1_to_x2(b, a), np.eye(4))
+
+
+def test_transform_boxes_matches_refit_corners():
+    """A box moved by a pose change keeps its size; its corners are the moved corners."""
+    from v2vlc_core.geometry.boxes import box_corners_3d, transform_boxes
+    from v2vlc_core.geometry.poses import transform_points, x1_to_x2
+
+    boxes = np.array([[3.0, -2.0, 0.5, 4.5, 1.9, 1.6, 0.3], [-10.0, 7.0, 0.2, 4.0, 2.0, 1.5, -2.9]])
+    T = x1_to_x2([5.0, 1.0, 1.8, 0.0, 40.0, 0.0], [-3.0, 2.0, 1.7, 0.0, -75.0, 0.0])
+    moved = transform_boxes(boxes, T)
+    assert np.allclose(moved[:, 3:6], boxes[:, 3:6])
+    corners = box_corners_3d(boxes).reshape(-1, 3)
+    want = transform_points(T, np.c_[corners, np.zeros(len(corners))])[:, :3].reshape(2, 8, 3)
+    got = box_corners_3d(moved)
+    # same corner set (the order may rotate with the yaw wrap)
+    for g, w in zip(got, want):
+        d = np.linalg.norm(g[:, None] - w[None], axis=-1).min(1)
+        assert d.max() < 1e-9
+
+
+def test_cavs_in_range_rule():
+    """Range first, then the max_cav cap in stacking order; far or pose-less CAVs are dropped."""
+    from v2vlc_core.scenes.cooperative import cavs_in_range
+
+    ego = [0.0, 0.0, 0, 0, 0, 0]
+    cands = [(1, [10.0, 0.0]), (2, [100.0, 0.0]), (3, [0.0, 69.9]), (4, [float("inf"), 0.0]), (5, [1.0, 1.0])]
+    assert cavs_in_range(ego, cands, max_cav=5, comm_range=70.0) == ([1, 3, 5], [2, 4])
+    assert cavs_in_range(ego, cands, max_cav=3, comm_range=70.0) == ([1, 3], [2, 4, 5])
+    assert cavs_in_range(ego, [], max_cav=5, comm_range=70.0) == ([], [])

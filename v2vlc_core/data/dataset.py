@@ -16,7 +16,7 @@ import torch
 
 from ..config import ExperimentConfig
 from ..errors import SceneFormatError
-from ..eval.ap import filter_to_range
+from ..geometry.boxes import range_mask
 from ..scenes.cooperative import build_cooperative_frame
 from ..scenes.opv2v import list_scenarios
 from .batch import make_batch
@@ -64,7 +64,7 @@ class CoopDataset(torch.utils.data.Dataset):
         if self.train:
             gt = gt[_centres_in_range(gt, self.cfg.pillars.lidar_range)]
         else:
-            gt = filter_to_range(gt, self.cfg.data.eval_range)
+            gt = gt[range_mask(gt, self.cfg.data.eval_range, SceneFormatError)]
         item = {
             "points": [np.asarray(p, dtype=np.float32) for p in frame.points_ego],
             "gt_boxes": gt,

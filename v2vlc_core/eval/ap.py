@@ -25,7 +25,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 
 from v2vlc_core.errors import V2VLCError
-from v2vlc_core.geometry.boxes import as_boxes, box_corners_bev
+from v2vlc_core.geometry.boxes import as_boxes, range_mask
 from v2vlc_core.geometry.iou import rotated_iou_bev
 
 
@@ -37,24 +37,9 @@ def _boxes(x, what: str) -> np.ndarray:
     return as_boxes(x, f"ap: {what}", EvalError)
 
 
-def _xy_range(eval_range) -> tuple[float, float, float, float]:
-    r = [float(v) for v in eval_range]
-    if len(r) == 6:  # lidar_range layout [x_min, y_min, z_min, x_max, y_max, z_max]
-        r = [r[0], r[1], r[3], r[4]]
-    if len(r) != 4 or not (r[0] < r[2] and r[1] < r[3]):
-        raise EvalError(f"ap: eval_range must be [x_min, y_min, x_max, y_max] (or a 6-value lidar range) "
-                        f"with min < max, got {list(eval_range)}")
-    return r[0], r[1], r[2], r[3]
-
-
 def in_range_mask(boxes, eval_range) -> np.ndarray:
-    """(N,) bool: all four BEV corners of the box inside the range (bounds inclusive)."""
-    b = _boxes(boxes, "boxes")
-    x0, y0, x1, y1 = _xy_range(eval_range)
-    if b.shape[0] == 0:
-        return np.zeros(0, dtype=bool)
-    c = box_corners_bev(b)
-    return ((c[..., 0] >= x0) & (c[..., 0] <= x1) & (c[..., 1] >= y0) & (c[..., 1] <= y1)).all(axis=1)
+    """(N,) bool: the box inside ``eval_range`` (:func:`v2vlc_core.geometry.boxes.range_mask`)."""
+    return range_mask(boxes, eval_range, EvalError)
 
 
 def filter_to_range(boxes, eval_range) -> np.ndarray:

@@ -57,6 +57,37 @@ def box_corners_bev(boxes: np.ndarray) -> np.ndarray:
     return np.stack([rx + boxes[:, None, 0], ry + boxes[:, None, 1]], axis=-1)
 
 
+def range_mask(boxes, eval_range, error: type[Exception] = ValueError) -> np.ndarray:
+    """(N,) bool: all four BEV corners of each box inside ``eval_range`` (bounds inclusive).
+
+    ``eval_range`` is ``[x_min, y_min, x_max, y_max]`` or a 6-value lidar range whose z is ignored
+    (OpenCOOD's GT crop). The one range test: ground truth, detections and scene statistics use it.
+    """
+    b = as_boxes(boxes, "boxes", error)
+    r = [float(v) for v in eval_range]
+    if len(r) == 6:  # lidar_range layout [x_min, y_min, z_min, x_max, y_max, z_max]
+        r = [r[0], r[1], r[3], r[4]]
+    if len(r) != 4 or not (r[0] < r[2] and r[1] < r[3]):
+        raise error(f"eval_range must be [x_min, y_min, x_max, y_max] (or a 6-value lidar range) "
+                    f"with min < max, got {list(eval_range)}")
+    if b.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    x0, y0, x1, y1 = r
+    c = box_corners_bev(b)
+    return ((c[..., 0] >= x0) & (c[..., 0] <= x1) & (c[..., 1] >= y0) & (c[..., 1] <= y1)).all(axis=1)
+
+
+def transform_boxes(boxes, T: np.ndarray) -> np.ndarray:
+    """(M, 7) boxes in frame A -> frame B under the 4x4 ``T`` (A -> B): the centre is moved, the
+    yaw re-fitted from the rotated length axis (as :func:`vehicle_to_box` does), sizes kept."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    R = np.asarray(T, dtype=np.float64)[:3, :3]
+    centres = b[:, :3] @ R.T + np.asarray(T, dtype=np.float64)[:3, 3]
+    axis = np.stack([np.cos(b[:, 6]), np.sin(b[:, 6]), np.zeros(len(b))], axis=1) @ R.T
+    yaw = wrap_angle(np.arctan2(axis[:, 1], axis[:, 0]))
+    return np.concatenate([centres, b[:, 3:6], yaw[:, None]], axis=1)
+
+
 def box_corners_3d(boxes: np.ndarray) -> np.ndarray:
     """(N, 7) boxes -> (N, 8, 3) corners: the 4 BEV corners at the bottom, then at the top."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import SceneFormatError
-from ..geometry.boxes import box_corners_bev, vehicle_to_box
+from ..geometry.boxes import vehicle_to_box
 from ..geometry.poses import planar_distance, pose_to_matrix, transform_points, x1_to_x2
 
 # Points on the CAV's own body, in its LiDAR frame (OpenCOOD's mask_ego_points).
@@ -66,33 +66,32 @@ def labels_to_boxes(vehicles: dict, world_to_frame: np.ndarray):
     return boxes, ids
 
 
-def boxes_inside_range(boxes: np.ndarray, eval_range) -> np.ndarray:
-    """(M,) bool: the box's four BEV corners all lie in `[x0, y0, x1, y1]` (OpenCOOD's GT crop)."""
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
-    if len(boxes) == 0:
-        return np.zeros(0, dtype=bool)
-    x0, y0, x1, y1 = (float(v) for v in eval_range)
-    c = box_corners_bev(boxes)
-    return ((c[..., 0] >= x0) & (c[..., 0] <= x1) & (c[..., 1] >= y0) & (c[..., 1] <= y1)).all(1)
+def cavs_in_range(ego_pose, candidates, max_cav: int, comm_range: float) -> tuple[list, list]:
+    """(kept ids, dropped ids) of ``candidates`` = ``[(cav_id, pose), ...]`` (ego excluded, in
+    stacking order): a CAV is fused when its planar distance to the ego is within ``comm_range``
+    and fewer than ``max_cav`` agents, the ego included, are kept. The one CAV-selection rule,
+    used by offline frames, the ego node and the graph's ground truth."""
+    kept, dropped = [], []
+    for cav_id, pose in candidates:
+        if len(kept) + 1 < max_cav and planar_distance(pose, ego_pose) <= comm_range:
+            kept.append(cav_id)
+        else:
+            dropped.append(cav_id)
+    return kept, dropped
 
 
 def select_cavs(scenario, ts, ego_id=None, max_cav: int = 5, comm_range: float = 70.0):
-    """(cav_ids ego first, poses (A, 6)): CAVs within `comm_range` (planar distance between LiDAR
-    poses) of the ego, in sorted id order, at most `max_cav` including the ego."""
+    """(cav_ids ego first, poses (A, 6)): :func:`cavs_in_range` over the scenario's CAVs in sorted
+    id order, from their LiDAR poses."""
     ego = scenario.cav_ids[0] if ego_id is None else int(ego_id)
     if ego not in scenario.cav_ids:
         raise SceneFormatError(f"{scenario.path}: ego {ego} is not a CAV of the scenario "
                                f"(have {scenario.cav_ids})")
-    ego_pose = scenario.read_pose(ego, ts)
-    ids, poses = [ego], [ego_pose]
-    for cav in scenario.cav_ids:
-        if cav == ego or len(ids) >= max_cav:
-            continue
-        pose = scenario.read_pose(cav, ts)
-        if planar_distance(pose, ego_pose) <= comm_range:
-            ids.append(cav)
-            poses.append(pose)
-    return ids, np.stack(poses)
+    poses = {c: scenario.read_pose(c, ts) for c in scenario.cav_ids}
+    kept, _ = cavs_in_range(poses[ego], [(c, poses[c]) for c in scenario.cav_ids if c != ego],
+                            max_cav, comm_range)
+    ids = [ego] + kept
+    return ids, np.stack([poses[c] for c in ids])
 
 
 def build_cooperative_frame(scenario, ts, max_cav: int = 5, comm_range: float = 70.0,

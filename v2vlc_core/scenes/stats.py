@@ -7,8 +7,8 @@ does (>= 1 of its points inside). If it is small, cooperation is not needed on t
 
 import numpy as np
 
-from ..geometry.boxes import points_in_boxes
-from .cooperative import boxes_inside_range, build_cooperative_frame
+from ..geometry.boxes import points_in_boxes, range_mask
+from .cooperative import build_cooperative_frame
 from .opv2v import open_scenes
 
 CPU_EVAL_RANGE = (-57.6, -28.8, 57.6, 28.8)  # cpu_base.yaml data.eval_range (a test checks they agree)
@@ -74,14 +74,14 @@ def scene_stats(path, eval_range=CPU_EVAL_RANGE, max_cav: int = 5, comm_range: f
             gtb = f.gt_boxes[keep]
             union = np.zeros(len(gtb), bool)
             for r in ranges.values():
-                union |= boxes_inside_range(gtb, r)
+                union |= range_mask(gtb, r)
             sel = gtb[union]
             ego_hit = box_hit_counts(f.points_ego[0], sel, margin) > 0
             other_hit = np.zeros(len(sel), bool)
             for p in f.points_ego[1:]:
                 other_hit |= box_hit_counts(p, sel, margin) > 0
             for k, r in ranges.items():
-                m = boxes_inside_range(sel, r)
+                m = range_mask(sel, r)
                 a = acc[k]
                 a["gt"] += int(m.sum())
                 a["ego_visible"] += int((m & ego_hit).sum())

@@ -55,6 +55,7 @@ from sensor_msgs.msg import PointCloud2
 from v2vlc_msgs.msg import Detection3D, Detection3DArray, FeatureMap, VehicleMeta
 from visualization_msgs.msg import Marker, MarkerArray
 
+from v2vlc_core.scenes.cooperative import cavs_in_range
 from v2vlc_ros.node_util import (
     DYN,
     QOS,
@@ -252,16 +253,11 @@ class EgoNode(Node):
                 self.get_logger().error(f"frame {fr.stamp_ns}: {exc!r}")
 
     def _in_range(self, fr) -> tuple[list, list]:
-        ego_pose = fr.ego["pose"]
-        used, out = [], []
-        for cid, feat, mask in fr.cavs:
-            x, y = self.sender_xy.get((cid, fr.stamp_ns), (math.inf, math.inf))
-            if math.hypot(x - float(ego_pose[0]), y - float(ego_pose[1])) <= self.comm_range \
-                    and len(used) + 1 < self.max_cav:
-                used.append((cid, feat, mask))
-            else:
-                out.append(cid)
-        return used, out
+        far = (math.inf, math.inf)   # a CAV whose pose never arrived is never in range
+        poses = [(i, self.sender_xy.get((cid, fr.stamp_ns), far)) for i, (cid, _, _) in enumerate(fr.cavs)]
+        kept = set(cavs_in_range(fr.ego["pose"], poses, self.max_cav, self.comm_range)[0])
+        return ([c for i, c in enumerate(fr.cavs) if i in kept],
+                [c[0] for i, c in enumerate(fr.cavs) if i not in kept])
 
     def _emit(self, fr) -> None:
         t0 = time.perf_counter()

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import signal
 import socket
@@ -419,34 +418,27 @@ class Supervisor:
 def gt_from_bag(bag, ego: int, cfg, n_frames: int) -> dict:
     """Cooperative ground truth from a scene bag alone: the in-range CAVs' boxes (each in its own
     LiDAR frame in the bag) moved into the ego frame, de-duplicated by actor id in CAV order, and
-    cropped to the evaluation range - the rule of ``build_cooperative_frame`` + the dataset.
-    Boxes are re-fitted from transformed corners' length axis, so this equals the scene-folder
-    path up to float round-off on flat scenes (tilted frames may differ slightly in z/yaw)."""
+    cropped to the evaluation range - the rules of ``build_cooperative_frame`` + the dataset
+    (``cavs_in_range``, ``range_mask``). Boxes are re-fitted from the transformed length axis, so
+    this equals the scene-folder path up to float round-off on flat scenes."""
     import numpy as np
 
     from v2vlc_core.eval.ap import filter_to_range
-    from v2vlc_core.geometry.poses import planar_distance, transform_points, x1_to_x2
+    from v2vlc_core.geometry.boxes import transform_boxes
+    from v2vlc_core.geometry.poses import x1_to_x2
+    from v2vlc_core.scenes.cooperative import cavs_in_range
 
     out = {}
     for i, ts in enumerate(bag.timestamps[:n_frames]):
-        ego_fr = bag.frames[(ego, ts)]
-        ids = [ego]
-        for c in bag.cav_ids:
-            if c == ego or len(ids) >= cfg.data.max_cav:
-                continue
-            if planar_distance(bag.frames[(c, ts)].lidar_pose, ego_fr.lidar_pose) <= cfg.data.comm_range:
-                ids.append(c)
-        merged: dict[int, list] = {}
+        ego_pose = bag.frames[(ego, ts)].lidar_pose
+        others = [(c, bag.frames[(c, ts)].lidar_pose) for c in bag.cav_ids if c != ego]
+        ids = [ego] + cavs_in_range(ego_pose, others, cfg.data.max_cav, cfg.data.comm_range)[0]
+        merged: dict[int, np.ndarray] = {}
         for c in ids:
             fr = bag.frames[(c, ts)]
-            T = x1_to_x2(fr.lidar_pose, ego_fr.lidar_pose)
-            for b, oid in zip(fr.gt_boxes, fr.gt_ids):
-                if int(oid) in merged:
-                    continue   # same actor: the first CAV's label, as offline
-                c_e = transform_points(T, np.array([[b[0], b[1], b[2], 0.0]]))[0]
-                ax = T[:3, :3] @ np.array([math.cos(b[6]), math.sin(b[6]), 0.0])
-                yaw = (math.atan2(ax[1], ax[0]) + math.pi) % (2 * math.pi) - math.pi
-                merged[int(oid)] = [c_e[0], c_e[1], c_e[2], b[3], b[4], b[5], yaw]
+            boxes = transform_boxes(fr.gt_boxes, x1_to_x2(fr.lidar_pose, ego_pose))
+            for b, oid in zip(boxes, fr.gt_ids):
+                merged.setdefault(int(oid), b)   # same actor: the first CAV's label, as offline
         arr = np.asarray([merged[k] for k in sorted(merged)], dtype=np.float64).reshape(-1, 7)  # by actor id
         out[i] = (filter_to_range(arr.astype(np.float32), cfg.data.eval_range), ids)
     return out
