@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 from .errors import ResultsFormatError
+from .viz import pyplot
 
 NAMES = {"cpu_none": "No Fusion", "cpu_fcooper": "F-Cooper", "cpu_v2vnet": "V2VNet", "cpu_attfuse": "AttFuse (OPV2V)",
          "cpu_v2vam": "V2VAM", "cpu_avefuse": "AveFuse", "cpu_v2vam_wo_intra": "V2VAM w/o Intra",
@@ -79,10 +80,7 @@ def _table(evals, rows, scheme, channels, paper_table, title, base: dict | None 
 def plot_curves(results: dict, out_png: Path,
                 title: str = "Digital-twin test split: AP versus feature loss probability") -> None:
     """AP@0.5 and AP@0.7 against a fixed Lossy p, with No Fusion as a line."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     evals = [e for e in results["evals"] if e["sweep"]]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))

@@ -9,6 +9,7 @@ driving direction). Reusable for detections: pass `pred_boxes` / `pred_scores`.
 import numpy as np
 
 from ..geometry.boxes import box_corners_bev
+from . import pyplot
 
 CAV_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink",
                "tab:olive", "tab:cyan")
@@ -36,10 +37,7 @@ def draw_bev(points_list, gt_boxes=None, pred_boxes=None, pred_scores=None, cav_
     `view_range` / `eval_range`: `[x0, y0, x1, y1]` (the latter drawn as a dashed rectangle).
     Points are subsampled deterministically (every k-th) to at most `max_points` per CAV.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     if ax is None:
         fig, ax = plt.subplots(figsize=(12, 7), dpi=110)
@@ -85,7 +83,7 @@ def draw_bev(points_list, gt_boxes=None, pred_boxes=None, pred_scores=None, cav_
 def render_coop_frame(frame, out_path, view_range=(-100.0, -50.0, 100.0, 50.0), eval_range=None,
                       pred_boxes=None, pred_scores=None, title=None):
     """Save the BEV picture of a `CoopFrame` (scenes.cooperative) to `out_path` (PNG, ...)."""
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from ..geometry.poses import x1_to_x2
 

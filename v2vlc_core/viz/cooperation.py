@@ -4,15 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from . import pyplot
+
 
 def plot_cooperation(result: dict, path) -> None:
     """Cooperation gain (AP@0.5 and AP@0.7) against p from a ``v2vlc bench cooperation`` result:
     one panel per split and threshold, the checked checkpoint and every compared one, shaded 95 %
     intervals; 0 is each model's own ego-only output."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     splits = result["splits"]
     fig, axes = plt.subplots(len(splits), 2, figsize=(10, 3.6 * len(splits)), squeeze=False)
