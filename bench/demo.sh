@@ -31,7 +31,6 @@ offline_eval $CK/cpu_v2vam_elcrn__lossy.pt --channel lossy --cooperation --boots
 $PY - "$OUT" "$SCENE" <<'PY'
 import json, sys
 from pathlib import Path
-import numpy as np
 out, scene = Path(sys.argv[1]), sys.argv[2]
 rows = [("No Fusion, real-time scale (offline)", json.loads((out / "nofusion_rt.json").read_text())),
         ("No Fusion, study scale (offline)", json.loads((out / "nofusion.json").read_text())),
@@ -54,15 +53,6 @@ for name, d in graph.items():
     e, g5, g7 = d["ap_ego_only"], d["cooperation_gain"]["ap_50"], d["cooperation_gain"]["ap_70"]
     print(f"  {name:7s} ego only AP@0.5 {e['ap_50']:.4f} AP@0.7 {e['ap_70']:.4f}; gain AP@0.5 {g5['value']:+.4f} "
           f"[{g5['lo']:+.4f}, {g5['hi']:+.4f}], AP@0.7 {g7['value']:+.4f} [{g7['lo']:+.4f}, {g7['hi']:+.4f}]")
-from v2vlc_core.scenes.cooperative import build_cooperative_frame
-from v2vlc_core.scenes.opv2v import Scenario
-from v2vlc_core.viz.bev import draw_bev
-d = json.loads((out / "ideal.json").read_text())
-f0 = d["frames"][0]
-cf = build_cooperative_frame(Scenario(scene), f0["timestamp"])
-fig = draw_bev(cf.points_ego, gt_boxes=np.asarray(f0["gt_boxes"]).reshape(-1, 7),
-               pred_boxes=np.asarray(f0["pred_boxes"]).reshape(-1, 7), pred_scores=f0["pred_scores"],
-               title=f"{f0['scenario']} {f0['timestamp']} (ideal channel, ROS graph)")
-fig.savefig(out / "bev_frame0.png", dpi=110)
-print(f"BEV picture: {out / 'bev_frame0.png'}; recorded MCAP: {out / 'ideal.mcap'}")
+print(f"recorded MCAP: {out / 'ideal.mcap'}")
 PY
+$V scenes show "$SCENE" --frame 0 --detections $OUT/ideal.json --scores --out $OUT/bev_frame0.png

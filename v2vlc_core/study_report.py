@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from .errors import ResultsFormatError
-from .viz import pyplot
+from .viz import method_colour, pyplot
 
 NAMES = {"cpu_none": "No Fusion", "cpu_fcooper": "F-Cooper", "cpu_v2vnet": "V2VNet", "cpu_attfuse": "AttFuse (OPV2V)",
          "cpu_v2vam": "V2VAM", "cpu_avefuse": "AveFuse", "cpu_v2vam_wo_intra": "V2VAM w/o Intra",
@@ -96,16 +96,17 @@ def plot_curves(results: dict, out_png: Path,
                 ax.axhline(es[0][metric], color="black", ls="--", label="No Fusion")
                 continue
             ax.plot([e["p"] for e in es], [e[metric] for e in es], marker="o", ms=3, label=label,
-                    ls=":" if scheme == "ideal" else "-")
+                    ls=":" if scheme == "ideal" else "-", color=method_colour(config))
         ax.set_xlabel("fixed loss probability p (Lossy)")
         ax.set_ylabel(metric.replace("ap_", "AP@0."))
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
-    axes[1].legend(fontsize=7, loc="lower left")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7, frameon=False)
     fig.suptitle(title)
     fig.tight_layout()
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
+    fig.savefig(out_png, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 

@@ -73,10 +73,17 @@ def _show(args) -> int:
     ts = sc.timestamps[args.frame]
     f = build_cooperative_frame(sc, ts, max_cav=args.max_cav, comm_range=args.comm_range,
                                 ego_id=args.ego)
-    r = args.view
-    render_coop_frame(f, args.out, view_range=r, eval_range=args.eval_range or _cpu_eval_range())
+    pred_boxes = pred_scores = None
+    if args.detections:
+        from ..eval.dump import find_frame, read_detections
+
+        det = find_frame(read_detections(args.detections), sc.name, ts, args.detections)
+        pred_boxes, pred_scores = det["pred_boxes"], det["pred_scores"]
+    render_coop_frame(f, args.out, view_range=args.view, eval_range=args.eval_range or _cpu_eval_range(),
+                      pred_boxes=pred_boxes, pred_scores=pred_scores, show_scores=args.scores)
+    dets = "" if pred_boxes is None else f", {len(pred_boxes)} detections from {args.detections}"
     print(f"wrote {args.out}: {sc.name} @ {ts}, ego {f.ego_id}, CAVs {f.cav_ids}, "
-          f"{len(f.gt_boxes)} GT boxes, {sum(len(p) for p in f.points_ego)} points")
+          f"{len(f.gt_boxes)} GT boxes, {sum(len(p) for p in f.points_ego)} points{dets}")
     return 0
 
 
@@ -140,8 +147,12 @@ def register(subparsers) -> None:
     v.add_argument("--comm-range", type=float, default=70.0)
     v.add_argument("--eval-range", type=float, nargs=4, default=None,
                    metavar=("X0", "Y0", "X1", "Y1"))
-    v.add_argument("--view", type=float, nargs=4, default=[-100.0, -50.0, 100.0, 50.0],
-                   metavar=("X0", "Y0", "X1", "Y1"), help="plotted area in the ego frame")
+    v.add_argument("--view", type=float, nargs=4, default=None, metavar=("X0", "Y0", "X1", "Y1"),
+                   help="plotted area in the ego frame (default: the evaluation range plus 5 m)")
+    v.add_argument("--detections", default=None, metavar="DUMP",
+                   help="overlay detections: `v2vlc eval --dump-detections` output or a `v2vlc up --json` "
+                        "summary; boxes coloured true / false positive, ground truth found / missed")
+    v.add_argument("--scores", action="store_true", help="write each detection's score")
     v.add_argument("--out", default="frame.png")
     v.set_defaults(func=_show)
 

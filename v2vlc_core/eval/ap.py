@@ -66,16 +66,41 @@ def match_frame(pred_boxes, pred_scores, gt_boxes, iou_thresholds: Sequence[floa
         return ps, tp
     iou = rotated_iou_bev(pb, gb)
     for t, thr in enumerate(iou_thresholds):
-        free = np.ones(gb.shape[0], dtype=bool)
-        for i in range(pb.shape[0]):
-            if not free.any():
-                break
-            cand = np.where(free, iou[i], -1.0)
-            j = int(np.argmax(cand))
-            if cand[j] >= thr:
-                tp[t, i] = True
-                free[j] = False
+        tp[t] = _greedy_match(iou, thr) >= 0
     return ps, tp
+
+
+def _greedy_match(iou: np.ndarray, thr: float) -> np.ndarray:
+    """(K,) int: for detections in descending score order (rows of ``iou``), the GT each one
+    matches (-1: false positive) - the matching rule of the module doc."""
+    match = np.full(iou.shape[0], -1, dtype=np.int64)
+    free = np.ones(iou.shape[1], dtype=bool)
+    for i in range(iou.shape[0]):
+        if not free.any():
+            break
+        cand = np.where(free, iou[i], -1.0)
+        j = int(np.argmax(cand))
+        if cand[j] >= thr:
+            match[i] = j
+            free[j] = False
+    return match
+
+
+def assign_detections(pred_boxes, pred_scores, gt_boxes, iou_threshold: float = 0.5):
+    """``(pred_gt (K,) int, gt_found (M,) bool)`` in input order: the GT index each detection is
+    matched to (-1: false positive) and which GT were found, by :func:`match_frame`'s rule (for
+    pictures: true / false positives and missed vehicles)."""
+    pb, gb = _boxes(pred_boxes, "pred_boxes"), _boxes(gt_boxes, "gt_boxes")
+    ps = np.asarray(pred_scores, dtype=np.float64).reshape(-1)
+    if ps.shape[0] != pb.shape[0]:
+        raise EvalError(f"ap: {pb.shape[0]} pred_boxes but {ps.shape[0]} pred_scores")
+    pred_gt = np.full(pb.shape[0], -1, dtype=np.int64)
+    if pb.shape[0] and gb.shape[0]:
+        order = np.argsort(-ps, kind="stable")
+        pred_gt[order] = _greedy_match(rotated_iou_bev(pb[order], gb), float(iou_threshold))
+    found = np.zeros(gb.shape[0], dtype=bool)
+    found[pred_gt[pred_gt >= 0]] = True
+    return pred_gt, found
 
 
 def voc_ap(recall: np.ndarray, precision: np.ndarray) -> float:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import pyplot
+from . import method_colour, pyplot
 
 
 def plot_cooperation(result: dict, path) -> None:
@@ -15,13 +15,14 @@ def plot_cooperation(result: dict, path) -> None:
 
     splits = result["splits"]
     fig, axes = plt.subplots(len(splits), 2, figsize=(10, 3.6 * len(splits)), squeeze=False)
-    colours = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
     for row, split in enumerate(splits):
-        curves = [(f"{split.get('method', Path(result['checkpoint']).stem)} (checked)", split["sweep"])]
-        curves += [(f"{c['method']} ({c['scheme']})", c["sweep"]) for c in split.get("compare", [])]
+        method = split.get("method", Path(result["checkpoint"]).stem)
+        curves = [(f"{method} (checked)", split["sweep"], method_colour(method))]
+        curves += [(f"{c['method']} ({c['scheme']})", c["sweep"], method_colour(c["method"]))
+                   for c in split.get("compare", [])]
         for col, key in enumerate(("ap_50", "ap_70")):
             ax = axes[row][col]
-            for (label, sweep), colour in zip(curves, colours):
+            for label, sweep, colour in curves:
                 ps = [s["p"] for s in sweep]
                 g = [s["cooperation_gain"][key] for s in sweep]
                 ax.plot(ps, [x["value"] for x in g], "o-", ms=3, color=colour, label=label)
