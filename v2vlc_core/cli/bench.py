@@ -1,7 +1,8 @@
 """`v2vlc bench`: the benchmark commands behind every speed figure in README/docs.
 
 Each benchmark is a script in the repository's `bench/` folder; this command runs it with the
-venv's Python and passes the remaining arguments through (`v2vlc bench models -- --help`).
+venv's Python and passes the remaining arguments through (`v2vlc bench models --help` shows the
+script's own options).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def register(sub):
         b = g.add_parser(name, help=text, description=text + f" (bench/{script}); arguments after the "
                          "name are passed to the script.", add_help=False)
         b.add_argument("args", nargs="...", help="arguments for the script (try --help)")
-        b.set_defaults(func=_run, script=script)
+        b.set_defaults(func=_run, script=script, pass_through=True)
 
 
 def _run(args):

@@ -10,13 +10,54 @@ import sys
 from ..errors import V2VLCError
 
 
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends ``(default: X)`` where a default says something: not for None / False / flags, nor
+    where the help text already names its default."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or any(action.default is v for v in (None, False, argparse.SUPPRESS)) \
+                or action.nargs == 0:
+            return text
+        return super()._get_help_string(action)
+
+
+class Parser(argparse.ArgumentParser):
+    """Every parser of the command shows its options' defaults in ``--help`` (subcommand parsers
+    inherit the class through ``add_subparsers``)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _DefaultsFormatter)
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args, **kwargs):
+        """As argparse's; an option given a default but no help text still shows its default."""
+        if kwargs.get("help") is None and kwargs.get("default", None) is not None \
+                and kwargs.get("default") is not False and args \
+                and str(args[0]).startswith("-"):
+            kwargs["help"] = "%(default)s by default"
+        return super().add_argument(*args, **kwargs)
+
+
+def version() -> str:
+    """``v2vlc X.Y.Z`` from the installed package's metadata."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return f"v2vlc {dist_version('v2vlc_core')}"
+    except PackageNotFoundError:
+        return "v2vlc (not installed: run from a source tree)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser, with every discovered subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="v2vlc",
         description="V2V cooperative perception under lossy communication (LCRN + V2VAM): "
         "scenes, training, evaluation and the distributed ROS 2 runtime.",
     )
+    parser.add_argument("--version", action="version", version=version())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     package = importlib.import_module(__package__)
     for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda m: m.name):
@@ -31,7 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Entry point of the console script; returns the process exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    # a command that hands its arguments to a script (`v2vlc bench NAME --help`) takes every
+    # argument argparse does not know; any other command rejects them
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        if not getattr(args, "pass_through", False):
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        args.args = [*extra, *args.args]
     if not getattr(args, "func", None):
         # A command group without its subcommand prints that group's help.
         (getattr(args, "group_parser", None) or parser).print_help()

@@ -12,9 +12,27 @@ def _cpu_eval_range():
     return list(CPU_EVAL_RANGE)
 
 
+def _progress(what: str):
+    """A per-scenario progress line on stderr (stdout stays the result, e.g. --json)."""
+    import sys
+
+    def report(i, n, name):
+        print(f"{what}: scenario {i + 1}/{n}: {name}", file=sys.stderr, flush=True)
+
+    return report
+
+
 def _generate(args) -> int:
+    from pathlib import Path
+
     from .. import twin
 
+    split_dir = Path(args.out) / args.split
+    existing = sorted(p.name for p in split_dir.iterdir()) if split_dir.is_dir() else []
+    if existing and not args.append:
+        raise SceneFormatError(f"{split_dir} already holds {len(existing)} entries (e.g. {existing[0]}): new "
+                               "scenes would mix into that split; choose another --out / --split, remove it, "
+                               "or pass --append")
     if args.cavs is not None:
         n_cavs = args.cavs
     else:
@@ -28,12 +46,9 @@ def _generate(args) -> int:
             lidar_kw[attr] = v
     lidar = twin.LidarConfig(**lidar_kw)
 
-    def progress(i, n, name):
-        print(f"  scene {i + 1}/{n}: {name}", flush=True)
-
     summary = twin.generate_split(args.out, args.split, args.scenes, args.frames, args.seed,
                                   n_cavs=n_cavs, lidar=lidar, town_style=args.style,
-                                  binary_pcd=args.binary_pcd, progress=progress)
+                                  binary_pcd=args.binary_pcd, progress=_progress("generate"))
     if args.json:
         print(json.dumps(summary, indent=2, default=str))
     else:
@@ -48,7 +63,7 @@ def _stats(args) -> int:
     eval_range = args.eval_range or _cpu_eval_range()
     st = scene_stats(args.dir, eval_range=eval_range, max_cav=args.max_cav,
                      comm_range=args.comm_range, margin=args.margin,
-                     extra_ranges={"paper": PAPER_EVAL_RANGE})
+                     extra_ranges={"paper": PAPER_EVAL_RANGE}, progress=_progress("stats"))
     print(json.dumps(st, indent=2) if args.json else format_stats(st))
     return 0
 
@@ -125,6 +140,7 @@ def register(subparsers) -> None:
     g.add_argument("--noise-std", type=float, default=None, help="range noise std (m)")
     g.add_argument("--dropout", type=float, default=None, help="random return dropout")
     g.add_argument("--binary-pcd", action="store_true", help="binary instead of ascii PCD")
+    g.add_argument("--append", action="store_true", help="add scenes to a split folder that already has some")
     g.add_argument("--json", action="store_true", help="print the summary as JSON")
     g.set_defaults(func=_generate)
 

@@ -42,7 +42,7 @@ def _summary(values) -> dict:
 
 
 def scene_stats(path, eval_range=CPU_EVAL_RANGE, max_cav: int = 5, comm_range: float = 70.0,
-                margin: float = 0.1, extra_ranges=None) -> dict:
+                margin: float = 0.1, extra_ranges=None, progress=None) -> dict:
     """Statistics of a scenario or split folder.
 
     Returns a dict with `scenarios`, `frames`, per-frame summaries (`cavs_per_frame` in the
@@ -51,6 +51,7 @@ def scene_stats(path, eval_range=CPU_EVAL_RANGE, max_cav: int = 5, comm_range: f
     evaluation range and each extra range (default: the paper's) the counts `gt` (boxes fully
     inside, the ego's own box excluded: it is trivially unseen by the ego), `ego_visible`,
     `hidden_seen_by_other`, `unseen_by_all` and `share_hidden_seen_by_other`.
+    ``progress(i, n, name)``, when given, is called before each scenario.
     """
     ranges = {"eval": tuple(float(v) for v in eval_range)}
     extra = {"paper": PAPER_EVAL_RANGE} if extra_ranges is None else dict(extra_ranges)
@@ -61,7 +62,9 @@ def scene_stats(path, eval_range=CPU_EVAL_RANGE, max_cav: int = 5, comm_range: f
            for k in ranges}
     cavs, cavs_in, pts_cav, pts_frame, boxes = [], [], [], [], []
     n_frames = 0
-    for sc in scenarios:
+    for i, sc in enumerate(scenarios):
+        if progress is not None:
+            progress(i, len(scenarios), sc.name)
         for ts in sc.timestamps:
             f = build_cooperative_frame(sc, ts, max_cav=max_cav, comm_range=comm_range)
             n_frames += 1

@@ -1,0 +1,40 @@
+"""Command-line habits: --version, defaults in help, pass-through help, no silent mixing of splits."""
+
+import pytest
+
+from v2vlc_core.cli.main import main as cli_main
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli_main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("v2vlc 0.")
+
+
+def test_help_shows_defaults(capsys):
+    with pytest.raises(SystemExit):
+        cli_main(["scenes", "generate", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "frames (10 Hz) per scenario (default: 10)" in out   # a help text gets its default appended
+    assert "--min-cavs MIN_CAVS 2 by default" in out            # an option without help still shows it
+    assert "(default 32) (default" not in out                   # a help that names its default: once
+    assert "(default: None)" not in out and "(default: False)" not in out
+
+
+def test_bench_help_reaches_the_script(capfd):
+    assert cli_main(["bench", "models", "--help"]) == 0
+    assert "usage: bench_models.py" in capfd.readouterr().out
+
+
+def test_unknown_option_is_still_an_error(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli_main(["scenes", "stats", "x", "--no-such-option"])
+    assert e.value.code == 2 and "unrecognized arguments: --no-such-option" in capsys.readouterr().err
+
+
+def test_generate_refuses_a_non_empty_split(tmp_path, capsys):
+    (tmp_path / "test" / "old_scene").mkdir(parents=True)
+    assert cli_main(["scenes", "generate", "--out", str(tmp_path), "--split", "test", "--frames", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "already holds 1 entries" in err and "--append" in err
+    assert sorted(p.name for p in (tmp_path / "test").iterdir()) == ["old_scene"]
