@@ -1,5 +1,6 @@
 # One-command setup and test for v2vlc (ROS 2 Jazzy from PyPI wheels, no system ROS needed).
 #   make setup   venv + pinned packages + CMake path fix-ups + colcon build of msgs/ and ros2_ws/src
+#                + iproute2 / nftables for vehicles as hosts (apt-get as root, else a warning)
 #   make test    setup if needed, then ruff and pytest
 #   make demo    (arrives with the runtime issue)
 #   make clean   remove build/ install/ log/ and the setup stamps (keeps .venv); distclean: also .venv
@@ -31,8 +32,17 @@ COLCON_ARGS := build --base-paths msgs ros2_ws/src --build-base build --install-
 
 .PHONY: setup test lint pytest demo clean distclean FORCE
 
-setup: $(STAMPS)/workspace
+setup: $(STAMPS)/workspace $(STAMPS)/system
 	@echo "setup: up to date (.venv, install/)"
+
+# iproute2 + nftables for vehicles as hosts (installed as root with apt-get, else a warning)
+$(STAMPS)/system: tools/system-packages
+	@mkdir -p $(STAMPS) $(LOGS)
+	@$(STEP) "system packages" $(LOGS)/system.log \
+	  "Install iproute2 and nftables (Debian: apt-get install iproute2 nftables), then rerun 'make setup'." -- \
+	  tools/system-packages
+	@grep -h WARNING $(LOGS)/system.log >&2 || true
+	@touch $@
 
 $(STAMPS)/venv: requirements.txt pyproject.toml tools/fix_ros_cmake_paths.py $(VENV_GONE)
 	@mkdir -p $(STAMPS) $(LOGS)
