@@ -9,7 +9,7 @@ Steps: (1) a digital-twin test scene (3 CAVs, default LiDAR, seed 7) unless --sc
 runtime's default, CPU real-time scale; pass cpu_v2vam_lcrn__lossy.pt for the study scale) when it
 exists, else a seeded random init of cpu_rt_v2vam_lcrn (saved to the work dir; the output says
 which); (3) the full graph through the `v2vlc up` machinery (``cli.up.load_scenario`` +
-``v2vlc_ros.up.Supervisor``, strict mode, ideal channel, every node its own process with one
+``graph.supervisor.Supervisor``, strict mode, ideal channel, every node its own process with one
 torch thread); (4) the same frames offline in this process (``eval`` loader + ``run_inference``,
 one torch thread), after the graph has stopped.
 
@@ -85,9 +85,8 @@ def make_checkpoint(work: Path) -> Path:
 
 def run_graph(work: Path, scene: Path, ckpt: Path, frames: int, rate: float, codec: str) -> dict:
     """The scenario through the `v2vlc up` machinery; returns its result summary."""
-    from v2vlc_ros.up import Supervisor
-
     from v2vlc_core.cli.up import load_scenario
+    from v2vlc_core.graph.supervisor import Supervisor
 
     yml = work / "bench.yaml"
     yml.write_text(json.dumps({"name": "bench_runtime", "scene": str(scene), "checkpoint": str(ckpt),
@@ -231,8 +230,8 @@ def pct(values) -> dict:
 
 
 def analyse(res: dict, offline: list[dict], floor: dict) -> dict:
-    """Stage table, critical path and overheads from the graph summary (what up.py and the nodes
-    recorded) and the offline frames."""
+    """Stage table, critical path and overheads from the graph summary (what the supervisor and the
+    nodes recorded) and the offline frames."""
     frames = res["frames"]
     cav_nodes = {k: v for k, v in res["nodes"].items() if k.startswith("cav_node_")}
     cav = {}

@@ -57,7 +57,7 @@ def _up(world, name, channel, strict=True, deadline=0.1, frames=None, kill=None,
     env = ros_env_or_skip(doms[0])
     log = open(out / "up.log", "w")
     p = subprocess.Popen([str(ROOT / ".venv" / "bin" / "python"),
-                          "-m", "v2vlc_ros.up", "--resolved", str(out / "resolved.json")],
+                          "-m", "v2vlc_core.graph.supervisor", "--resolved", str(out / "resolved.json")],
                          env=env, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT))
     try:
         if kill is not None:

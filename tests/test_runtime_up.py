@@ -140,7 +140,7 @@ def _start(world, name, rate):
     (out / "resolved.json").write_text(json.dumps(sc))
     env = ros_env_or_skip(doms[0])
     log = open(out / "up.log", "w")
-    p = subprocess.Popen([str(ROOT / ".venv" / "bin" / "python"), "-m", "v2vlc_ros.up", "--resolved",
+    p = subprocess.Popen([str(ROOT / ".venv" / "bin" / "python"), "-m", "v2vlc_core.graph.supervisor", "--resolved",
                           str(out / "resolved.json")], env=env, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT))
     return p, out
 

@@ -12,8 +12,8 @@ root. A Python process can only use them if, *before it starts*:
 - ``RMW_IMPLEMENTATION`` is ``rmw_fastrtps_cpp`` (the only RMW the wheels ship).
 
 This module never imports rclpy or any ROS package: it only computes paths and environment
-dictionaries, spawns ``python -m <module>`` / node executables under them, and lets the
-``v2vlc`` console script re-execute itself with them (:func:`ros_env_exec`).
+dictionaries, spawns ``python -m <module>`` under them, names the installed node executables,
+and lets the ``v2vlc`` console script re-execute itself with them (:func:`ros_env_exec`).
 
 Command line (also usable without the ``v2vlc`` CLI)::
 
@@ -231,16 +231,6 @@ def spawn_ros_python(module: str, args: Sequence[str] = (), *, env_overrides: Ma
     env = ros_env(layout=layout, domain_id=domain_id)
     env.update(env_overrides or {})
     return subprocess.Popen(ros_python_cmd(module, args, layout=layout), env=env, **popen_kwargs)
-
-
-def spawn_node(exe: str, args: Sequence[str] = (), *, env_overrides: Mapping[str, str] | None = None,
-               domain_id: int | None = None, layout: RosLayout | None = None,
-               **popen_kwargs) -> subprocess.Popen:
-    """Start an installed node executable under :func:`ros_env` and return the Popen."""
-    layout = layout or find_layout()
-    env = ros_env(layout=layout, domain_id=domain_id)
-    env.update(env_overrides or {})
-    return subprocess.Popen(node_cmd(exe, args, layout=layout), env=env, **popen_kwargs)
 
 
 def env_is_ready(env: Mapping[str, str] | None = None) -> bool:

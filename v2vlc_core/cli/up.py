@@ -2,7 +2,7 @@
 
 This module validates the scenario file (a fixed schema: unknown keys, wrong types, missing
 files are errors that name the key, before anything starts), resolves it into a plain dict and
-hands it to the supervisor ``python -m v2vlc_ros.up`` (ros2_ws) under the ROS environment.
+hands it to the supervisor ``python -m v2vlc_core.graph.supervisor`` under the ROS environment.
 
 Scenario file keys (see scenarios/demo_3cav.yaml):
 
@@ -29,6 +29,7 @@ import json
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..graph.params import CavParams, EgoParams, ReplayParams
 
 CHANNEL_KEYS = {"mode": str, "p": float, "value_range": str, "loss_model": str, "per": float, "ge_p": float,
                 "ge_r": float, "ge_k": float, "ge_h": float, "mtu": int,
@@ -39,8 +40,12 @@ KEYS = {"name": str, "bag": str, "scene": str, "ego": (str, int), "vehicles": (l
         "checkpoint": str, "codec": str, "channel": dict, "deadline_s": float, "strict": bool,
         "give_up_s": float, "rate": float, "frames": int, "domains": (list, str), "zenoh_port": (int, str),
         "startup_timeout_s": float, "threads": int}
-DEFAULTS = {"codec": "raw", "deadline_s": 0.1, "strict": False, "give_up_s": 10.0, "rate": 0.0, "frames": 0,
-            "domains": "auto", "zenoh_port": "auto", "startup_timeout_s": 90.0, "vehicles": "auto", "threads": 1}
+# the node parameters' defaults are the nodes' (graph.params); a scenario paces its replay on the
+# ego's output by default (rate 0), where bag_replay alone plays at the recorded rate
+DEFAULTS = {"codec": CavParams.codec, "deadline_s": EgoParams.deadline_s, "strict": EgoParams.strict,
+            "give_up_s": EgoParams.give_up_s, "rate": 0.0, "frames": ReplayParams.frames,
+            "domains": "auto", "zenoh_port": "auto", "startup_timeout_s": 90.0, "vehicles": "auto",
+            "threads": EgoParams.threads}
 
 
 def _typed(value, want, where: str):
@@ -223,7 +228,7 @@ def _run(args) -> int:
     resolved = out_dir / "scenario.resolved.json"
     resolved.write_text(json.dumps(sc, indent=2))
     env = rosenv.ros_env()
-    cmd = rosenv.ros_python_cmd("v2vlc_ros.up", ["--resolved", str(resolved)])
+    cmd = rosenv.ros_python_cmd("v2vlc_core.graph.supervisor", ["--resolved", str(resolved)])
     proc = subprocess.Popen(cmd, env=env)
     # Ctrl-C reaches the supervisor too (same process group); it shuts the graph down itself
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)

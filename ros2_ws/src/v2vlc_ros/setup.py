@@ -31,7 +31,6 @@ setup(
             "cav_node = v2vlc_ros.cav_node:main",
             "ego_node = v2vlc_ros.ego_node:main",
             "recorder = v2vlc_ros.recorder:main",
-            "up = v2vlc_ros.up:main",
         ],
     },
 )

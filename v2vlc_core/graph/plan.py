@@ -1,0 +1,238 @@
+"""The plan of one scenario run: which vehicles, which ROS domain and Zenoh port, which processes
+with which parameters, and what "the graph is ready" means. Pure: no process, no file is touched.
+
+Graph (vehicle ids from the bag; ego E, CAVs k):
+
+  domain(E):  bag_replay -> /cav_E/lidar/points, /cav_E/pose -> ego_node -> /cav_E/detections,
+              /cav_E/markers, /diagnostics;  v2v_link E: forwards /cav_E/pose (V2V metadata) to
+              Zenoh, receives /cav_k/feature (channel model applied);  recorder (ego outputs -> MCAP)
+  domain(k):  bag_replay -> /cav_k/lidar/points, /cav_k/pose -> cav_node k -> /cav_k/feature;
+              v2v_link k: forwards /cav_k/feature, receives /cav_E/pose
+  Zenoh:      the ego link listens on tcp/127.0.0.1:<port>; every CAV link connects to it (star);
+              keys ``v2v/<sender>/<topic>``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import V2VLCError
+from .params import (
+    DETECTIONS,
+    DIAGNOSTICS,
+    FEATURE_MAP,
+    MARKERS,
+    VEHICLE_META,
+    CavParams,
+    EgoParams,
+    LinkParams,
+    RecorderParams,
+    ReplayParams,
+    channel_parameters,
+    ros_args,
+)
+
+#: The compute of one frame on a slow machine: added to the ego's give-up (strict) or deadline
+#: for the replay's wait on a frame's output and for the run's time limit.
+FRAME_SLACK_S = 30.0
+
+
+class PlanError(V2VLCError):
+    """The scenario does not fit its bag (unknown vehicles, wrong number of domains)."""
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One process of the graph: its name (log file, pids.json), ROS domain and node parameters."""
+
+    name: str
+    domain: int
+    params: object   # one of the dataclasses of :mod:`v2vlc_core.graph.params`
+
+    @property
+    def module(self) -> str:
+        """The node's Python module (``python -m <module>``)."""
+        return self.params.MODULE
+
+    def command(self, python: str = sys.executable) -> list[str]:
+        """``python -m <module> --ros-args -r __node:=<name> -p ...``."""
+        return [python, "-m", self.module, "--ros-args", "-r", f"__node:={self.name}", *ros_args(self.params)]
+
+
+@dataclass(frozen=True)
+class ReadyCheck:
+    """A file a running process rewrites: a link's stats (ready with ``min_peers`` Zenoh peers)
+    or a node's status (ready when it says ``ready``: every input has a publisher)."""
+
+    name: str
+    path: Path
+    min_peers: int | None = None
+
+    def satisfied(self) -> bool:
+        """Whether the file says the process is ready (a missing or half-written file: not yet)."""
+        s = read_json(self.path)
+        if not s:
+            return False
+        if self.min_peers is not None:
+            return s.get("peers", 0) >= self.min_peers
+        return bool(s.get("ready"))
+
+
+def read_json(path: Path):
+    """The JSON in ``path``, or None when it is missing or not (yet) valid."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def choose_vehicles(sc: Mapping, in_bag: list[str], bag_ego: str) -> list[str]:
+    """The vehicles to run, ego first: the scenario's ``vehicles`` (or all in the bag) plus its
+    ``ego`` (or the bag's)."""
+    ego = str(sc.get("ego") or bag_ego)
+    vehicles = list(in_bag) if sc.get("vehicles", "auto") == "auto" else list(sc["vehicles"])
+    missing = [v for v in vehicles + [ego] if v not in in_bag]
+    if missing:
+        raise PlanError(f"v2vlc up: vehicles {missing} are not in the bag (has {in_bag})")
+    return [ego] + [v for v in vehicles if v != ego]
+
+
+def choose_domains(sc: Mapping, vehicles: list[str], pid: int) -> dict[str, int]:
+    """One ROS domain per vehicle: the scenario's list, or ``auto`` (spread by ``pid``)."""
+    if sc.get("domains", "auto") == "auto":
+        # FastDDS derives ports from the domain id: ids above 101 collide with ephemeral ports
+        base = 5 + (pid * 7) % (35 - len(vehicles))
+        return {v: base + i for i, v in enumerate(vehicles)}
+    if len(sc["domains"]) != len(vehicles):
+        raise PlanError(f"v2vlc up: {len(sc['domains'])} domains for {len(vehicles)} vehicles")
+    return dict(zip(vehicles, sc["domains"]))
+
+
+@dataclass(frozen=True)
+class GraphPlan:
+    """Everything the supervisor starts for one resolved scenario ``sc`` (see the module doc)."""
+
+    sc: Mapping
+    out: Path
+    vehicles: list[str]   # ego first
+    domains: dict[str, int]
+    port: int
+    n_frames: int
+
+    @property
+    def ego(self) -> str:
+        return self.vehicles[0]
+
+    @property
+    def cavs(self) -> list[str]:
+        return self.vehicles[1:]
+
+    # ------------------------------------------------------------------ files
+    def link_stats(self) -> dict[str, Path]:
+        """vehicle -> its link's stats file."""
+        return {v: self.out / f"link_{v}.json" for v in self.vehicles}
+
+    def node_status(self) -> dict[str, Path]:
+        """status name -> the node's status file (the summary's ``nodes`` keys)."""
+        st = {f"cav_node_{v}": self.out / f"cav_{v}.status.json" for v in self.cavs}
+        return {**st, "ego_node": self.out / "ego.status.json", "recorder": self.out / "recorder.status.json"}
+
+    @property
+    def results(self) -> Path:
+        """The ego's per-frame results (JSON lines)."""
+        return self.out / "ego_results.jsonl"
+
+    @property
+    def replay_timings(self) -> Path:
+        return self.out / "replay_timings.json"
+
+    # ------------------------------------------------------------------ processes
+    def _link(self, v: str) -> LinkParams:
+        endpoint = (f"tcp/127.0.0.1:{self.port}",)
+        common = dict(vehicle_id=v, diag_period=0.25, stats_out=str(self.link_stats()[v]))
+        if v == self.ego:
+            return LinkParams(forward=(f"/cav_{v}/pose={VEHICLE_META}",),
+                              receive=tuple(f"/cav_{c}/feature={FEATURE_MAP}" for c in self.cavs),
+                              listen=endpoint, channel=channel_parameters(self.sc["channel"]), **common)
+        return LinkParams(forward=(f"/cav_{v}/feature={FEATURE_MAP}",),
+                          receive=(f"/cav_{self.ego}/pose={VEHICLE_META}",), connect=endpoint, **common)
+
+    def nodes(self) -> list[ProcessSpec]:
+        """The processes started together: every link, the CAV nodes, the ego node, the recorder."""
+        sc, ego, status = self.sc, self.ego, self.node_status()
+        threads = sc.get("threads", EgoParams.threads)
+        specs = [ProcessSpec(f"v2v_link_{v}", self.domains[v], self._link(v)) for v in self.vehicles]
+        specs += [ProcessSpec(f"cav_node_{v}", self.domains[v], CavParams(
+            vehicle_id=v, ego_id=ego, checkpoint=sc["checkpoint"], codec=sc["codec"],
+            status_out=str(status[f"cav_node_{v}"]), threads=threads)) for v in self.cavs]
+        specs.append(ProcessSpec(f"ego_node_{ego}", self.domains[ego], EgoParams(
+            vehicle_id=ego, cav_ids=tuple(self.cavs), checkpoint=sc["checkpoint"],
+            deadline_s=sc["deadline_s"], strict=bool(sc["strict"]), give_up_s=sc["give_up_s"],
+            results_out=str(self.results), status_out=str(status["ego_node"]), threads=threads)))
+        topics = (f"/cav_{ego}/detections={DETECTIONS}", f"/cav_{ego}/markers={MARKERS}",
+                  f"/diagnostics={DIAGNOSTICS}")
+        specs.append(ProcessSpec("recorder", self.domains[ego], RecorderParams(
+            out=sc["record"], status_out=str(status["recorder"]), topics=topics)))
+        return specs
+
+    def replay(self) -> ProcessSpec:
+        """bag_replay, started once the graph is ready. With rate 0 it is paced on the ego's LAST
+        output of a frame (its DiagnosticArray, stamped with the scan stamp), not on the
+        detections: pacing on those sent the next scan while the ego was still publishing markers
+        and diagnostics, and the scan waited for it (measured ~25 ms of the e2e latency). The
+        links' own diagnostics carry wall-clock stamps and never match."""
+        sc, ego = self.sc, self.ego
+        pace = {}
+        if float(sc["rate"]) == 0.0:
+            # the slowest legitimate wait for one frame: strict give-up (or deadline) plus compute
+            wait = float(sc["give_up_s"]) if sc["strict"] else float(sc["deadline_s"])
+            pace = dict(pace_topic="/diagnostics", pace_type=DIAGNOSTICS, pace_domain=self.domains[ego],
+                        pace_timeout=wait + FRAME_SLACK_S)
+        return ProcessSpec("bag_replay", self.domains[ego], ReplayParams(
+            bag=sc["bag"], vehicles=tuple(self.vehicles),
+            domains=tuple(self.domains[v] for v in self.vehicles),
+            rate=float(sc["rate"]), frames=self.n_frames, barrier_topics=("lidar/points", "pose"),
+            barrier_counts=(f"/cav_{ego}/pose=2",), barrier_strict=True, barrier_timeout=30.0,
+            timings_out=str(self.replay_timings), linger=0.5, **pace))
+
+    def ready_checks(self) -> list[ReadyCheck]:
+        """Ready = every link has its Zenoh peer(s) (the ego's: every CAV) and every node says so."""
+        links = [ReadyCheck(f"v2v_link_{v}", p, min_peers=len(self.cavs) if v == self.ego else 1)
+                 for v, p in self.link_stats().items()]
+        return links + [ReadyCheck(name, p) for name, p in self.node_status().items()]
+
+    # ------------------------------------------------------------------ time limits
+    def run_limit_s(self) -> float:
+        """How long the replay phase may take at most: every frame may wait for the give-up."""
+        return (float(self.sc["give_up_s"]) + FRAME_SLACK_S) * max(1, self.n_frames) + 60.0
+
+    def describe(self) -> str:
+        """The first progress line of a run."""
+        return (f"scenario {self.sc['name']}: ego {self.ego}, CAVs {self.cavs}, domains {self.domains}, "
+                f"channel {self.sc['channel']}, {self.n_frames} frame(s), zenoh port {self.port}")
+
+
+def make_plan(sc: Mapping, in_bag: list[str], bag_ego: str, n_timestamps: int, *,
+              pid: int | None = None) -> GraphPlan:
+    """The plan of resolved scenario ``sc`` on a bag with vehicles ``in_bag`` (ids as strings),
+    ego ``bag_ego`` and ``n_timestamps`` frames. Raises :class:`PlanError` when they do not fit."""
+    vehicles = choose_vehicles(sc, in_bag, bag_ego)
+    domains = choose_domains(sc, vehicles, os.getpid() if pid is None else pid)
+    port = sc.get("zenoh_port", "auto")
+    n = n_timestamps
+    return GraphPlan(sc=sc, out=Path(sc["out_dir"]), vehicles=vehicles, domains=domains,
+                     port=free_port() if port == "auto" else int(port),
+                     n_frames=min(n, sc["frames"]) if sc.get("frames") else n)
