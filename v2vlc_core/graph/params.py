@@ -8,7 +8,8 @@ names ``/cav_<vehicle_id>/...``) stay in the nodes.
 
 :func:`ros_args` renders a parameter set as ``-p name:=value`` arguments, typed by the field's
 annotation, so ROS parses each value back to the declared type: strings are always YAML
-single-quoted (an unquoted ``1``, ``on`` or ``1e3`` would come back as int / bool / float),
+single-quoted (an unquoted ``1``, ``010``, ``on`` or ``1e3`` would come back as int / octal int /
+bool / float),
 floats always carry a decimal point or exponent (``10`` would come back as an int and a node that
 declared a float refuses it), booleans are ``true`` / ``false``.
 """
@@ -40,7 +41,10 @@ def _float(value) -> str:
     v = float(value)
     if not math.isfinite(v):
         raise ValueError(f"a ROS parameter must be a finite number, got {value!r}")
-    return repr(v)   # repr always has '.' or an exponent: ROS reads it back as a double
+    text = repr(v)   # '.' or an exponent: ROS reads it back as a double
+    mantissa, e, exponent = text.partition("e")
+    # 1e-07 -> 1.0e-07: a double for every YAML reader, not only for rcl's strtod
+    return f"{mantissa}.0e{exponent}" if e and "." not in mantissa else text
 
 
 def _scalar(value, kind: type) -> str:
