@@ -56,7 +56,9 @@ def test_bernoulli_loss_on_the_receiver():
         dropped = m.counters("b")["loss_dropped"]
     sd = (n * loss * (1 - loss)) ** 0.5
     assert abs((n - got) - n * loss) < 5 * sd, got
-    assert dropped == n - got   # every missing datagram was the loss rule's, none the sender's
+    # every missing datagram was the loss rule's, none the sender's (the rule also met a few frames
+    # of the kernel's own traffic, e.g. IGMP reports)
+    assert 0 <= dropped - (n - got) <= 5
 
 
 def test_rate_limit_shapes_the_sender():

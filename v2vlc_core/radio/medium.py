@@ -8,10 +8,11 @@ Layout (all created and removed here; nothing touches the host's own network):
 - **Rate**: a token-bucket filter (``tc qdisc ... tbf``) on each vehicle's ``radio0`` egress: one
   vehicle's radio sends at most ``rate_mbit``; datagrams that would wait longer than ``queue_ms``
   are dropped by the kernel, as a radio's full transmit queue does.
-- **Loss**: an nftables rule on each vehicle's input hook drops a datagram from the radio subnet
-  with probability ``loss`` (``numgen random``): independent (Bernoulli) loss per datagram and
-  receiver, as on a broadcast medium. The drop must sit on the receiver: on the sender's output
-  hook the kernel would return EPERM to the sender instead of losing the datagram silently.
+- **Loss**: an nftables rule on each vehicle's ``radio0`` ingress (netdev family) drops an IP frame
+  with probability ``loss`` (``numgen random``): independent (Bernoulli) loss per frame on the air
+  and per receiver, as on a broadcast medium; a datagram larger than the MTU is lost when any of
+  its IP fragments is. The drop must sit on the receiver: on the sender's output hook the kernel
+  would return EPERM to the sender instead of losing the frame silently.
 - **Delay / bursts** need ``sch_netem``, which some kernels (this project's build machines) lack:
   :func:`netem_available` says whether it is there; :class:`RadioLink` refuses ``delay_ms`` without it
   instead of ignoring it.
@@ -193,10 +194,12 @@ class RadioMedium:
                      "rate", f"{self.link.rate_mbit}mbit", "burst", str(burst),
                      "latency", f"{self.link.queue_ms}ms")
         if self.link.loss > 0:
-            self._ns(ns, "nft", "add", "table", "inet", "v2vlc_radio")
-            self._ns(ns, "nft", "add", "chain", "inet", "v2vlc_radio", "input",
-                     "{ type filter hook input priority 0; policy accept; }")
-            self._ns(ns, "nft", "add", "rule", "inet", "v2vlc_radio", "input", "iifname", RADIO_IF,
+            # netdev ingress: one decision per frame on the air, before IP reassembly (an input-hook
+            # rule would see reassembled datagrams and lose a 64 KB datagram as one frame)
+            self._ns(ns, "nft", "add", "table", "netdev", "v2vlc_radio")
+            self._ns(ns, "nft", "add", "chain", "netdev", "v2vlc_radio", "ingress",
+                     f"{{ type filter hook ingress device {RADIO_IF} priority 0; policy accept; }}")
+            self._ns(ns, "nft", "add", "rule", "netdev", "v2vlc_radio", "ingress", "meta", "protocol", "ip",
                      "numgen", "random", "mod", "1000000", "<", str(round(self.link.loss * 1e6)),
                      "counter", "drop")
 
@@ -206,7 +209,7 @@ class RadioMedium:
         ns = self.namespace(vehicle)
         out = {"loss_dropped": 0, "rate_sent": 0, "rate_dropped": 0}
         if self.link.loss > 0:
-            rules = _run(["ip", "netns", "exec", ns, "nft", "list", "table", "inet", "v2vlc_radio"]).stdout
+            rules = _run(["ip", "netns", "exec", ns, "nft", "list", "table", "netdev", "v2vlc_radio"]).stdout
             m = re.search(r"counter packets (\d+)", rules)
             out["loss_dropped"] = int(m.group(1)) if m else 0
         qd = _run(["ip", "netns", "exec", ns, "tc", "-s", "qdisc", "show", "dev", RADIO_IF]).stdout
