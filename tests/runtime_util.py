@@ -110,3 +110,13 @@ def link_params(vehicle: str, *, forward=(), receive=(), listen=(), connect=(), 
         p["stats_out"] = str(stats)
     p.update(extra)
     return p
+
+
+def fuse_frame(ego, ego_feature, cavs):
+    """One frame through the ego node's path: ``new_frame``, ``set_ego``, ``add_cav`` for each
+    ``(id, feature, valid_mask)`` in ``cavs`` (any order), ``finish`` -> Detections."""
+    frame = ego.new_frame()
+    ego.set_ego(frame, ego_feature)
+    for cav_id, feature, mask in cavs:
+        ego.add_cav(frame, cav_id, feature, mask)
+    return ego.finish(frame)

@@ -177,6 +177,8 @@ def test_fully_lost_cavs_leave_the_ego_only_output():
 
 
 def test_cavs_judged_almost_all_lost_are_not_fused_offline_or_live():
+    from runtime_util import fuse_frame
+
     from v2vlc_core.runtime.ego import EgoProcessor
 
     model, cfg = _tiny("cpu_v2vam_elcrn", min_intact_share=0.2)
@@ -199,7 +201,7 @@ def test_cavs_judged_almost_all_lost_are_not_fused_offline_or_live():
         ego_alone = model.forward_features(clean[:1], torch.tensor([1]), "ideal")
         two = torch.cat([clean[:1], clean[2:], clean[:1], clean[1:2]])  # sample 1: ego + lost CAV; 2: ego + CAV
         batch = model.forward_features(two, torch.tensor([2, 2]), "ideal")
-        live = EgoProcessor(model, cfg).detect(clean[:1], [("3", clean[1], None), ("7", clean[2], None)])
+        live = fuse_frame(EgoProcessor(model, cfg), clean[:1], [("3", clean[1], None), ("7", clean[2], None)])
     torch.testing.assert_close(both["cls"], first["cls"])  # the lost CAV left out = fused without it
     torch.testing.assert_close(batch["cls"][0], ego_alone["cls"][0])  # its sample falls back to the ego
     torch.testing.assert_close(batch["cls"][1], first["cls"][0])

@@ -28,7 +28,6 @@ def test_deadline_counts_from_ego_arrival():
     g = FrameGatherer(["3", "7"], deadline_s=0.1)
     g.add_cav(1 * S, "3", "f3", None, now_s=0.0)
     g.add_ego(1 * S, now_s=0.5)
-    assert g.next_deadline() == pytest.approx(0.6)
     assert g.is_ready(1 * S, 0.59) is None and g.pop_ready(0.59) == []
     (fr,) = g.pop_ready(0.6)
     assert fr.reason == "deadline" and fr.fused_ids == ["3"] and fr.missing_ids == ["7"]
@@ -57,7 +56,7 @@ def test_strict_waits_for_all_or_give_up():
     assert fr.reason == "complete" and fr.fused_ids == ["3", "7"]
     s = FrameGatherer(["3", "7"], deadline_s=0.1, strict=True, give_up_s=2.0)
     s.add_ego(1 * S, now_s=0.0)
-    assert s.pop_ready(1.99) == [] and s.next_deadline() == pytest.approx(2.0)
+    assert s.pop_ready(1.99) == []
     (fr,) = s.pop_ready(2.0)
     assert fr.reason == "give_up" and fr.missing_ids == ["3", "7"]
 

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from runtime_util import fuse_frame
 
 from v2vlc_core.channel.codec import decode_tensor
 from v2vlc_core.config import load_config
@@ -122,7 +123,7 @@ def test_detect_all_cavs_equals_offline(setup):
                             shape=pay.shape, codec=pay.codec, codec_params=pay.codec_params, data=pay.data)
         feat, mask = val.validate(msg, now_ns=10**9)
         cavs.append((cid, feat, mask))
-    det = ego.detect(own, cavs)
+    det = fuse_frame(ego, own, cavs)
     assert det.fused_ids == ["3", "7"]
     assert set(det.timings) == {"intra_ms", "prepare_wait_ms", "prepare_ms", "prepare_last_ms", "fuse_ms", "head_ms",
                                 "decode_ms"}
@@ -136,7 +137,7 @@ def test_detect_all_cavs_equals_offline(setup):
 def test_ego_only_equals_offline_record_len_one(setup):
     cfg, model, fr = setup["cfg"], setup["model"], setup["frame"]
     ego = EgoProcessor(model, cfg)
-    det = ego.detect(setup["own"], [])
+    det = fuse_frame(ego, setup["own"], [])
     ref_boxes, ref_scores = setup["offline_ego"]
     assert det.fused_ids == []
     assert det.boxes.shape == ref_boxes.shape
@@ -162,7 +163,7 @@ class _SpyFusion(torch.nn.Module):
 
 
 class _SpyModel(torch.nn.Module):
-    """Stands in for the detector: no repair, a recording fusion, an empty decode."""
+    """Stands in for the detector: a recording fusion (``fuse``: no repair), an empty decode."""
 
     def __init__(self, model):
         super().__init__()
@@ -175,6 +176,9 @@ class _SpyModel(torch.nn.Module):
 
     def repair(self, x):
         return x, None
+
+    def fuse(self, features, record_len):
+        return self.fusion(features, record_len), {}
 
     def fusion_uncertainty(self, log_scale):
         return log_scale
@@ -194,7 +198,7 @@ def test_stacking_order_and_erasures(setup):
     f3, f7 = setup["clean"][1].clone(), setup["clean"][2].clone()
     mask = torch.ones(cfg.feature_shape, dtype=torch.bool)
     mask[:, :10] = False  # erased elements
-    det = ego.detect(own, [("3", f3, mask), ("7", f7, None)])
+    det = fuse_frame(ego, own, [("3", f3, mask), ("7", f7, None)])
     feats, rl = spy.seen[-1]
     assert det.fused_ids == ["7", "3"] and rl.tolist() == [3]
     assert torch.equal(feats[0], own[0]) and torch.equal(feats[1], f7)
@@ -202,7 +206,7 @@ def test_stacking_order_and_erasures(setup):
     expect3[~mask] = 0
     assert torch.equal(feats[2], expect3)
     # default order: the offline scene order (vehicles ascending, road-side units last)
-    det = EgoProcessor(spy, cfg).detect(own[0], [("-1", f3, None), ("12", f7, None), ("3", f7, None)])
+    det = fuse_frame(EgoProcessor(spy, cfg), own[0], [("-1", f3, None), ("12", f7, None), ("3", f7, None)])
     assert det.fused_ids == ["3", "12", "-1"]
 
 
@@ -212,11 +216,11 @@ def test_detect_rejects_bad_inputs(setup):
     own = setup["own"]
     c, h, w = cfg.feature_shape
     with pytest.raises(RuntimeInputError):
-        ego.detect(own, [("3", torch.zeros(c, h, w + 1), None)])
+        fuse_frame(ego, own, [("3", torch.zeros(c, h, w + 1), None)])
     with pytest.raises(RuntimeInputError):
-        ego.detect(own, [("3", setup["clean"][1], None), ("3", setup["clean"][1], None)])
+        fuse_frame(ego, own, [("3", setup["clean"][1], None), ("3", setup["clean"][1], None)])
     with pytest.raises(RuntimeInputError):
-        ego.detect(own, [("3", setup["clean"][1], torch.ones(c, h, 2, dtype=torch.bool))])
+        fuse_frame(ego, own, [("3", setup["clean"][1], torch.ones(c, h, 2, dtype=torch.bool))])
     with pytest.raises(RuntimeInputError):
         CavProcessor(model, cfg).process(np.zeros((5, 3), np.float32), POSES[3], POSES[0])
     with pytest.raises(RuntimeInputError):
@@ -242,12 +246,12 @@ def test_other_codecs_round_trip_through_validation(setup):
 
 
 @pytest.mark.parametrize("workers", [0, 2])
-def test_step_by_step_fusion_is_detect_in_any_arrival_order(setup, workers):
+def test_step_by_step_fusion_is_the_same_in_any_arrival_order(setup, workers):
     """The ego node's path (set_ego / add_cav as inputs arrive, in worker threads, then finish)
-    gives exactly the boxes of one detect call, whatever the arrival order, and the offline ones."""
+    gives exactly the boxes of one fuse_frame call, whatever the arrival order, and the offline ones."""
     cfg, model = setup["cfg"], setup["model"]
     own, clean = setup["own"], setup["clean"]
-    ref = EgoProcessor(model, cfg).detect(own, [("3", clean[1], None), ("7", clean[2], None)])
+    ref = fuse_frame(EgoProcessor(model, cfg), own, [("3", clean[1], None), ("7", clean[2], None)])
     ego = EgoProcessor(model, cfg, workers=workers)
     try:
         for order in (["ego", "7", "3"], ["3", "ego", "7"], ["7", "3", "ego"]):
@@ -267,12 +271,12 @@ def test_step_by_step_fusion_is_detect_in_any_arrival_order(setup, workers):
         ego.add_cav(frame, "7", clean[2], None)
         ego.set_ego(frame, own)
         sub = ego.finish(frame, ["7"])
-        alone = EgoProcessor(model, cfg).detect(own, [("7", clean[2], None)])
+        alone = fuse_frame(EgoProcessor(model, cfg), own, [("7", clean[2], None)])
         assert sub.fused_ids == ["7"] and np.array_equal(sub.boxes, alone.boxes)
         assert sub.timings["prepare_ms"] > 0 and sub.timings["prepare_last_ms"] <= sub.timings["prepare_ms"]
-        # the cooperation control of that frame: the same model on the ego alone, as detect(own, [])
+        # the cooperation control of that frame: the same model on the ego alone, as finish with no CAV
         boxes, scores = ego.ego_only(frame)
-        none = EgoProcessor(model, cfg).detect(own, [])
+        none = fuse_frame(EgoProcessor(model, cfg), own, [])
         assert np.array_equal(boxes, none.boxes) and np.array_equal(scores, none.scores)
         assert none.fused_ids == []
     finally:
@@ -299,8 +303,8 @@ def test_step_by_step_fusion_rejects_misuse(setup):
 
 
 def test_baseline_fusion_with_lcrn_equals_offline_batch(setup):
-    """A fusion that does not split per CAV (AveFuse): LCRN runs per CAV as features arrive,
-    the fusion at finish on the stacked agents - the same boxes as the offline batch."""
+    """A fusion that does not split per CAV (AveFuse): CooperativeDetector.fuse (LCRN + fusion)
+    runs at finish on the stacked agents - the same boxes as the offline batch."""
     cfg, model = _firing_detector("cpu_avefuse_lcrn")
     ego = EgoProcessor(model, cfg, workers=2)
     assert not ego.incremental
@@ -330,9 +334,9 @@ def test_warm_up_leaves_results_unchanged(setup):
     assert cav.process(setup["frame"].frames[1].points, POSES[3], POSES[0]).data == before
     ego = EgoProcessor(model, cfg, workers=2)
     try:
-        ref = ego.detect(own, [("3", clean[1], None), ("7", clean[2], None)])
+        ref = fuse_frame(ego, own, [("3", clean[1], None), ("7", clean[2], None)])
         assert ego.warm_up(2) > 0
-        det = ego.detect(own, [("3", clean[1], None), ("7", clean[2], None)])
+        det = fuse_frame(ego, own, [("3", clean[1], None), ("7", clean[2], None)])
     finally:
         ego.close()
     assert np.array_equal(det.boxes, ref.boxes) and np.array_equal(det.scores, ref.scores)

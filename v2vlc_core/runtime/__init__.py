@@ -2,9 +2,11 @@
 
 CAV node:  ``CavProcessor(model, cfg, codec).process(points_sensor, cav_pose6, ego_pose6)``
            -> :class:`FeaturePayload` (fill ``msgs/FeatureMap`` from it).
-Ego node:  ``FeatureValidator`` (or :func:`validate_feature`) on every received message ->
-           ``FrameGatherer.add_cav``; own scan -> ``EgoProcessor.own_feature`` ->
-           ``FrameGatherer.add_ego``; ``FrameGatherer.pop_ready(now)`` -> ``EgoProcessor.detect``.
+Ego node:  ``EgoSession`` (:mod:`.session`): ``FeatureValidator`` (or :func:`validate_feature`) on
+           every received message -> ``FrameGatherer.add_cav`` -> ``EgoProcessor.add_cav``; own
+           scan -> ``EgoProcessor.own_feature`` -> ``FrameGatherer.add_ego`` ->
+           ``EgoProcessor.set_ego``; ``FrameGatherer.pop_ready(now)`` -> the range rule ->
+           ``EgoProcessor.finish`` -> the frame's result record.
 
 Stamps are integer nanoseconds (:func:`stamp_to_ns`); ids are strings; time is passed in
 explicitly (``now_s`` / ``now_ns``), so everything here is testable without clocks or sleeps.

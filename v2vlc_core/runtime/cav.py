@@ -30,7 +30,7 @@ import torch
 from ..channel.codec import CODECS, CodecError, encode_tensor
 from ..data.pillars import Pillars, pillarize
 from ..errors import V2VLCError
-from ..scenes.cooperative import project_to_ego
+from ..scenes.cooperative import project_to_ego, remove_own_points
 
 
 class RuntimeInputError(V2VLCError):
@@ -115,6 +115,31 @@ def warm_up_scan(cfg, n: int = 4000, seed: int = 0) -> np.ndarray:
     return (lo + (hi - lo) * rng.random((n, 4))).astype(np.float32)
 
 
+def scan_feature(model, cfg, points_sensor, sensor_pose6=None, ego_pose6=None,
+                 timings: dict | None = None) -> torch.Tensor:
+    """One vehicle's scan -> its shared feature (1, C, H, W) on the ego grid: steps 1-3 above.
+
+    With the poses the points go through :func:`points_to_ego_frame` (for the ego itself pass
+    its pose twice: the near-identity transform offline evaluation applies too); without them
+    only the own-car points are removed and the sensor frame is kept. ``timings`` (optional
+    dict) receives ``project_ms``, ``pillarize_ms``, ``encode_ms``, ``num_points`` (after the
+    own-car removal) and ``num_pillars``.
+    """
+    t0 = time.perf_counter()
+    if sensor_pose6 is None:
+        pts = remove_own_points(_check_points(points_sensor, "scan_feature").astype(np.float32, copy=False))
+    else:
+        pts = points_to_ego_frame(points_sensor, sensor_pose6, ego_pose6)
+    t1 = time.perf_counter()
+    pil = pillarize_test(pts, cfg)
+    t2 = time.perf_counter()
+    feat = encode_pillars(model, pil)
+    if timings is not None:
+        timings.update(project_ms=(t1 - t0) * 1e3, pillarize_ms=(t2 - t1) * 1e3,
+                       encode_ms=(time.perf_counter() - t2) * 1e3, num_points=len(pts), num_pillars=len(pil))
+    return feat
+
+
 class CavProcessor:
     """The CAV node's computation: scan + poses -> :class:`FeaturePayload`.
 
@@ -145,21 +170,9 @@ class CavProcessor:
         return time.perf_counter() - t0
 
     def feature(self, points_sensor, cav_pose6, ego_pose6, timings: dict | None = None) -> torch.Tensor:
-        """The shared feature (C, H, W) float32 of this CAV's scan on the ego grid.
-
-        ``timings`` (optional dict) receives ``project_ms``, ``pillarize_ms``, ``encode_ms``.
-        """
-        t0 = time.perf_counter()
-        pts = points_to_ego_frame(points_sensor, cav_pose6, ego_pose6)
-        t1 = time.perf_counter()
-        pil = pillarize_test(pts, self.cfg)
-        t2 = time.perf_counter()
-        feat = encode_pillars(self.model, pil)[0]
-        t3 = time.perf_counter()
-        if timings is not None:
-            timings.update(project_ms=(t1 - t0) * 1e3, pillarize_ms=(t2 - t1) * 1e3,
-                           encode_ms=(t3 - t2) * 1e3, num_points=len(pts), num_pillars=len(pil))
-        return feat
+        """The shared feature (C, H, W) float32 of this CAV's scan on the ego grid
+        (:func:`scan_feature`; ``timings`` as there)."""
+        return scan_feature(self.model, self.cfg, points_sensor, cav_pose6, ego_pose6, timings)[0]
 
     def process(self, points_sensor, cav_pose6, ego_pose6) -> FeaturePayload:
         """Scan (N, 4) in the CAV's sensor frame + CAV and ego LiDAR poses (6,) at the scan

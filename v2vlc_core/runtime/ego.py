@@ -23,7 +23,8 @@ Typical ego node loop::
     for fr in gather.pop_ready(now_s=clock()):
         det = ego.finish(frames.pop(fr.stamp_ns), fr.fused_ids)   # publish det.boxes / det.scores
 
-``ego.detect(ego_feature, cavs)`` does one frame in one call (the same steps).
+:class:`runtime.session.EgoSession` runs this loop for the ego node (range rule, staging cache,
+result records).
 
 Agent order (bit-identity with offline): ``build_cooperative_frame`` stacks the ego first, then
 the in-range CAVs in the scenario's CAV order (vehicles by ascending id, road-side units last);
@@ -45,7 +46,7 @@ import numpy as np
 import torch
 
 from ..scenes.opv2v import _cav_sort_key  # the scene reader's CAV order, reused on purpose
-from .cav import RuntimeInputError, encode_pillars, pillarize_test, points_to_ego_frame, warm_up_scan
+from .cav import RuntimeInputError, scan_feature, warm_up_scan
 
 
 def sort_cav_ids(ids) -> list[str]:
@@ -260,8 +261,6 @@ class FrameGatherer:
             return None
         if all(c in fr.cavs for c in self._expected_of(fr)):
             return "complete"
-        # compare against arrival + limit, the same sum next_deadline() returns, so a timer set
-        # to next_deadline() always finds the frame ready (no float round-off in between)
         if self.strict:
             if self.give_up_s is not None and float(now_s) >= fr.ego_arrival + self.give_up_s:
                 return "give_up"
@@ -284,14 +283,6 @@ class FrameGatherer:
         out.sort(key=lambda r: r.stamp_ns)
         return out
 
-    def next_deadline(self) -> float | None:
-        """Earliest ``now_s`` at which a waiting frame times out (for the node's timer), or None."""
-        limit = self.give_up_s if self.strict else self.deadline_s
-        times = [fr.ego_arrival + limit for fr in self._pending.values()
-                 if fr.ego_arrival is not None and limit is not None]
-        times += [fr.first_arrival + self.orphan_s for fr in self._pending.values() if fr.ego_arrival is None]
-        return min(times) if times else None
-
     @property
     def pending(self) -> list[int]:
         """Stamps currently held (sorted)."""
@@ -313,6 +304,7 @@ class Detections:
 
 @dataclass
 class _CavPart:
+    received: torch.Tensor | None = None    # (C, H, W) as received, erasures 0 (fused at finish: baselines)
     repaired: torch.Tensor | None = None    # (1, C, H, W) after LCRN (the received feature without it)
     log_scale: torch.Tensor | None = None   # (1, 1, H, W) LCRN log-scale, or None
     term: torch.Tensor | None = None        # V2VAM's A_inter term of this CAV
@@ -327,8 +319,9 @@ class FrameFusion:
     """One frame's fusion in progress (:meth:`EgoProcessor.new_frame`): the ego feature, V2VAM's
     A_intra of it (``context``), and per CAV id its repaired feature, log-scale and A_inter
     term. The work runs as inputs arrive (in the processor's worker threads when it has them),
-    so :meth:`EgoProcessor.finish` only sums the terms and runs F + head + decode. With a fusion
-    that cannot be split per CAV (the baselines) only the LCRN repair runs early."""
+    so :meth:`EgoProcessor.finish` only sums the terms and runs F + head + decode. A fusion that
+    cannot be split per CAV (the baselines) runs nothing early: ``finish`` gives the stacked
+    agents to ``CooperativeDetector.fuse`` (LCRN + fusion), as offline evaluation does."""
 
     ego: torch.Tensor | None = None
     context: torch.Tensor | None = None
@@ -344,7 +337,7 @@ class EgoProcessor:
     Args:
         model: ``CooperativeDetector`` (switched to eval mode).
         cfg: its ``ExperimentConfig``.
-        cav_order: ids fixing the stacking order of the CAVs in :meth:`detect` (pass the
+        cav_order: ids fixing the stacking order of the CAVs in :meth:`finish` (pass the
             gatherer's ``expected`` list); None uses :func:`sort_cav_ids`. Ids not in it go last
             in :func:`sort_cav_ids` order.
         workers: threads for the early fusion steps of :meth:`set_ego` / :meth:`add_cav` (each
@@ -384,31 +377,15 @@ class EgoProcessor:
             self.pool.shutdown(wait=True)
             self.pool = None
 
-    @torch.no_grad()
     def own_feature(self, points_sensor, ego_pose6=None, timings: dict | None = None) -> torch.Tensor:
         """The ego's own feature (1, C, H, W): own-car points removed, own frame, never corrupted.
 
         With ``ego_pose6`` the points go through the ego->ego transform that offline evaluation
         applies (``x1_to_x2(pose, pose)``, identity up to float64 round-off), which makes the
-        feature bit-identical to offline; without it the points are used as they are.
+        feature bit-identical to offline; without it the points are used as they are. The same
+        steps as a CAV's feature (``cav.scan_feature``; ``timings`` as there).
         """
-        t0 = time.perf_counter()
-        if ego_pose6 is None:
-            from ..scenes.cooperative import remove_own_points
-            pts = np.asarray(points_sensor)
-            if pts.ndim != 2 or pts.shape[1] < 4:
-                raise RuntimeInputError(f"own_feature: points must be (N, 4), got shape {pts.shape}")
-            pts = remove_own_points(pts.astype(np.float32, copy=False))
-        else:
-            pts = points_to_ego_frame(points_sensor, ego_pose6, ego_pose6)
-        t1 = time.perf_counter()
-        pil = pillarize_test(pts, self.cfg)
-        t2 = time.perf_counter()
-        feat = encode_pillars(self.model, pil)
-        if timings is not None:
-            timings.update(project_ms=(t1 - t0) * 1e3, pillarize_ms=(t2 - t1) * 1e3,
-                           encode_ms=(time.perf_counter() - t2) * 1e3)
-        return feat
+        return scan_feature(self.model, self.cfg, points_sensor, ego_pose6, ego_pose6, timings)
 
     def _order(self, ids: list[str]) -> list[str]:
         if self.cav_order is None:
@@ -421,7 +398,7 @@ class EgoProcessor:
             t = torch.as_tensor(np.asarray(t))
         want = ((1,) + self.shape) if ndim == 4 else self.shape
         if tuple(t.shape) != want:
-            raise RuntimeInputError(f"EgoProcessor.detect: {what} has shape {tuple(t.shape)}, expected {want}")
+            raise RuntimeInputError(f"EgoProcessor: {what} has shape {tuple(t.shape)}, expected {want}")
         return t.to(dtype=torch.float32)
 
     def _checked_cav(self, cid: str, feat, mask) -> torch.Tensor:
@@ -462,14 +439,17 @@ class EgoProcessor:
     def add_cav(self, frame: FrameFusion, cav_id, feature, valid_mask=None) -> None:
         """A CAV's received feature (C, H, W) (``valid_mask`` False = erased bytes, set to 0):
         its LCRN repair, and its A_inter term once the ego feature is there (V2VAM), now or in
-        a worker."""
+        a worker; a baseline fusion keeps it for :meth:`finish`."""
         cid = str(cav_id)
         feat = self._checked_cav(cid, feature, valid_mask)
         with frame.lock:
             if cid in frame.cavs:
                 raise RuntimeInputError(f"EgoProcessor: CAV {cid!r} given twice")
             part = frame.cavs[cid] = _CavPart(seq=len(frame.cavs))
-        self._submit(frame, self._cav_step, frame, part, feat)
+        if self.incremental:
+            self._submit(frame, self._cav_step, frame, part, feat)
+        else:   # CooperativeDetector.fuse repairs and fuses the stacked agents at finish
+            part.received = feat
 
     @torch.no_grad()
     def _ego_step(self, frame: FrameFusion) -> None:
@@ -490,7 +470,7 @@ class EgoProcessor:
         part.repair_ms = (time.perf_counter() - t0) * 1e3
         with frame.lock:   # the repair and the ego's presence are judged under one lock: one owner
             part.repaired, part.log_scale = repaired, log_scale
-            mine = self.incremental and frame.ego is not None and not part.claimed
+            mine = frame.ego is not None and not part.claimed
             part.claimed = part.claimed or mine
         if mine:
             self._attend(frame, part)
@@ -507,8 +487,8 @@ class EgoProcessor:
         deterministic order), then head + decode; first waits for the frame's early steps.
         Timings: ``intra_ms`` (the ego's early step), ``prepare_wait_ms`` (the wait for the early
         steps), ``prepare_ms`` (repair + attention of those CAVs, whenever it ran),
-        ``prepare_last_ms`` (that of the last one added), ``fuse_ms`` (the sum and F),
-        ``head_ms``, ``decode_ms``."""
+        ``prepare_last_ms`` (that of the last one added), ``fuse_ms`` (the sum and F; for a
+        baseline fusion LCRN + fusion), ``head_ms``, ``decode_ms``."""
         if frame.ego is None:
             raise RuntimeInputError("EgoProcessor.finish: the frame has no ego feature")
         ids = list(frame.cavs) if cav_ids is None else [str(c) for c in cav_ids]
@@ -520,22 +500,13 @@ class EgoProcessor:
         t_wait = time.perf_counter()
         for task in frame.tasks:
             task.result()   # re-raises a failed step
-        if parts and parts[0].log_scale is not None:   # CAVs the repair finds almost all lost: not fused
-            keep = self.model.usable_cavs(torch.cat([p.log_scale for p in parts], 0)).tolist()
-            order = [c for c, k in zip(order, keep) if k]
-            parts = [p for p, k in zip(parts, keep) if k]
         t0 = time.perf_counter()
         if self.incremental:
-            a_inter = torch.zeros_like(frame.ego)
-            for part in parts:   # stacking order: the same sum as V2VAM.forward's index_add
-                a_inter = a_inter + part.term
-            fused = self.model.fusion.combine(frame.context, a_inter)
+            fused, keep = self._combine(frame, parts)
         else:
-            stacked = torch.cat([frame.ego] + [p.repaired for p in parts], dim=0)
-            scales = [p.log_scale for p in parts if p.log_scale is not None]
-            u = self.model.fusion_uncertainty(torch.cat(scales, 0)) if len(scales) == len(parts) and parts else None
-            fused = self.model.fusion(stacked, torch.tensor([stacked.shape[0]], dtype=torch.long,
-                                                            device=stacked.device), uncertainty=u)
+            fused, keep = self._fuse_stacked(frame, parts)
+        order = [c for c, k in zip(order, keep) if k]
+        parts = [p for p, k in zip(parts, keep) if k]
         t1 = time.perf_counter()
         cls, reg = self.model.head(fused)
         t2 = time.perf_counter()
@@ -549,10 +520,30 @@ class EgoProcessor:
                                    "fuse_ms": (t1 - t0) * 1e3, "head_ms": (t2 - t1) * 1e3,
                                    "decode_ms": (t3 - t2) * 1e3})
 
+    def _combine(self, frame: FrameFusion, parts: list) -> tuple[torch.Tensor, list]:
+        """V2VAM: the prepared A_inter terms of the usable CAVs summed, then F -> (fused, keep)."""
+        keep = [True] * len(parts)
+        if parts and parts[0].log_scale is not None:   # CAVs the repair finds almost all lost: not fused
+            keep = self.model.usable_cavs(torch.cat([p.log_scale for p in parts], 0)).tolist()
+        a_inter = torch.zeros_like(frame.ego)
+        for part, k in zip(parts, keep):   # stacking order: the same sum as V2VAM.forward's index_add
+            if k:
+                a_inter = a_inter + part.term
+        return self.model.fusion.combine(frame.context, a_inter), keep
+
+    def _fuse_stacked(self, frame: FrameFusion, parts: list) -> tuple[torch.Tensor, list]:
+        """A baseline fusion: ``CooperativeDetector.fuse`` on the ego and the received CAV
+        features stacked (LCRN, the usable-CAV rule, fusion) -> (fused, keep)."""
+        stacked = torch.cat([frame.ego] + [p.received.unsqueeze(0) for p in parts], dim=0)
+        fused, aux = self.model.fuse(stacked, torch.tensor([stacked.shape[0]], dtype=torch.long))
+        log_scale = aux.get("log_scale")
+        keep = self.model.usable_cavs(log_scale).tolist() if log_scale is not None else [True] * len(parts)
+        return fused, keep
+
     @torch.no_grad()
     def ego_only(self, frame: FrameFusion) -> tuple[np.ndarray, np.ndarray]:
         """The same model's output for the frame's ego alone (no CAV: the cooperation control,
-        what ``detect(ego, [])`` gives), reusing the frame's intra-vehicle step: (boxes, scores)."""
+        what :meth:`finish` gives for no CAV), reusing the frame's intra-vehicle step: (boxes, scores)."""
         if frame.ego is None:
             raise RuntimeInputError("EgoProcessor.ego_only: the frame has no ego feature")
         for task in frame.tasks:
@@ -564,25 +555,3 @@ class EgoProcessor:
             fused = self.model.fusion(frame.ego, torch.ones(1, dtype=torch.long, device=frame.ego.device))
         cls, reg = self.model.head(fused)
         return self.model.decode({"cls": cls, "reg": reg})[0]
-
-    def detect(self, ego_feature, cav_features) -> Detections:
-        """Fuse and detect one frame in one call (:meth:`set_ego`, :meth:`add_cav` for each,
-        :meth:`finish`).
-
-        Args:
-            ego_feature: (1, C, H, W) (or (C, H, W)) from :meth:`own_feature`.
-            cav_features: ``[(id, feature (C, H, W), valid_mask (C, H, W) bool or None)]`` in any
-                order (stacked in the deterministic order, see the class); may be empty
-                (ego-only, ``record_len [1]``, the model's No Fusion output for this ego).
-        Returns:
-            :class:`Detections`; ``fuse_ms`` there includes the repair and attention work.
-        """
-        frame = self.new_frame()
-        self.set_ego(frame, ego_feature)
-        for entry in cav_features:
-            if len(entry) != 3:
-                raise RuntimeInputError("EgoProcessor.detect: cav_features entries are (id, feature, valid_mask)")
-            self.add_cav(frame, *entry)
-        det = self.finish(frame)
-        det.timings["fuse_ms"] += det.timings["prepare_ms"] + det.timings["intra_ms"]
-        return det

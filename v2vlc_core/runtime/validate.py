@@ -1,7 +1,8 @@
 """Ego side: check a received feature message before it can reach the fusion.
 
 A message is described by :class:`FeatureFields` (the fields of ``msgs/FeatureMap`` as plain
-Python: the ego node copies them out of the ROS message; a dict with the same keys works too).
+Python: ``v2vlc_ros.convert.feature_fields`` copies them out of the ROS message; a dict with the
+same keys works too).
 :func:`validate_feature` returns the decoded ``(C, H, W)`` float32 tensor and its valid-element
 mask, or raises :class:`RejectedMessage` whose ``reason`` is one of :data:`REASONS`. Nothing
 else escapes: any malformed field ends in a rejection, never in another exception.
@@ -62,7 +63,9 @@ class FeatureFields:
 
     stamp_ns: header stamp in integer nanoseconds (:func:`stamp_to_ns`);
     codec_params: JSON string (or an already parsed dict);
-    missing_ranges: flattened ``[start, end)`` byte pairs, as in the message.
+    missing_ranges: flattened ``[start, end)`` byte pairs, as in the message;
+    sender_position: ``sender_pose.position`` (x, y, z) as in the message (ROS, right-handed),
+    or None when not known.
     """
 
     sender_id: str
@@ -76,6 +79,7 @@ class FeatureFields:
     data: bytes
     missing_ranges: list = field(default_factory=list)
     frame_id: str = ""
+    sender_position: tuple | None = None
 
     @classmethod
     def from_dict(cls, d: dict) -> FeatureFields:
@@ -183,6 +187,17 @@ def validate_feature(msg, expected_shape, known_senders, ego_id, now_ns: int, ma
         RejectedMessage: with ``reason`` in :data:`REASONS`.
     """
     m = _as_fields(msg)
+    sender, seq = _check_header(m, known_senders, ego_id, now_ns, max_age_s, max_future_s, seq_tracker)
+    expected = _check_layout(m, expected_shape)
+    feat, mask = _decode(m, expected)
+    if seq_tracker is not None:
+        seq_tracker.add(sender, seq)
+    return feat, mask
+
+
+def _check_header(m: FeatureFields, known_senders, ego_id, now_ns: int, max_age_s: float,
+                  max_future_s: float, seq_tracker: SeqTracker | None) -> tuple[str, int]:
+    """Who, for whom, when: sender, ego, stamp window, seq -> (sender, seq)."""
     sender = str(m.sender_id)
     if sender not in {str(s) for s in known_senders}:
         raise RejectedMessage("unknown_sender", f"sender {sender!r} is not one of {sorted(map(str, known_senders))}")
@@ -199,6 +214,11 @@ def validate_feature(msg, expected_shape, known_senders, ego_id, now_ns: int, ma
         raise RejectedMessage("future_stamp", f"stamp is {-age:.3f} s in the future (max {max_future_s} s)")
     if seq_tracker is not None and seq_tracker.seen(sender, seq):
         raise RejectedMessage("duplicate_seq", f"seq {seq} of sender {sender!r} was already received")
+    return sender, seq
+
+
+def _check_layout(m: FeatureFields, expected_shape) -> tuple:
+    """What the payload claims to be: dtype, shape, codec name -> the expected (C, H, W)."""
     if str(m.dtype) != "float32":
         raise RejectedMessage("wrong_dtype", f"dtype {m.dtype!r}, expected 'float32'")
     try:
@@ -210,7 +230,10 @@ def validate_feature(msg, expected_shape, known_senders, ego_id, now_ns: int, ma
         raise RejectedMessage("wrong_shape", f"shape {list(shape)}, expected {list(expected)}")
     if m.codec not in CODECS:
         raise RejectedMessage("bad_codec", f"unknown codec {m.codec!r}")
-    params = m.codec_params
+    return expected
+
+
+def _codec_params(params) -> dict:
     if isinstance(params, (str, bytes)):
         try:
             params = json.loads(params) if params else {}
@@ -218,6 +241,13 @@ def validate_feature(msg, expected_shape, known_senders, ego_id, now_ns: int, ma
             raise RejectedMessage("bad_codec", f"codec_params is not JSON: {params[:80]!r}") from None
     if not isinstance(params, dict):
         raise RejectedMessage("bad_codec", f"codec_params must be a JSON object, got {type(params).__name__}")
+    return params
+
+
+def _decode(m: FeatureFields, expected: tuple):
+    """The payload itself: codec parameters, missing ranges, size, decode, NaN/Inf ->
+    (feature, mask or None)."""
+    params = _codec_params(m.codec_params)
     if not isinstance(m.data, (bytes, bytearray, memoryview)):
         raise RejectedMessage("wrong_size", f"data must be bytes, got {type(m.data).__name__}")
     data = bytes(m.data)
@@ -237,8 +267,6 @@ def validate_feature(msg, expected_shape, known_senders, ego_id, now_ns: int, ma
         if "decompresses to" in text:
             raise RejectedMessage("wrong_size", text) from None
         raise RejectedMessage("bad_codec", text) from None
-    if seq_tracker is not None:
-        seq_tracker.add(sender, seq)
     feat = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))
     return feat, (None if mask is None else torch.from_numpy(np.ascontiguousarray(mask)))
 

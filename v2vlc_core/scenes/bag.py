@@ -18,6 +18,7 @@ type store; omitted when `rosbags` is not installed); a `rosbag2` metadata recor
 
 import json
 import re
+import struct
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -148,14 +149,24 @@ def type_hash(typename: str, definitions: dict):
     return store.hash_rihs01(typename)
 
 
+MIRROR_Y = np.diag([1.0, -1.0, 1.0])   # S: CARLA (left-handed) <-> ROS (right-handed)
+
+
+def mirror_y(xyz) -> np.ndarray:
+    """Coordinates (..., 3) (or (..., 2)) between CARLA (left-handed) and ROS (right-handed): the
+    world mirrored in y, so y negated; its own inverse. Rotations map as ``S R S`` (:data:`MIRROR_Y`).
+    The one definition of the mirror: poses in scene bags, markers, the senders' positions."""
+    out = np.array(xyz, dtype=np.float64)
+    out[..., 1] *= -1.0
+    return out
+
+
 def ros_pose_from_carla(pose6) -> dict:
     """OPV2V/CARLA pose (left-handed) -> ROS geometry_msgs/Pose dict (right-handed, y mirrored)."""
     m = pose_to_matrix(pose6)
-    s = np.diag([1.0, -1.0, 1.0])
-    r = s @ m[:3, :3] @ s
-    q = _quat_from_matrix(r)
-    return {"position": {"x": float(m[0, 3]), "y": float(-m[1, 3]), "z": float(m[2, 3])},
-            "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}
+    q = _quat_from_matrix(MIRROR_Y @ m[:3, :3] @ MIRROR_Y)
+    x, y, z = (float(v) for v in mirror_y(m[:3, 3]))
+    return {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}
 
 
 def _quat_from_matrix(r) -> list:
@@ -331,15 +342,39 @@ class SceneBag:
     metadata: dict = field(default_factory=dict)
 
 
-def decode_cloud(msg, where="") -> np.ndarray:
-    """PointCloud2 (x, y, z, intensity float32) -> (N, 4) float32."""
-    names = [fl.name for fl in msg.fields]
-    if names[:4] != ["x", "y", "z", "intensity"] or msg.point_step != 16 or msg.is_bigendian:
-        raise BagFormatError(f"{where}: PointCloud2 layout {names} step {msg.point_step} is not "
-                             "x,y,z,intensity float32 little endian")
-    n = msg.width * msg.height
-    return np.frombuffer(bytes(msg.data), dtype="<f4", count=4 * n).reshape(n, 4).astype(
-        np.float32)
+def decode_cloud(msg, where: str = "") -> np.ndarray:
+    """A PointCloud2 -> (N, 4) float32 ``[x, y, z, intensity]``.
+
+    Duck-typed: any object with ``fields`` (``name``, ``offset``, ``datatype``), ``point_step``,
+    ``width``, ``height``, ``is_bigendian`` and ``data`` - a rclpy message or a decoded bag
+    message. The four fields must be little-endian float32, at any offsets and order (extra
+    fields are skipped). Raises BagFormatError (naming ``where``) on another layout.
+    """
+    names = ("x", "y", "z", "intensity")
+    offs = {f.name: int(f.offset) for f in msg.fields if int(f.datatype) == _FLOAT32}
+    missing = [n for n in names if n not in offs]
+    if missing or msg.is_bigendian:
+        raise BagFormatError(f"{where}: PointCloud2 needs little-endian float32 x, y, z, intensity "
+                             f"(fields {[f.name for f in msg.fields]}, missing {missing})")
+    n = int(msg.width) * int(msg.height)
+    step = int(msg.point_step)
+    buf = np.frombuffer(bytes(msg.data), dtype=np.uint8, count=n * step)
+    if step == 16 and [offs[k] for k in names] == [0, 4, 8, 12]:
+        return buf.view("<f4").reshape(n, 4).astype(np.float32)
+    dt = np.dtype({"names": list(names), "formats": ["<f4"] * 4, "offsets": [offs[k] for k in names],
+                   "itemsize": step})
+    rec = buf.view(dt)
+    return np.stack([rec[k] for k in names], 1).astype(np.float32)
+
+
+def cdr_header_stamp_ns(cdr: bytes) -> int | None:
+    """Header stamp (integer ns) of serialised CDR bytes of a message whose first field is a
+    std_msgs/Header, read without deserialising (raw subscriptions); None for another
+    encapsulation than little-endian CDR or too few bytes."""
+    if len(cdr) < 12 or cdr[1] != 1:   # encapsulation CDR_LE = 00 01
+        return None
+    sec, nsec = struct.unpack_from("<iI", cdr, 4)
+    return sec * 1_000_000_000 + nsec
 
 
 def read_scene_bag(path) -> SceneBag:

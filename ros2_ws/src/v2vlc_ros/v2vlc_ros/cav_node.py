@@ -33,7 +33,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from v2vlc_msgs.msg import FeatureMap, VehicleMeta
 
-from v2vlc_ros.node_util import DYN, QOS, StatusFile, cloud_to_numpy, percentiles, run_node, stamp_ns
+from v2vlc_core.runtime.status import StatusFile
+from v2vlc_core.scenes.bag import decode_cloud
+from v2vlc_ros.convert import feature_msg, stamp_ns
+from v2vlc_ros.node_util import DYN, QOS, percentiles, run_node
 
 
 class CavNode(Node):
@@ -116,22 +119,14 @@ class CavNode(Node):
         own, ego = self.own_pose[s], self.ego_pose[s]
         t0 = time.perf_counter()
         try:
-            pts = cloud_to_numpy(msg)
+            pts = decode_cloud(msg, f"scan {s}")
             payload = self.proc.process(pts, list(own.lidar_pose), list(ego.lidar_pose))
         except Exception as exc:  # noqa: BLE001 - one bad scan must not stop the vehicle
             self.counts["errors"] += 1
             self.get_logger().error(f"scan {s}: {exc!r}")
             return
         t1 = time.perf_counter()
-        out = FeatureMap()
-        out.header.stamp = msg.header.stamp
-        out.header.frame_id = self.frame_id
-        out.sender_id, out.ego_id, out.seq = self.vid, self.ego, self.seq
-        out.dtype, out.shape = payload.dtype, [int(v) for v in payload.shape]
-        out.codec, out.codec_params = payload.codec, payload.codec_params
-        out.data = payload.data
-        out.sender_pose = own.pose
-        self.pub.publish(out)
+        self.pub.publish(feature_msg(payload, msg.header, self.frame_id, self.vid, self.ego, self.seq, own.pose))
         t2 = time.perf_counter()
         self.seq += 1
         self.counts["published"] += 1

@@ -56,6 +56,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
+from v2vlc_ros.convert import decode_feature, encode_feature
 from v2vlc_ros.link_channel import (
     ChannelConfig,
     ChannelConfigError,
@@ -506,29 +507,6 @@ class V2VLink(Node):
             pub.undeclare()
         self.session.close()
         self.stats_file.final("V2V_LINK_STATS", self.stats())
-
-
-def decode_feature(msg) -> np.ndarray:
-    """The decoded (C, H, W) tensor of a FeatureMap (``raw`` here; other codecs via the core codec)."""
-    shape = tuple(int(s) for s in msg.shape)
-    if msg.codec == "raw":
-        return np.frombuffer(bytes(msg.data), dtype=np.dtype(msg.dtype).newbyteorder("<")).reshape(shape)
-    from v2vlc_core.channel import codec
-
-    return np.asarray(codec.decode_tensor(bytes(msg.data), msg.dtype, shape, msg.codec,
-                                          json.loads(msg.codec_params or "{}")))
-
-
-def encode_feature(msg, arr: np.ndarray) -> None:
-    """Put ``arr`` back into ``msg`` with the message's own codec."""
-    if msg.codec == "raw":
-        msg.data = np.ascontiguousarray(arr, dtype=np.dtype(msg.dtype).newbyteorder("<")).tobytes()
-        return
-    from v2vlc_core.channel import codec
-
-    data, params = codec.encode_tensor(arr, msg.codec)
-    msg.data = bytes(data)
-    msg.codec_params = json.dumps(params)
 
 
 def main(args=None) -> int:
