@@ -174,3 +174,70 @@ def test_stats_and_show_commands(scene, tmp_path, capsys):
                      str(out)]) == 0
     assert out.read_bytes()[:4] == b"\x89PNG"
     assert cli_main(["scenes", "show", str(sc.path), "--frame", "5"]) == 2
+
+
+def test_replay_plan_of_a_scene_bag(scene):
+    """runtime.replay: the bag's frames in time order (pose, ground truth, then points), the
+    raw CDR stamp of every message = its frame, the vehicles and their domains, pacing."""
+    from v2vlc_core.runtime import replay
+    from v2vlc_core.scenes.bag import cdr_header_stamp_ns
+
+    sc, bag_path = scene
+    frames, meta = replay.load_frames(bag_path)
+    assert "v2vlc_scene" in meta and len(frames) == 3
+    assert [t for t, _ in frames] == sorted(t for t, _ in frames)
+    for log_time, items in frames:
+        kinds = ["/".join(t.strip("/").split("/")[1:]) for t, _, _ in items]
+        assert kinds == ["pose"] * 3 + ["ground_truth"] * 3 + ["lidar/points"] * 3
+        assert all(cdr_header_stamp_ns(data) == log_time for _, _, data in items)
+    assert cdr_header_stamp_ns(b"\x00\x00\x00") is None and cdr_header_stamp_ns(b"\x00\x00" + b"\x00" * 12) is None
+    assert replay.vehicles_in(frames) == ["-1", "7", "9"] and replay.vehicle_of("/tf") is None
+    assert replay.plan_domains([], [], ["7", "9"], 5) == {"7": 5, "9": 5}
+    assert replay.plan_domains(["9"], [41], ["7", "9"], 5) == {"9": 41}
+    with pytest.raises(ValueError, match=r"vehicles \['3'\] not in"):
+        replay.plan_domains(["3"], [], ["7", "9"], 0)
+    with pytest.raises(ValueError, match="2 domains for 1 vehicles"):
+        replay.plan_domains(["7"], [1, 2], ["7", "9"], 0)
+    fr, dom = replay.plan(str(bag_path), ["7", "9"], [40, 41], 0)
+    assert dom == {"7": 40, "9": 41} and len(fr) == 3
+    with pytest.raises(ValueError, match="must name an MCAP file"):
+        replay.plan(str(bag_path) + ".missing", [], [], 0)
+    topics = replay.topics_of(frames, {"7": 40})
+    assert topics == {"/cav_7/pose": (VEHICLE_META, "7"), "/cav_7/ground_truth": (DETECTIONS, "7"),
+                      "/cav_7/lidar/points": (POINTCLOUD2, "7")}
+    subs = {"/cav_7/lidar/points": 1, "/cav_7/pose": 0, "/cav_9/lidar/points": 2}
+    counts = replay.parse_counts(["", "/cav_9/lidar/points=3"])
+    assert counts == {"/cav_9/lidar/points": 3}
+    assert replay.barrier_short(subs, ["lidar/points"], counts, 1) == ["/cav_9/lidar/points"]
+    assert replay.barrier_short(subs, ["lidar/points", "pose"], {}, 1) == ["/cav_7/pose"]
+    assert replay.select_frames(frames, 1, 1) == frames[1:2] and replay.select_frames(frames, 0, 0) == frames
+    assert replay.rate_wait(10.0, 0, 500_000_000, 2.0, 10.1) == pytest.approx(0.15)
+    assert replay.rate_wait(10.0, 0, 500_000_000, 2.0, 11.0) == 0.0
+    assert replay.rate_wait(10.0, 0, 500_000_000, 0.0, 10.0) == 0.0
+
+
+def test_mirror_y_and_cloud_layouts():
+    from types import SimpleNamespace
+
+    from v2vlc_core.scenes.bag import MIRROR_Y, decode_cloud, mirror_y
+
+    pts = np.array([[1.0, 2.0, 3.0], [-4.0, -5.0, 6.0]])
+    assert np.array_equal(mirror_y(pts), [[1.0, -2.0, 3.0], [-4.0, 5.0, 6.0]])
+    assert np.array_equal(mirror_y(mirror_y(pts)), pts) and np.array_equal(pts[:, 1], [2.0, -5.0])
+    pose = [3.0, 4.0, 1.0, 2.0, 30.0, -1.0]
+    ros = ros_pose_from_carla(pose)
+    m = pose_to_matrix(pose)
+    assert [ros["position"][k] for k in "xyz"] == list(mirror_y(m[:3, 3]))
+    assert np.array_equal(MIRROR_Y @ pts[0], mirror_y(pts[0]))
+    # any field order / offsets / extra fields; float32 little endian
+    xyzi = np.arange(12, dtype=np.float32).reshape(3, 4)
+    rec = np.zeros(3, dtype=[("intensity", "<f4"), ("ring", "<u2"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    rec["x"], rec["y"], rec["z"], rec["intensity"] = xyzi.T
+    fields = [SimpleNamespace(name=n, offset=rec.dtype.fields[n][1], datatype=7 if n != "ring" else 4)
+              for n in rec.dtype.names]
+    cloud = SimpleNamespace(fields=fields, point_step=rec.itemsize, width=3, height=1, is_bigendian=False,
+                            data=rec.tobytes())
+    assert np.array_equal(decode_cloud(cloud), xyzi)
+    cloud.is_bigendian = True
+    with pytest.raises(BagFormatError, match="little-endian"):
+        decode_cloud(cloud, "here")

@@ -288,7 +288,7 @@ def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd")
             "timestamps": json.dumps(sc.timestamps), "t0_ns": str(T0_NS),
             "period_ns": str(PERIOD_NS),
             "data_protocol": yaml.safe_dump(sc.protocol, sort_keys=False) if sc.protocol else ""})
-        w.add_metadata("rosbag2", {"serialized_metadata": _rosbag2_metadata(
+        w.add_metadata("rosbag2", {"serialized_metadata": rosbag2_metadata(
             out_path.name, topics, counts, hashes, start, dur, n_msgs)})
         w.finish()
     return {"path": str(out_path), "messages": n_msgs, "topics": len(topics),
@@ -296,7 +296,10 @@ def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd")
             "bytes": out_path.stat().st_size, "type_hashes": hashes}
 
 
-def _rosbag2_metadata(fname, topics, counts, hashes, start, dur, n_msgs) -> str:
+def rosbag2_metadata(fname, topics, counts, hashes, start, dur, n_msgs, qos: str = QOS_YAML) -> str:
+    """rosbag2's ``serialized_metadata`` (YAML) of one MCAP file ``fname``: ``topics`` {topic:
+    type}, ``counts`` {topic: messages}, ``hashes`` {type: RIHS01 or None}, ``start`` / ``dur`` in
+    ns, ``n_msgs`` in all, ``qos`` each topic's ``offered_qos_profiles``."""
     info = {"rosbag2_bagfile_information": {
         "version": 9, "storage_identifier": "mcap",
         "duration": {"nanoseconds": int(dur)},
@@ -304,7 +307,7 @@ def _rosbag2_metadata(fname, topics, counts, hashes, start, dur, n_msgs) -> str:
         "message_count": int(n_msgs),
         "topics_with_message_count": [
             {"topic_metadata": {"name": tp, "type": t, "serialization_format": "cdr",
-                                "offered_qos_profiles": QOS_YAML,
+                                "offered_qos_profiles": qos,
                                 "type_description_hash": hashes[t] or ""},
              "message_count": counts[tp]} for tp, t in topics.items()],
         "compression_format": "", "compression_mode": "",

@@ -18,22 +18,18 @@ Start::
 
 from __future__ import annotations
 
-import struct
+import os
 import sys
 import time
 from collections import defaultdict
 
 from rclpy.node import Node
 
-from v2vlc_ros.node_util import QOS, StatusFile, run_node, str_list
-from v2vlc_ros.zenoh_link import get_message_class, parse_topic_spec
-
-
-def _header_ns(cdr: bytes) -> int | None:
-    if len(cdr) < 12 or cdr[1] != 1:
-        return None
-    sec, nsec = struct.unpack_from("<iI", cdr, 4)
-    return sec * 1_000_000_000 + nsec
+from v2vlc_core.runtime.status import StatusFile, str_list
+from v2vlc_core.scenes.bag import cdr_header_stamp_ns, rosbag2_metadata
+from v2vlc_ros.convert import get_message_class
+from v2vlc_ros.node_util import QOS, run_node
+from v2vlc_ros.zenoh_link import parse_topic_spec
 
 
 class Recorder(Node):
@@ -82,7 +78,7 @@ class Recorder(Node):
         now = time.time_ns()
         self.t_first = self.t_first or now
         self.t_last = now
-        self.writer.add_message(self.channels[topic], log_time=now, publish_time=_header_ns(data) or now,
+        self.writer.add_message(self.channels[topic], log_time=now, publish_time=cdr_header_stamp_ns(data) or now,
                                 sequence=self.counts[topic], data=bytes(data))
         self.counts[topic] += 1
 
@@ -95,26 +91,11 @@ class Recorder(Node):
         if self.finished:
             return
         self.finished = True
-        import os
-
-        import yaml
-
         start = self.t_first or time.time_ns()
         dur = (self.t_last or start) - start
-        n = sum(self.counts.values())
-        info = {"rosbag2_bagfile_information": {
-            "version": 9, "storage_identifier": "mcap", "duration": {"nanoseconds": int(dur)},
-            "starting_time": {"nanoseconds_since_epoch": int(start)}, "message_count": int(n),
-            "topics_with_message_count": [
-                {"topic_metadata": {"name": tp, "type": t, "serialization_format": "cdr",
-                                    "offered_qos_profiles": "", "type_description_hash": self.hashes[t]},
-                 "message_count": self.counts[tp]} for tp, t in self.topics.items()],
-            "compression_format": "", "compression_mode": "",
-            "relative_file_paths": [os.path.basename(self.out)],
-            "files": [{"path": os.path.basename(self.out), "starting_time": {"nanoseconds_since_epoch": int(start)},
-                       "duration": {"nanoseconds": int(dur)}, "message_count": int(n)}],
-            "custom_data": {}, "ros_distro": "jazzy"}}
-        self.writer.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(info, sort_keys=False)})
+        meta = rosbag2_metadata(os.path.basename(self.out), self.topics, self.counts, self.hashes, start, dur,
+                                sum(self.counts.values()), qos="")
+        self.writer.add_metadata("rosbag2", {"serialized_metadata": meta})
         self.writer.finish()
         self.file.close()
 

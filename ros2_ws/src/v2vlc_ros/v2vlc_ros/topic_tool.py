@@ -15,7 +15,6 @@ subscriptions (no deserialisation), so they also work on 9 MB messages.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import time
 
@@ -23,65 +22,10 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from v2vlc_core.runtime.topic_text import feature_summary, rate_report, to_lines
+from v2vlc_ros.convert import get_message_class
+
 FEATURE_TYPE = "v2vlc_msgs/msg/FeatureMap"
-MAX_ARRAY = 8
-
-
-def get_message_class(type_name: str):
-    """``"pkg/msg/Name"`` -> the generated class."""
-    pkg, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
-
-
-def _fmt_scalar(v) -> str:
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, str):
-        return repr(v) if (not v or v.strip() != v or ":" in v) else v
-    return str(v)
-
-
-def to_lines(msg, indent: int = 0, max_array: int = MAX_ARRAY) -> list[str]:
-    """YAML-like lines of a ROS message; sequences longer than ``max_array`` are elided."""
-    pad = "  " * indent
-    lines = []
-    for name in msg.get_fields_and_field_types():
-        v = getattr(msg, name)
-        if hasattr(v, "get_fields_and_field_types"):
-            lines.append(f"{pad}{name}:")
-            lines += to_lines(v, indent + 1, max_array)
-        elif isinstance(v, (bytes, bytearray, list, tuple)) or hasattr(v, "__len__") and not isinstance(v, str):
-            n = len(v)
-            if n > max_array:
-                lines.append(f"{pad}{name}: '<sequence of {n} elements>'")
-            elif n and hasattr(v[0], "get_fields_and_field_types"):
-                lines.append(f"{pad}{name}:")
-                for item in v:
-                    sub = to_lines(item, indent + 2, max_array)
-                    lines.append(f"{pad}- " + sub[0].lstrip())
-                    lines += sub[1:]
-            else:
-                lines.append(f"{pad}{name}: [{', '.join(_fmt_scalar(x) for x in list(v))}]")
-        else:
-            lines.append(f"{pad}{name}: {_fmt_scalar(v)}")
-    return lines
-
-
-def feature_summary(msg) -> list[str]:
-    """The summary printed for a FeatureMap (no payload)."""
-    mr = [int(x) for x in msg.missing_ranges]
-    missing = sum(mr[i + 1] - mr[i] for i in range(0, len(mr) - 1, 2))
-    pairs = [f"[{mr[i]}, {mr[i + 1]})" for i in range(0, min(len(mr), 2 * MAX_ARRAY) - 1, 2)]
-    more = " ..." if len(mr) > 2 * MAX_ARRAY else ""
-    return [
-        f"sender_id: {msg.sender_id}", f"ego_id: {msg.ego_id}", f"seq: {msg.seq}",
-        f"stamp: {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}",
-        f"frame_id: {msg.header.frame_id}",
-        f"shape: {[int(s) for s in msg.shape]}", f"dtype: {msg.dtype}",
-        f"codec: {msg.codec}", f"codec_params: {msg.codec_params}",
-        f"bytes: {len(msg.data)}",
-        f"missing_ranges: {len(mr) // 2} ({missing} bytes) {' '.join(pairs)}{more}".rstrip(),
-    ]
 
 
 class Inspector(Node):
@@ -167,17 +111,7 @@ def _rate(node: Inspector, a, what: str) -> int:
         recent = [x for x in arrivals if x[0] >= now - a.window]
         del arrivals[: len(arrivals) - len(recent)]
         if len(recent) >= 2:
-            span = recent[-1][0] - recent[0][0]
-            if what == "hz":
-                gaps = [b[0] - q[0] for q, b in zip(recent, recent[1:])]
-                rate = (len(recent) - 1) / span if span > 0 else float("inf")
-                print(f"average rate: {rate:.3f}\n\tmin: {min(gaps):.3f}s max: {max(gaps):.3f}s "
-                      f"window: {len(recent)}", flush=True)
-            else:
-                total = sum(n for _, n in recent)
-                print(f"{total / a.window / 1e6:.3f} MB/s from {len(recent)} messages\n\tMessage size mean: "
-                      f"{total / len(recent) / 1e3:.2f} KB min: {min(n for _, n in recent) / 1e3:.2f} KB "
-                      f"max: {max(n for _, n in recent) / 1e3:.2f} KB", flush=True)
+            print(rate_report(recent, what, a.window), flush=True)
         else:
             print(f"({len(recent)} message(s) in the last {a.window:g} s)", flush=True)
         reports += 1
