@@ -174,14 +174,8 @@ class _SpyModel(torch.nn.Module):
     def seen(self):
         return self.fusion.seen
 
-    def repair(self, x):
-        return x, None
-
     def fuse(self, features, record_len):
         return self.fusion(features, record_len), {}
-
-    def fusion_uncertainty(self, log_scale):
-        return log_scale
 
     def head(self, fused):
         return fused[:, :2], fused[:, :14]
