@@ -5,15 +5,17 @@ from __future__ import annotations
 import datetime as _dt
 import time
 import zlib
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from v2vlc_core.errors import ConfigError, SceneFormatError
+from v2vlc_core.scenes.opv2v import write_cav_frame, write_data_protocol
 from v2vlc_core.scenes.stats import CPU_EVAL_RANGE
 from v2vlc_core.twin.lidar import BoxSet, LidarConfig, scan, sensor_pose
-from v2vlc_core.twin.town import MATERIAL, STYLES, build_town, sample_vehicle
+from v2vlc_core.twin.town import MATERIAL, STYLES, Town, TownStyle, build_town, sample_vehicle
 from v2vlc_core.twin.traffic import DIRS, Traffic, plan_route
 
 SPLITS = ("train", "validate", "test", "test_heldout")
@@ -25,7 +27,7 @@ EVAL_RANGES = {"paper": (-140.0, 140.0, -40.0, 40.0),
 DT = 0.1          # 10 Hz
 TS_STEP = 2       # CARLA frame ids of saved frames advance by 2 (20 Hz world, every 2nd saved)
 GPS_NOISE = (0.2, 0.2)  # predicted_ego_pos noise: metres, degrees
-# CAV slots around the focus intersection (see generate_scenario): distance ranges (m before the entry
+# CAV slots around the focus intersection (see _place_cavs): distance ranges (m before the entry
 # line of the focus for approach / cross / oncoming, m past its exit for departed), the mix of slots for
 # the third and further CAVs, the least gap between two CAVs and the farthest a CAV starts from the ego.
 # The ego (first CAV) starts far enough back that the corner buildings hide the cross street from it;
@@ -46,17 +48,75 @@ def _vehicle_label(x, y, yaw, length, w, h, speed_ms) -> dict:
             "angle": [0.0, float(np.rad2deg(yaw)), 0.0], "speed": float(speed_ms * 3.6)}
 
 
+@dataclass
+class _Scene:
+    """What the phases of :func:`generate_scenario` share: the town, its focus intersection (fi, fj),
+    the parked vehicles near it and the moving traffic with each vehicle's size and role."""
+
+    town: Town
+    style: TownStyle
+    fi: int
+    fj: int
+    parked: list[dict]
+    traffic: Traffic
+    h0: int = 0                                        # heading of the ego's approach
+    specs: list[dict] = field(default_factory=list)   # size dict per moving vehicle
+    is_cav: list[bool] = field(default_factory=list)
+    kinds: list[str] = field(default_factory=list)    # slot kind of each CAV
+
+
+@dataclass
+class _Actors:
+    """Actor ids and the per-vehicle constants every frame needs."""
+
+    moving_ids: list[int]
+    parked_ids: list[int]
+    cav_idx: list[int]          # index of each CAV among the moving vehicles
+    static: BoxSet              # buildings, walls, trees near the focus
+    p_arr: np.ndarray           # parked [x, y, l, w, h, yaw, reflectivity]
+    p_labels: dict
+    m_h: np.ndarray             # moving heights
+    m_refl: np.ndarray          # moving reflectivities
+
+
 def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_cavs: int,
                       lidar: LidarConfig, town_style: str, binary_pcd: bool = False,
                       info: dict | None = None) -> dict:
-    """Generate one scenario folder; returns its stats (frames, cav ids, boxes, points)."""
-    from v2vlc_core.scenes.opv2v import write_cav_frame, write_data_protocol
+    """Generate one scenario folder; returns its stats (frames, cav ids, boxes, points).
 
+    Phases (each draws from ``rng`` in this order, so a seed gives the same files): the town and
+    its focus intersection, the CAVs around the focus, background traffic, actor ids, the start
+    frame id, then per frame every CAV's scan and the traffic step."""
     style = STYLES[town_style]
+    scene = _new_scene(style, rng)
+    route_len = n_frames * DT * style.speed[1] + 40.0
+    _place_cavs(scene, n_cavs, route_len, rng)
+    if sum(scene.is_cav) < n_cavs:
+        raise ConfigError(f"could not place {n_cavs} CAVs in scenario {scenario_dir}")
+    _add_background_traffic(scene, n_cavs, route_len, rng)
+    actors = _make_actors(scene, n_cavs, rng)
+    cav_ids = [actors.moving_ids[m] for m in actors.cav_idx]
+
+    t0 = int(rng.integers(30, 400)) * 2
+    scenario_dir = Path(scenario_dir)
+    write_data_protocol(scenario_dir, {
+        "generator": "v2vlc_core.twin", "town_style": town_style, "fixed_delta_seconds": DT,
+        "cav_ids": cav_ids, "lidar": lidar.to_dict(), **(info or {})})
+
+    stats = {"frames": 0, "cav_frames": 0, "boxes": 0, "points": 0, "cav_ids": sorted(cav_ids),
+             "cav_slots": {cid: k for cid, k in zip(cav_ids, scene.kinds)}}
+    for f in range(n_frames):
+        _write_frame(scenario_dir, t0 + TS_STEP * f, scene.traffic, actors, lidar, rng, binary_pcd, stats)
+        stats["frames"] += 1
+        scene.traffic.step(DT, rng)
+    return stats
+
+
+def _new_scene(style: TownStyle, rng: np.random.Generator) -> _Scene:
+    """The town, its focus intersection (interior, so every approach exists; the CAVs approach it
+    from different roads), the parked vehicles near it and the traffic lights."""
     town = build_town(style, rng)
     nxs, nys = len(town.xs), len(town.ys)
-
-    # focus intersection (interior, so every approach exists); CAVs approach it from different roads
     fi = int(rng.integers(1, nxs - 1))
     fj = int(rng.integers(1, nys - 1))
     focus = np.array([town.xs[fi], town.ys[fj]])
@@ -65,25 +125,27 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
     parked_boxes = np.array([[p["x"], p["y"], p["l"], p["w"], p["yaw"]] for p in parked]).reshape(-1, 5)
     lights = {(i, j): float(rng.uniform(0, 16.0)) for i in range(nxs) for j in range(nys)}
     traffic = Traffic(parked_boxes, light_period=16.0, light_offsets=lights)
-    specs = []   # per moving vehicle: size dict
-    is_cav = []
-    route_len = n_frames * DT * style.speed[1] + 40.0
+    return _Scene(town, style, fi, fj, parked, traffic)
 
-    # CAV slots around the focus intersection, as in OPV2V scenes (CAVs at the same intersection): the
-    # first (the ego: CAV ids ascend in spawn order, like CARLA actor ids) approaches the focus, the
-    # second comes from a cross street; each further one is, at random, on the other cross street, the
-    # oncoming car on the ego's street, or a car that already crossed the focus. Every CAV has its own
-    # approach (node, heading), so no two drive in a line seeing the same things; each sees what the
-    # others' occluders (corner buildings, trucks, walls) hide.
-    def seg_len(node, h):
-        prev = (node[0] - DIRS[h][0], node[1] - DIRS[h][1])
-        return abs(town.xs[node[0]] - town.xs[prev[0]]) + abs(town.ys[node[1]] - town.ys[prev[1]]) - \
-            2 * town.half_width
 
-    h0 = int(rng.integers(4))
+def _segment_length(town: Town, node, h: int) -> float:
+    """Drivable length of the street segment that ends at ``node`` coming from heading ``h``."""
+    prev = (node[0] - DIRS[h][0], node[1] - DIRS[h][1])
+    return abs(town.xs[node[0]] - town.xs[prev[0]]) + abs(town.ys[node[1]] - town.ys[prev[1]]) - \
+        2 * town.half_width
+
+
+def _place_cavs(scene: _Scene, n_cavs: int, route_len: float, rng: np.random.Generator) -> None:
+    """CAV slots around the focus intersection, as in OPV2V scenes (CAVs at the same intersection): the
+    first (the ego: CAV ids ascend in spawn order, like CARLA actor ids) approaches the focus, the
+    second comes from a cross street; each further one is, at random, on the other cross street, the
+    oncoming car on the ego's street, or a car that already crossed the focus. Every CAV has its own
+    approach (node, heading), so no two drive in a line seeing the same things; each sees what the
+    others' occluders (corner buildings, trucks, walls) hide."""
+    town, traffic, fi, fj = scene.town, scene.traffic, scene.fi, scene.fj
+    scene.h0 = h0 = int(rng.integers(4))
     mix = CAV_SLOTS["p"]
     placed = []  # (node, heading) of the CAVs
-    kinds = []  # slot kind of each placed CAV
     tries = 0
     while len(placed) < n_cavs and tries < 300:
         tries += 1
@@ -104,13 +166,13 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
             node = (fi + DIRS[h][0], fj + DIRS[h][1])
         if (node, h) in placed and tries < 150:  # late on (a crowded town): a follower on a slot
             continue
-        seg = seg_len(node, h)
+        seg = _segment_length(town, node, h)
         lo, hi = CAV_SLOTS[kind]
         d = rng.uniform(min(lo, seg - 4.0), min(hi, seg - 3.0))
         back = seg - d if kind == "departed" else d
         if not (3.0 <= back <= seg - 3.0):
             continue
-        spec = sample_vehicle(rng, style.type_mix, "car")
+        spec = sample_vehicle(rng, scene.style.type_mix, "car")
         route = plan_route(town, node, h, lane, float(back), route_len, rng)
         x, y, _ = route.pose(0.0)
         if traffic.routes:
@@ -119,19 +181,21 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
             if gaps.min() < CAV_SLOTS["min_gap"] or gaps[0] > CAV_SLOTS["max_dist"]:
                 continue
         if traffic.try_add(route, 0.0, float(rng.uniform(4.0, 9.0)), spec["l"], spec["w"]):
-            specs.append(spec)
-            is_cav.append(True)
+            scene.specs.append(spec)
+            scene.is_cav.append(True)
             placed.append((node, h))
-            kinds.append(kind)
-    if sum(is_cav) < n_cavs:
-        raise ConfigError(f"could not place {n_cavs} CAVs in scenario {scenario_dir}")
+            scene.kinds.append(kind)
 
-    # background traffic on random lanes around the focus
+
+def _add_background_traffic(scene: _Scene, n_cavs: int, route_len: float, rng: np.random.Generator) -> None:
+    """Background traffic on random lanes, most of it on the streets around the focus intersection
+    (queues at its lights)."""
+    town, style, traffic, fi, fj = scene.town, scene.style, scene.traffic, scene.fi, scene.fj
+    nxs, nys = len(town.xs), len(town.ys)
     n_moving = int(rng.integers(style.n_moving[0], style.n_moving[1] + 1))
     tries = 0
-    while len(is_cav) - n_cavs < n_moving and tries < 20 * n_moving:
+    while len(scene.is_cav) - n_cavs < n_moving and tries < 20 * n_moving:
         tries += 1
-        # most traffic on the streets around the focus intersection (queues at its lights)
         reach = 1 if rng.random() < style.traffic_near else 2
         i = int(np.clip(fi + rng.integers(-reach, reach + 1), 0, nxs - 1))
         j = int(np.clip(fj + rng.integers(-reach, reach + 1), 0, nys - 1))
@@ -141,7 +205,7 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
             # is what a CAV there sees and the corner buildings hide from a CAV on the other street
             # (style.traffic_cross: biased to the cross street, which the corner houses hide from the ego)
             if style.traffic_cross > 0 and rng.random() < style.traffic_cross:
-                h = (h0 + 1 + 2 * int(rng.integers(2))) % 4
+                h = (scene.h0 + 1 + 2 * int(rng.integers(2))) % 4
             if h % 2 == 0:
                 j = fj
             else:
@@ -149,100 +213,91 @@ def generate_scenario(scenario_dir, n_frames: int, rng: np.random.Generator, n_c
         prev = (i - DIRS[h][0], j - DIRS[h][1])
         if not (0 <= prev[0] < nxs and 0 <= prev[1] < nys):
             continue
-        seg = abs(town.xs[i] - town.xs[prev[0]]) + abs(town.ys[j] - town.ys[prev[1]]) - 2 * town.half_width
+        seg = _segment_length(town, (i, j), h)
         back = float(rng.uniform(0.0, max(seg - 6.0, 1.0)))
         spec = sample_vehicle(rng, style.type_mix)
         lane = int(rng.integers(len(town.lane_offsets)))
         route = plan_route(town, (i, j), h, lane, back, route_len, rng)
         if traffic.try_add(route, 0.0, float(rng.uniform(*style.speed)), spec["l"], spec["w"]):
-            specs.append(spec)
-            is_cav.append(False)
+            scene.specs.append(spec)
+            scene.is_cav.append(False)
 
-    # actor ids: 4-digit, unique; CAV ids drawn from the same pool, like CARLA actor ids
-    n_actors = len(specs) + len(parked)
-    ids = rng.choice(np.arange(1000, 9999), size=n_actors, replace=False)
+
+def _make_actors(scene: _Scene, n_cavs: int, rng: np.random.Generator) -> _Actors:
+    """Actor ids (4-digit, unique; CAV ids drawn from the same pool, like CARLA actor ids) and the
+    constant part of the scene: static boxes near the focus and the parked vehicles."""
+    specs, parked = scene.specs, scene.parked
+    ids = rng.choice(np.arange(1000, 9999), size=len(specs) + len(parked), replace=False)
     moving_ids = [int(v) for v in ids[:len(specs)]]
     # the CAVs are the first moving vehicles; they get ascending ids in spawn order, so the ego (the
     # smallest id, the OpenCOOD rule) is the first CAV
     moving_ids[:n_cavs] = sorted(moving_ids[:n_cavs])
     parked_ids = [int(v) for v in ids[len(specs):]]
-    cav_idx = [m for m in range(len(specs)) if is_cav[m]]
-    cav_ids = [moving_ids[m] for m in cav_idx]
-
-    static = town.static
+    focus = (scene.town.xs[scene.fi], scene.town.ys[scene.fj])
+    static = scene.town.static
     s_far = np.hypot(static.center[:, 0] - focus[0], static.center[:, 1] - focus[1]) - \
         np.hypot(static.half[:, 0], static.half[:, 1])
     static = BoxSet(*(getattr(static, f)[s_far < 240.0] for f in
                       ("center", "half", "yaw", "reflectivity", "vehicle")))
-    # parked part of the scene: constant over the scenario
     p_arr = np.array([[p["x"], p["y"], p["l"], p["w"], p["h"], p["yaw"], p["reflectivity"]]
                       for p in parked]).reshape(-1, 7)
     p_labels = {pid: _vehicle_label(r[0], r[1], r[5], r[2], r[3], r[4], 0.0)
                 for pid, r in zip(parked_ids, p_arr)}
-    m_h = np.array([s["h"] for s in specs])
-    m_refl = np.array([s["reflectivity"] for s in specs])
+    return _Actors(moving_ids, parked_ids, [m for m in range(len(specs)) if scene.is_cav[m]], static, p_arr,
+                   p_labels, np.array([s["h"] for s in specs]), np.array([s["reflectivity"] for s in specs]))
 
-    t0 = int(rng.integers(30, 400)) * 2
-    scenario_dir = Path(scenario_dir)
-    write_data_protocol(scenario_dir, {
-        "generator": "v2vlc_core.twin", "town_style": town_style, "fixed_delta_seconds": DT,
-        "cav_ids": cav_ids, "lidar": lidar.to_dict(), **(info or {})})
 
-    stats = {"frames": 0, "cav_frames": 0, "boxes": 0, "points": 0, "cav_ids": sorted(cav_ids),
-             "cav_slots": {cid: k for cid, k in zip(cav_ids, kinds)}}
-    for f in range(n_frames):
-        ts = t0 + TS_STEP * f
-        mb = traffic.boxes()   # [x, y, l, w, yaw]
-        n_m = len(mb)
-        veh = BoxSet(
-            center=np.concatenate([np.c_[mb[:, 0], mb[:, 1], m_h / 2], np.c_[p_arr[:, 0], p_arr[:, 1], p_arr[:, 4] / 2]]),
-            half=np.concatenate([np.c_[mb[:, 2] / 2, mb[:, 3] / 2, m_h / 2],
-                                 np.c_[p_arr[:, 2] / 2, p_arr[:, 3] / 2, p_arr[:, 4] / 2]]),
-            yaw=np.concatenate([mb[:, 4], p_arr[:, 5]]),
-            reflectivity=np.concatenate([m_refl, p_arr[:, 6]]),
-            vehicle=np.ones(n_m + len(p_arr), bool))
-        all_ids = moving_ids + parked_ids
-        m_labels = {moving_ids[m]: _vehicle_label(mb[m, 0], mb[m, 1], mb[m, 4], mb[m, 2], mb[m, 3], m_h[m],
-                                                  traffic.speed_now[m]) for m in range(n_m)}
-        world = BoxSet.concat([veh, static])
-        n_veh = len(veh)
-        for m in cav_idx:
-            cid = moving_ids[m]
-            x, y, yaw = mb[m, 0], mb[m, 1], mb[m, 4]
-            pose = sensor_pose(np.array([x, y, 0.0]), yaw, lidar)
-            # own body is not in the scene for its own scan (no own-car points; see package docs)
-            sel = np.ones(len(world), bool)
-            sel[m] = False
-            sub = BoxSet(*(getattr(world, fld)[sel] for fld in ("center", "half", "yaw", "reflectivity", "vehicle")))
-            pts, obj = scan(pose[:3], yaw, sub, lidar, rng)
-            orig = np.nonzero(sel)[0]
-            hit = obj[obj >= 0]
-            hit = orig[hit]
-            seen = np.unique(hit[hit < n_veh])
-            vehicles = {}
-            for vi in seen:
-                vid = all_ids[vi]
-                vehicles[vid] = m_labels[vid] if vi < n_m else p_labels[vid]
-            route = traffic.routes[m]
-            s_now = traffic.s[m]
-            plan = [[*route.pose(s_now + traffic.v[m] * 0.5 * q)[:2], traffic.v[m] * 3.6] for q in range(1, 6)]
-            noisy = pose.copy()
-            noisy[:2] += rng.normal(0, GPS_NOISE[0], 2)
-            noisy[4] += rng.normal(0, GPS_NOISE[1])
-            true_ego = [float(x), float(y), 0.0, 0.0, float(np.rad2deg(yaw)), 0.0]
-            pred_ego = [float(noisy[0] - pose[0] + x), float(noisy[1] - pose[1] + y), 0.0, 0.0,
-                        float(noisy[4]), 0.0]
-            meta = {"lidar_pose": [float(v) for v in pose], "true_ego_pos": true_ego,
-                    "predicted_ego_pos": pred_ego, "ego_speed": float(traffic.speed_now[m] * 3.6),
-                    "plan_trajectory": [[float(a) for a in p] for p in plan],
-                    "vehicles": dict(sorted(vehicles.items()))}
-            write_cav_frame(scenario_dir, cid, ts, pts, meta, binary=binary_pcd)
-            stats["cav_frames"] += 1
-            stats["boxes"] += len(vehicles)
-            stats["points"] += len(pts)
-        stats["frames"] += 1
-        traffic.step(DT, rng)
-    return stats
+def _write_frame(scenario_dir: Path, ts: int, traffic: Traffic, actors: _Actors, lidar: LidarConfig,
+                 rng: np.random.Generator, binary_pcd: bool, stats: dict) -> None:
+    """One frame: the world boxes now, then every CAV's scan and yaml (counted in ``stats``)."""
+    a = actors
+    mb = traffic.boxes()   # [x, y, l, w, yaw]
+    n_m = len(mb)
+    veh = BoxSet(
+        center=np.concatenate([np.c_[mb[:, 0], mb[:, 1], a.m_h / 2],
+                               np.c_[a.p_arr[:, 0], a.p_arr[:, 1], a.p_arr[:, 4] / 2]]),
+        half=np.concatenate([np.c_[mb[:, 2] / 2, mb[:, 3] / 2, a.m_h / 2],
+                             np.c_[a.p_arr[:, 2] / 2, a.p_arr[:, 3] / 2, a.p_arr[:, 4] / 2]]),
+        yaw=np.concatenate([mb[:, 4], a.p_arr[:, 5]]),
+        reflectivity=np.concatenate([a.m_refl, a.p_arr[:, 6]]),
+        vehicle=np.ones(n_m + len(a.p_arr), bool))
+    labels = {a.moving_ids[m]: _vehicle_label(mb[m, 0], mb[m, 1], mb[m, 4], mb[m, 2], mb[m, 3], a.m_h[m],
+                                              traffic.speed_now[m]) for m in range(n_m)}
+    labels.update(a.p_labels)
+    world = BoxSet.concat([veh, a.static])
+    for m in a.cav_idx:
+        pts, meta = _cav_scan(m, mb[m], world, len(veh), a.moving_ids + a.parked_ids, labels, traffic, lidar, rng)
+        write_cav_frame(scenario_dir, a.moving_ids[m], ts, pts, meta, binary=binary_pcd)
+        stats["cav_frames"] += 1
+        stats["boxes"] += len(meta["vehicles"])
+        stats["points"] += len(pts)
+
+
+def _cav_scan(m: int, box, world: BoxSet, n_veh: int, all_ids: list[int], labels: dict, traffic: Traffic,
+              lidar: LidarConfig, rng: np.random.Generator):
+    """(points, yaml meta) of CAV ``m`` (moving vehicle index, its box ``[x, y, l, w, yaw]``): its scan
+    of the world without its own body (no own-car points; see package docs), the vehicles it hit
+    (the label rule), its planned trajectory and a noisy GPS pose."""
+    x, y, yaw = box[0], box[1], box[4]
+    pose = sensor_pose(np.array([x, y, 0.0]), yaw, lidar)
+    sel = np.ones(len(world), bool)
+    sel[m] = False
+    sub = BoxSet(*(getattr(world, fld)[sel] for fld in ("center", "half", "yaw", "reflectivity", "vehicle")))
+    pts, obj = scan(pose[:3], yaw, sub, lidar, rng)
+    hit = np.nonzero(sel)[0][obj[obj >= 0]]
+    vehicles = {all_ids[vi]: labels[all_ids[vi]] for vi in np.unique(hit[hit < n_veh])}
+    route, s_now = traffic.routes[m], traffic.s[m]
+    plan = [[*route.pose(s_now + traffic.v[m] * 0.5 * q)[:2], traffic.v[m] * 3.6] for q in range(1, 6)]
+    noisy = pose.copy()
+    noisy[:2] += rng.normal(0, GPS_NOISE[0], 2)
+    noisy[4] += rng.normal(0, GPS_NOISE[1])
+    true_ego = [float(x), float(y), 0.0, 0.0, float(np.rad2deg(yaw)), 0.0]
+    pred_ego = [float(noisy[0] - pose[0] + x), float(noisy[1] - pose[1] + y), 0.0, 0.0, float(noisy[4]), 0.0]
+    meta = {"lidar_pose": [float(v) for v in pose], "true_ego_pos": true_ego,
+            "predicted_ego_pos": pred_ego, "ego_speed": float(traffic.speed_now[m] * 3.6),
+            "plan_trajectory": [[float(a) for a in p] for p in plan],
+            "vehicles": dict(sorted(vehicles.items()))}
+    return pts, meta
 
 
 def generate_split(out_dir, split: str, n_scenes: int, n_frames: int, seed: int,

@@ -132,25 +132,62 @@ def cast_raw(origin: np.ndarray, yaw: float, boxes: BoxSet, cfg: LidarConfig, gr
     Returns ``(t, obj, t_exit)``, each (R,) with R = channels * n_azimuth in the order of
     ``_ray_grid`` (beam-major): ``t`` the first-hit distance (inf when nothing within range),
     ``obj`` the index of the hit box, ``GROUND`` or ``NO_HIT``, ``t_exit`` where the ray leaves the hit box.
+    Phases: the ground plane, the boxes near enough in the sensor frame, the (ray, box) pairs each
+    box can cover, and the slab test of those pairs with the nearest hit per ray winning.
     """
     B, C = int(cfg.channels), cfg.n_azimuth
     elev, _, dirs = _ray_grid(B, float(cfg.upper_fov), float(cfg.lower_fov), C)
-    R = B * C
     oz = float(origin[2]) - ground_z
-    t = np.full(R, np.inf)
-    obj = np.full(R, NO_HIT, dtype=np.int64)
-    # ground plane: one distance per beam
-    sin_e = np.sin(elev)
-    with np.errstate(divide="ignore"):
-        tg = np.where(sin_e < 0, -oz / np.where(sin_e < 0, sin_e, -1.0), np.inf)
-    tg = np.where(tg <= cfg.range, tg, np.inf)
-    t[:] = np.repeat(tg, C)
-    obj[np.isfinite(t)] = GROUND
+    t, obj = _ground_hits(elev, C, oz, cfg.range)
     t_exit = t.copy()
     if len(boxes) == 0:
         return t, obj, t_exit
+    near = _sensor_boxes(origin, yaw, boxes, cfg.range, oz)
+    if near is None:
+        return t, obj, t_exit
+    pairs = _candidate_pairs(near, elev, C)
+    if pairs is not None:
+        _nearest_box_hits(near, *pairs, dirs, cfg.range, t, obj, t_exit)
+    return t, obj, t_exit
 
-    # boxes in the sensor frame (rotation about z only)
+
+def _ground_hits(elev: np.ndarray, n_az: int, oz: float, max_range: float):
+    """(t, obj) (R,) of the flat ground alone: one distance per beam (inf above the horizon or out of
+    range), ``GROUND`` where it is hit, ``NO_HIT`` elsewhere."""
+    sin_e = np.sin(elev)
+    with np.errstate(divide="ignore"):
+        tg = np.where(sin_e < 0, -oz / np.where(sin_e < 0, sin_e, -1.0), np.inf)
+    tg = np.where(tg <= max_range, tg, np.inf)
+    t = np.repeat(tg, n_az).astype(float)
+    obj = np.full(len(t), NO_HIT, dtype=np.int64)
+    obj[np.isfinite(t)] = GROUND
+    return t, obj
+
+
+@dataclass
+class _SensorBoxes:
+    """The boxes that may be hit, in the sensor frame (rotation about z only): index into the scene's
+    boxes, centre, yaw cos/sin, half extents, BEV distance d and footprint radius r, the sensor origin
+    in box-local coordinates (lx, ly) and whether the sensor stands inside the footprint."""
+
+    idx: np.ndarray
+    cx: np.ndarray
+    cy: np.ndarray
+    cz: np.ndarray
+    cb: np.ndarray
+    sb: np.ndarray
+    hx: np.ndarray
+    hy: np.ndarray
+    hz: np.ndarray
+    d: np.ndarray
+    r: np.ndarray
+    lx: np.ndarray
+    ly: np.ndarray
+    inside: np.ndarray
+
+
+def _sensor_boxes(origin, yaw: float, boxes: BoxSet, max_range: float, oz: float) -> _SensorBoxes | None:
+    """The boxes within range and not entirely below the ground, in the sensor frame; None if none."""
     cy, sy = np.cos(yaw), np.sin(yaw)
     rel = boxes.center - np.asarray(origin, float)[None, :]
     cx_s = cy * rel[:, 0] + sy * rel[:, 1]
@@ -160,32 +197,39 @@ def cast_raw(origin: np.ndarray, yaw: float, boxes: BoxSet, cfg: LidarConfig, gr
     hx, hy, hz = boxes.half[:, 0], boxes.half[:, 1], boxes.half[:, 2]
     d = np.hypot(cx_s, cy_s)
     r = np.hypot(hx, hy)
-    keep = (d - r < cfg.range) & (cz_s + hz > -oz - 1.0)
+    keep = (d - r < max_range) & (cz_s + hz > -oz - 1.0)
     idx = np.nonzero(keep)[0]
     if len(idx) == 0:
-        return t, obj, t_exit
+        return None
     cx_s, cy_s, cz_s, byaw, hx, hy, hz, d, r = (a[idx] for a in (cx_s, cy_s, cz_s, byaw, hx, hy, hz, d, r))
     cb, sb = np.cos(byaw), np.sin(byaw)
-
-    # azimuth interval from the footprint corners; full circle when the sensor is inside the footprint
     lx = cb * (-cx_s) + sb * (-cy_s)   # sensor origin in box-local coordinates
     ly = -sb * (-cx_s) + cb * (-cy_s)
     inside = (np.abs(lx) <= hx + 1e-6) & (np.abs(ly) <= hy + 1e-6)
+    return _SensorBoxes(idx, cx_s, cy_s, cz_s, cb, sb, hx, hy, hz, d, r, lx, ly, inside)
+
+
+def _candidate_pairs(b: _SensorBoxes, elev: np.ndarray, C: int):
+    """(ray, box) pairs each box can cover, without a Python loop: ``(ray, bi)`` (ray index, index
+    into ``b``), or None if there is none. Azimuth columns come from the footprint corners (all of
+    them when the sensor is inside the footprint), beam rows from the elevation interval of the box
+    (uniform beam spacing)."""
+    B = len(elev)
     sgn = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], float)
-    kx = cx_s[:, None] + sgn[None, :, 0] * hx[:, None] * cb[:, None] - sgn[None, :, 1] * hy[:, None] * sb[:, None]
-    ky = cy_s[:, None] + sgn[None, :, 0] * hx[:, None] * sb[:, None] + sgn[None, :, 1] * hy[:, None] * cb[:, None]
-    ac = np.arctan2(cy_s, cx_s)
+    hx, hy, cb, sb = b.hx[:, None], b.hy[:, None], b.cb[:, None], b.sb[:, None]
+    kx = b.cx[:, None] + sgn[None, :, 0] * hx * cb - sgn[None, :, 1] * hy * sb
+    ky = b.cy[:, None] + sgn[None, :, 0] * hx * sb + sgn[None, :, 1] * hy * cb
+    ac = np.arctan2(b.cy, b.cx)
     off = np.angle(np.exp(1j * (np.arctan2(ky, kx) - ac[:, None])))
     res = 2 * np.pi / C
     c0 = np.floor((ac + off.min(axis=1) + np.pi) / res).astype(np.int64)
     c1 = np.floor((ac + off.max(axis=1) + np.pi) / res).astype(np.int64)
-    nc = np.where(inside, C, np.minimum(c1 - c0 + 1, C))
-    c0 = np.where(inside, 0, c0)
+    nc = np.where(b.inside, C, np.minimum(c1 - c0 + 1, C))
+    c0 = np.where(b.inside, 0, c0)
 
-    # elevation interval -> beam rows (uniform beam spacing)
-    dmin = np.where(inside, 0.0, np.maximum(d - r, 0.0))
-    dmax = d + r
-    zlo, zhi = cz_s - hz, cz_s + hz
+    dmin = np.where(b.inside, 0.0, np.maximum(b.d - b.r, 0.0))
+    dmax = b.d + b.r
+    zlo, zhi = b.cz - b.hz, b.cz + b.hz
     e_hi = np.arctan2(zhi, np.where(zhi > 0, dmin, dmax))
     e_lo = np.arctan2(zlo, np.where(zlo < 0, dmin, dmax))
     if B > 1:
@@ -194,40 +238,44 @@ def cast_raw(origin: np.ndarray, yaw: float, boxes: BoxSet, cfg: LidarConfig, gr
         b1 = np.clip(np.floor((e_hi - elev[0]) / step + 1e-6), 0, B - 1).astype(np.int64)
         nb = np.where(e_hi < elev[0] - 1e-9, 0, np.where(e_lo > elev[-1] + 1e-9, 0, b1 - b0 + 1))
     else:
-        b0 = np.zeros(len(idx), np.int64)
+        b0 = np.zeros(len(b.idx), np.int64)
         nb = ((e_lo <= elev[0] + 1e-9) & (e_hi >= elev[0] - 1e-9)).astype(np.int64)
     nb = np.maximum(nb, 0)
     npair = nb * nc
     total = int(npair.sum())
     if total == 0:
-        return t, obj, t_exit
-
-    # all candidate (ray, box) pairs without a Python loop
+        return None
     starts = np.cumsum(npair) - npair
-    bi = np.repeat(np.arange(len(idx)), npair)
+    bi = np.repeat(np.arange(len(b.idx)), npair)
     k = np.arange(total) - starts[bi]
     ncb = nc[bi]
     ray = (b0[bi] + k // ncb) * C + (c0[bi] + k % ncb) % C
+    return ray, bi
+
+
+def _nearest_box_hits(b: _SensorBoxes, ray: np.ndarray, bi: np.ndarray, dirs: np.ndarray, max_range: float,
+                      t: np.ndarray, obj: np.ndarray, t_exit: np.ndarray) -> None:
+    """Slab test of the (ray, box) pairs in box-local coordinates; the nearest hit per ray (ground
+    included, already in ``t``) wins and writes ``t``, ``obj`` and ``t_exit`` in place."""
     dx, dy, dz = dirs[ray, 0], dirs[ray, 1], dirs[ray, 2]
-    cbb, sbb = cb[bi], sb[bi]
+    cbb, sbb = b.cb[bi], b.sb[bi]
     ldx = cbb * dx + sbb * dy
     ldy = -sbb * dx + cbb * dy
-    tn, tf = _slab(lx[bi], ldx, hx[bi])
-    tn2, tf2 = _slab(ly[bi], ldy, hy[bi])
+    tn, tf = _slab(b.lx[bi], ldx, b.hx[bi])
+    tn2, tf2 = _slab(b.ly[bi], ldy, b.hy[bi])
     tn = np.maximum(tn, tn2)
     tf = np.minimum(tf, tf2)
-    tn2, tf2 = _slab(np.full(total, 0.0) - cz_s[bi], dz, hz[bi])
+    tn2, tf2 = _slab(np.full(len(ray), 0.0) - b.cz[bi], dz, b.hz[bi])
     tn = np.maximum(tn, tn2)
     tf = np.minimum(tf, tf2)
-    hit = (tn <= tf) & (tn > 1e-6) & (tn <= cfg.range)
+    hit = (tn <= tf) & (tn > 1e-6) & (tn <= max_range)
     if not hit.any():
-        return t, obj, t_exit
+        return
     ray, tn, tf, bi = ray[hit], tn[hit], tf[hit], bi[hit]
     np.minimum.at(t, ray, tn)
     win = tn == t[ray]
-    obj[ray[win]] = idx[bi[win]]
+    obj[ray[win]] = b.idx[bi[win]]
     t_exit[ray[win]] = tf[win]
-    return t, obj, t_exit
 
 
 def _slab(o: np.ndarray, dcomp: np.ndarray, h: np.ndarray):

@@ -234,47 +234,9 @@ def _fill_lot(lot, block, style, rng, add, offstreet):
     built = ix1 - ix0 > 3 and iy1 - iy0 > 3 and rng.random() >= style.empty_lot
     gaps: dict = {}  # street side -> (a, b) opening in its wall
     if built:
-        fx, fy = rng.uniform(*style.building_fill, 2)
-        w, h = (ix1 - ix0) * fx, (iy1 - iy0) * fy
-        # keep the building against the street side so it occludes the corner
-        cx = ix0 + w / 2 if "x0" in sides else (ix1 - w / 2 if "x1" in sides else (ix0 + ix1) / 2)
-        cy = iy0 + h / 2 if "y0" in sides else (iy1 - h / 2 if "y1" in sides else (iy0 + iy1) / 2)
-        hz = rng.uniform(*style.building_height) / 2
-        add(cx, cy, hz, w / 2, h / 2, hz, 0.0, "building")
-        if sides and sb >= 6.8 and rng.random() < style.driveway_prob:
-            # driveway car in the front yard, nose to the house, between wall line and building
-            s = sides[int(rng.integers(len(sides)))]
-            p0, along, inward, length = _side_frame(s, lot)
-            v = sample_vehicle(rng, style.type_mix, ["car", "suv", "suv", "van"][int(rng.integers(4))])
-            if length > v["w"] + 6.0 and v["l"] + 1.2 < sb - 0.3:
-                u = rng.uniform(2.5 + v["w"] / 2, length - 2.5 - v["w"] / 2)
-                c = p0 + along * u + inward * (0.9 + v["l"] / 2)
-                v.update(x=float(c[0]), y=float(c[1]), yaw=float(np.arctan2(inward[1], inward[0])))
-                offstreet.append(v)
-                gaps[s] = (u - v["w"] / 2 - 0.9, u + v["w"] / 2 + 0.9)
+        _building(lot, sides, sb, (ix0, iy0, ix1, iy1), style, rng, add, offstreet, gaps)
     elif sides and x1 - x0 > 14 and y1 - y0 > 14 and rng.random() < style.lot_parking:
-        # walled parking lot: bays of 2.6 m x 5.5 m in rows parallel to the first street side, an
-        # entrance gap on that side, an aisle behind it
-        s = sides[0]
-        p0, along, inward, length = _side_frame(s, lot)
-        depth = abs(float(np.dot(np.array([x1 - x0, y1 - y0]), inward)))
-        occ = rng.uniform(*style.lot_fill)
-        ent = rng.uniform(3.0, length - 9.0)
-        gaps[s] = (ent, ent + 6.0)
-        yaw_bay = float(np.arctan2(inward[1], inward[0]))
-        row = 1.0
-        while row + 5.5 <= depth - 1.0:
-            for k in range(int((length - 2.0) // 2.7)):
-                if rng.random() >= occ:
-                    continue
-                kind = "van" if rng.random() < 0.15 else ("suv" if rng.random() < 0.3 else "car")
-                u = 1.0 + 2.7 * k + 1.35
-                if row < 7.0 and ent - 1.5 < u < ent + 7.5:
-                    continue  # keep the entrance drive clear
-                c = p0 + along * u + inward * (row + 2.75)
-                yaw = yaw_bay if rng.random() < 0.5 else yaw_bay + np.pi
-                offstreet.append(_parked_at(rng, style.type_mix, kind, c, yaw))
-            row += 5.5 + (6.5 if (row // 5.5) % 2 == 0 else 0.0)  # back-to-back rows, then an aisle
+        _parking_lot(lot, sides[0], style, rng, offstreet, gaps)
     for s in sides:  # garden walls / fences / hedges along the street sides of the lot
         if s not in gaps and rng.random() >= style.wall_prob:
             continue
@@ -284,19 +246,71 @@ def _fill_lot(lot, block, style, rng, add, offstreet):
         _wall(add, p0, along, inward, 0.5, min(g0, length - 0.5), wh)
         _wall(add, p0, along, inward, max(g1, 0.5), length - 0.5, wh)
     if sides and rng.random() < style.tree_prob:
-        # tree on the sidewalk edge of the lot: trunk + canopy
-        s = sides[0]
-        u = rng.uniform(0.2, 0.8)
-        if s in ("x0", "x1"):
-            x = (x0 - style.sidewalk * 0.5) if s == "x0" else (x1 + style.sidewalk * 0.5)
-            y = y0 + u * (y1 - y0)
-        else:
-            y = (y0 - style.sidewalk * 0.5) if s == "y0" else (y1 + style.sidewalk * 0.5)
-            x = x0 + u * (x1 - x0)
-        top = rng.uniform(4.0, 7.0)
-        add(x, y, 1.5, 0.2, 0.2, 1.5, 0.0, "tree")
-        cr = rng.uniform(1.2, 2.2)
-        add(x, y, (3.0 + top) / 2, cr, cr, (top - 3.0) / 2, float(rng.uniform(0, np.pi / 2)), "tree")
+        _sidewalk_tree(lot, sides[0], style, rng, add)
+
+
+def _building(lot, sides, sb, inner, style, rng, add, offstreet, gaps):
+    """The lot's building inside ``inner`` (the lot less its setbacks), pushed against the street
+    side so that it occludes the corner; maybe a driveway car in the front yard, nose to the house,
+    between wall line and building (its wall gap goes to ``gaps``)."""
+    ix0, iy0, ix1, iy1 = inner
+    fx, fy = rng.uniform(*style.building_fill, 2)
+    w, h = (ix1 - ix0) * fx, (iy1 - iy0) * fy
+    cx = ix0 + w / 2 if "x0" in sides else (ix1 - w / 2 if "x1" in sides else (ix0 + ix1) / 2)
+    cy = iy0 + h / 2 if "y0" in sides else (iy1 - h / 2 if "y1" in sides else (iy0 + iy1) / 2)
+    hz = rng.uniform(*style.building_height) / 2
+    add(cx, cy, hz, w / 2, h / 2, hz, 0.0, "building")
+    if sides and sb >= 6.8 and rng.random() < style.driveway_prob:
+        s = sides[int(rng.integers(len(sides)))]
+        p0, along, inward, length = _side_frame(s, lot)
+        v = sample_vehicle(rng, style.type_mix, ["car", "suv", "suv", "van"][int(rng.integers(4))])
+        if length > v["w"] + 6.0 and v["l"] + 1.2 < sb - 0.3:
+            u = rng.uniform(2.5 + v["w"] / 2, length - 2.5 - v["w"] / 2)
+            c = p0 + along * u + inward * (0.9 + v["l"] / 2)
+            v.update(x=float(c[0]), y=float(c[1]), yaw=float(np.arctan2(inward[1], inward[0])))
+            offstreet.append(v)
+            gaps[s] = (u - v["w"] / 2 - 0.9, u + v["w"] / 2 + 0.9)
+
+
+def _parking_lot(lot, s, style, rng, offstreet, gaps):
+    """Walled parking lot: bays of 2.6 m x 5.5 m in rows parallel to street side ``s``, an entrance
+    gap on that side (into ``gaps``), an aisle behind it; parked cars go to ``offstreet``."""
+    x0, y0, x1, y1 = lot
+    p0, along, inward, length = _side_frame(s, lot)
+    depth = abs(float(np.dot(np.array([x1 - x0, y1 - y0]), inward)))
+    occ = rng.uniform(*style.lot_fill)
+    ent = rng.uniform(3.0, length - 9.0)
+    gaps[s] = (ent, ent + 6.0)
+    yaw_bay = float(np.arctan2(inward[1], inward[0]))
+    row = 1.0
+    while row + 5.5 <= depth - 1.0:
+        for k in range(int((length - 2.0) // 2.7)):
+            if rng.random() >= occ:
+                continue
+            kind = "van" if rng.random() < 0.15 else ("suv" if rng.random() < 0.3 else "car")
+            u = 1.0 + 2.7 * k + 1.35
+            if row < 7.0 and ent - 1.5 < u < ent + 7.5:
+                continue  # keep the entrance drive clear
+            c = p0 + along * u + inward * (row + 2.75)
+            yaw = yaw_bay if rng.random() < 0.5 else yaw_bay + np.pi
+            offstreet.append(_parked_at(rng, style.type_mix, kind, c, yaw))
+        row += 5.5 + (6.5 if (row // 5.5) % 2 == 0 else 0.0)  # back-to-back rows, then an aisle
+
+
+def _sidewalk_tree(lot, s, style, rng, add):
+    """A tree on the sidewalk edge of street side ``s`` of the lot: trunk + canopy."""
+    x0, y0, x1, y1 = lot
+    u = rng.uniform(0.2, 0.8)
+    if s in ("x0", "x1"):
+        x = (x0 - style.sidewalk * 0.5) if s == "x0" else (x1 + style.sidewalk * 0.5)
+        y = y0 + u * (y1 - y0)
+    else:
+        y = (y0 - style.sidewalk * 0.5) if s == "y0" else (y1 + style.sidewalk * 0.5)
+        x = x0 + u * (x1 - x0)
+    top = rng.uniform(4.0, 7.0)
+    add(x, y, 1.5, 0.2, 0.2, 1.5, 0.0, "tree")
+    cr = rng.uniform(1.2, 2.2)
+    add(x, y, (3.0 + top) / 2, cr, cr, (top - 3.0) / 2, float(rng.uniform(0, np.pi / 2)), "tree")
 
 
 def _park(town: Town, rng: np.random.Generator) -> list[dict]:
