@@ -59,17 +59,19 @@ def run_one(method: str, steps: int, data: str | None, n_agents: int) -> dict:
 
     from v2vlc_core.config import load_config
     from v2vlc_core.data.batch import make_batch
-    from v2vlc_core.models.detector import CooperativeDetector
+    from v2vlc_core.models.detector import seeded_detector
+    from v2vlc_core.offline_channel import channel_step
 
-    torch.manual_seed(0)
     cfg = load_config(method)
     rng = np.random.default_rng(0)
     frames = _frames_from_data(cfg, data, n_agents, 4) if data else []
     if not frames:
         frames = [_synthetic_agents(cfg, n_agents, rng) for _ in range(2)]
-    model = CooperativeDetector(cfg)
+    model = seeded_detector(cfg, 0)
     optim = torch.optim.Adam(model.parameters(), lr=cfg.train.lr)
     gen = torch.Generator().manual_seed(0)
+    train_channel = channel_step(cfg, "lossy", p=None, generator=gen)
+    eval_channel = channel_step(cfg, "lossy", p=0.3, generator=gen)
     bs = cfg.train.batch_size
     train_batches = [make_batch([frames[(i + j) % len(frames)][0] for j in range(bs)],
                                 [frames[(i + j) % len(frames)][1] for j in range(bs)], cfg, train=True, rng=rng)
@@ -78,7 +80,7 @@ def run_one(method: str, steps: int, data: str | None, n_agents: int) -> dict:
     times = []
     for s in range(steps + 2):
         t0 = time.perf_counter()
-        out = model(train_batches[s % 2], channel_mode="lossy", p=None, generator=gen)
+        out = model(train_batches[s % 2], channel=train_channel)
         total, _ = model.loss(out, train_batches[s % 2])
         optim.zero_grad()
         total.backward()
@@ -92,7 +94,7 @@ def run_one(method: str, steps: int, data: str | None, n_agents: int) -> dict:
             pts, gt = frames[s % len(frames)]
             t0 = time.perf_counter()
             batch = make_batch([pts], [gt], cfg, train=False)
-            out = model(batch, channel_mode="lossy", p=0.3, generator=gen)
+            out = model(batch, channel=eval_channel)
             model.decode(out)
             if s >= 2:
                 infer.append(time.perf_counter() - t0)

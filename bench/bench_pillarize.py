@@ -65,7 +65,7 @@ def main(argv=None):
     from v2vlc_core.config import load_config
     from v2vlc_core.data.batch import batch_to, make_batch
     from v2vlc_core.data.pillars import pillarize
-    from v2vlc_core.models.detector import CooperativeDetector
+    from v2vlc_core.models.detector import seeded_detector
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -87,8 +87,7 @@ def main(argv=None):
             res["pillars"] = len(pil)
             print(f"{name}: pillarize ({tag}, max {mp}) {med:.2f} ms median, {best:.2f} ms min, {len(pil)} pillars")
         if not args.no_forward:
-            torch.manual_seed(0)  # benchmark-side only: weight initialisation
-            model = CooperativeDetector(cfg).to(args.device).eval()
+            model = seeded_detector(cfg, 0).to(args.device).eval()
             batch = batch_to(make_batch([[scan] * args.agents], [np.zeros((0, 7), np.float32)], cfg, False),
                              args.device)
 

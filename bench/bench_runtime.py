@@ -68,11 +68,10 @@ def make_checkpoint(work: Path) -> Path:
 
     from v2vlc_core.checkpoint import save_checkpoint
     from v2vlc_core.config import load_config
-    from v2vlc_core.models.detector import CooperativeDetector
+    from v2vlc_core.models.detector import seeded_detector
 
     cfg = load_config("cpu_rt_v2vam_lcrn")
-    torch.manual_seed(0)
-    model = CooperativeDetector(cfg).eval()
+    model = seeded_detector(cfg, 0).eval()
     g = torch.Generator().manual_seed(1)
     with torch.no_grad():
         model.anchor_head.cls.weight.normal_(0, 1.0, generator=g)

@@ -32,8 +32,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import torch
-
 REPO = Path(__file__).resolve().parents[1]
 SHIP_DIR = REPO / "v2vlc_core" / "checkpoints"
 FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
@@ -50,7 +48,7 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", default=None, help="config__scheme names to (re)ship")
     ap.add_argument("--skip-train", action="store_true", help="ship what the run folders hold now")
     args = ap.parse_args(argv)
-    from v2vlc_core.checkpoint import read_checkpoint
+    from v2vlc_core.checkpoint import read_checkpoint, write_checkpoint
     from v2vlc_core.eval.evaluate import evaluate_checkpoint
 
     data, runs = Path(args.data), Path(args.runs)
@@ -74,7 +72,7 @@ def main(argv=None) -> int:
                                                           "feature_range")}
         slim["history"] = {k: v for k, v in state["history"].items() if k != "config"}
         target = SHIP_DIR / f"{name}.pt"
-        torch.save(slim, target)
+        write_checkpoint(target, slim)
         entry = {"checkpoint": str(target.relative_to(REPO)), "config": config, "scheme": scheme,
                  "train_command": f"v2vlc train {config} --scheme {scheme} --data {data}/train --val "
                                   f"{data}/validate --out {run}" + (f" --epochs {args.epochs}" if args.epochs else ""),

@@ -7,7 +7,7 @@ import torch
 from v2vlc_core.config import load_config
 from v2vlc_core.data.batch import make_batch
 from v2vlc_core.data.pillars import PointCloudError, pillarize
-from v2vlc_core.models.pillars import PillarVFE, PointPillarScatter
+from v2vlc_core.models.encoder.pillars import PillarVFE, PointPillarScatter
 
 RANGE = [-4.0, -2.0, -3.0, 4.0, 2.0, 1.0]
 VOXEL = [0.5, 0.5, 4.0]  # 8 x 16 grid

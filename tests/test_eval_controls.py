@@ -157,7 +157,7 @@ def test_ego_only_job_equals_a_batch_of_the_ego_agent_alone(shipped):
         clean = model.encode_batch(batch)
         feats, rl = ego_only_features(clean, batch["record_len"])
         assert rl.tolist() == [1, 1, 1]
-        alone = model(ego_batch, channel="ideal")
+        alone = model(ego_batch)
         torch.testing.assert_close(feats, alone["clean"], rtol=1e-5, atol=1e-5)
         dets = model.decode(alone)
     assert sum(len(s) for _, s in dets) > 0

@@ -6,7 +6,7 @@ import torch
 
 from v2vlc_core.errors import V2VLCError
 from v2vlc_core.geometry.boxes import box_corners_bev
-from v2vlc_core.geometry.iou import nearest_bev_iou, nms_bev, rotated_iou_bev, rotated_iou_bev_pairs
+from v2vlc_core.geometry.iou import nearest_bev_iou, nms_bev, rotated_iou_bev
 
 
 def box(x, y, length, w, yaw=0.0, z=0.0, h=1.5):
@@ -83,7 +83,6 @@ def test_against_shapely_random():
     assert shapely is not None
     assert (ref > 0).sum() > 100  # many overlapping pairs are checked
     np.testing.assert_allclose(ours, ref, atol=1e-9)
-    np.testing.assert_allclose(rotated_iou_bev_pairs(a[:30], b), np.diag(ref[:30]), atol=1e-9)
 
 
 def test_symmetry_and_yaw_period():

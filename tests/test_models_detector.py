@@ -7,15 +7,10 @@ import torch
 
 from v2vlc_core.config import config_from_dict, load_config
 from v2vlc_core.models.detector import CooperativeDetector
-from v2vlc_core.models.head import (
-    assign_targets,
-    decode_boxes,
-    decode_predictions,
-    encode_boxes,
-    make_anchors,
-    sigmoid_focal_loss,
-    smooth_l1_box_loss,
-)
+from v2vlc_core.models.head.anchors import decode_boxes, encode_boxes, make_anchors
+from v2vlc_core.models.head.decode import decode_predictions
+from v2vlc_core.models.head.loss import assign_targets, sigmoid_focal_loss, smooth_l1_box_loss
+from v2vlc_core.offline_channel import channel_step
 
 
 def _random_batch(cfg, agents=2, pillars=64, seed=0):
@@ -74,11 +69,11 @@ def test_v2vam_lcrn_forward_lossy_passes_uncertainty():
 
     model.fusion.forward = spy
     with torch.no_grad():
-        out = model(batch, channel="lossy", p=0.5, generator=torch.Generator().manual_seed(0))
+        out = model(batch, channel=channel_step(cfg, "lossy", p=0.5, generator=torch.Generator().manual_seed(0)))
     assert seen["u"] is out["log_scale"]  # LCRN's log-scale reaches the fusion as uncertainty
     model.fusion.forward = fusion_forward
     with torch.no_grad():
-        plain = model(batch, channel="ideal")
+        plain = model(batch, channel=channel_step(cfg))
     c, h, w = cfg.feature_shape
     assert out["cls"].shape == (1, 2, h, w) and out["log_scale"].shape == (1, 1, h, w)
     assert out["p_used"].tolist() == [0.0, 0.5]
@@ -174,7 +169,7 @@ def test_detector_loss_parts_with_lcrn():
     batch = _random_batch(cfg, agents=2, pillars=32)
     batch["gt_boxes"] = torch.tensor([[[5.0, 3.0, -1.0, 4.0, 1.8, 1.5, 0.2]]])
     batch["gt_mask"] = torch.tensor([[True]])
-    out = model(batch, channel="lossy", generator=torch.Generator().manual_seed(0))
+    out = model(batch, channel=channel_step(cfg, "lossy", generator=torch.Generator().manual_seed(0)))
     c, h, w = cfg.feature_shape
     assert out["repaired"].shape == (1, c, h, w) and out["log_scale"].shape == (1, 1, h, w)
     assert torch.equal(out["received"][0], out["clean"][0])  # ego never corrupted

@@ -6,17 +6,15 @@ import torch
 import torch.nn.functional as F
 
 from v2vlc_core.errors import ConfigError, V2VLCError
-from v2vlc_core.models.fusion import (
-    build_fusion,
+from v2vlc_core.models.agents import (
     cav_uncertainty,
+    check_record_len,
     ego_indices,
-    fusion_names,
     non_ego_mask,
-    pad_by_sample,
     sample_index,
-    split_by_sample,
 )
-from v2vlc_core.models.v2vam import V2VAM
+from v2vlc_core.models.fusion.registry import build_fusion, fusion_names
+from v2vlc_core.models.fusion.v2vam import V2VAM
 
 C, H, W = 6, 5, 7
 RL = torch.tensor([1, 3, 2])
@@ -44,24 +42,19 @@ def test_batch_helpers():
     assert sample_index(rl).tolist() == [0, 0, 1, 2, 2, 2]
     assert non_ego_mask(rl).tolist() == [False, True, False, False, True, True]
     x = _rand(6, 2, 3, 3)
-    parts = split_by_sample(x, rl)
-    assert [p.shape[0] for p in parts] == [2, 1, 3] and torch.equal(parts[2], x[3:])
-    padded, mask = pad_by_sample(x, rl)
-    assert padded.shape == (3, 3, 2, 3, 3)
-    assert mask.tolist() == [[True, True, False], [True, False, False], [True, True, True]]
-    assert torch.equal(padded[2, 1], x[4]) and float(padded[1, 1:].abs().max()) == 0.0
+    assert check_record_len(x, [2, 1, 3]).tolist() == [2, 1, 3]
     u = _rand(6, 1, 3, 3)
     assert torch.equal(cav_uncertainty(u, rl, tuple(x.shape)), u[[1, 4, 5]])
     assert torch.equal(cav_uncertainty(u[[1, 4, 5]], rl, tuple(x.shape)), u[[1, 4, 5]])
-    with pytest.raises(V2VLCError):
-        split_by_sample(x, [2, 2])
+    with pytest.raises(V2VLCError, match="sums to 4"):
+        check_record_len(x, [2, 2])
     with pytest.raises(V2VLCError):
         cav_uncertainty(u[:2], rl, tuple(x.shape))
 
 
 def test_registry_errors():
     assert set(fusion_names()) == {"none", "avefuse", "fcooper", "attfuse", "v2vnet", "v2vam"}
-    with pytest.raises(ConfigError, match="unknown fusion"):
+    with pytest.raises(ConfigError, match="fusion.method: unknown fusion"):
         build_fusion("cobevt", C)
     with pytest.raises(ConfigError, match="not accepted"):
         build_fusion("avefuse", C, intra=False)

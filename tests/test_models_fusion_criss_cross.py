@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from v2vlc_core.models.attention import AttentionInputError, CrissCrossAttention, RecurrentCrissCross
+from v2vlc_core.models.fusion.attention import AttentionInputError, CrissCrossAttention, RecurrentCrissCross
 
 
 def _seeded(module, seed):
@@ -152,7 +152,7 @@ def test_shape_errors():
 def test_residual_form_starts_as_pass_through_and_keeps_full_context():
     """CCNet's module form kv + gamma * attention: identity at gamma = 0, full context after two
     passes once gamma is non-zero, and the pass-through is gated by the key uncertainty."""
-    from v2vlc_core.models.attention import RecurrentCrissCross
+    from v2vlc_core.models.fusion.attention import RecurrentCrissCross
 
     g = torch.Generator().manual_seed(3)
     q, kv = torch.randn(1, 8, 5, 6, generator=g), torch.randn(1, 8, 5, 6, generator=g)

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from v2vlc_core.errors import ConfigError
-from v2vlc_core.models.lcrn import (
+from v2vlc_core.models.repair.lcrn import (
     LCRN,
     RepairInputError,
     apply_kernels,

@@ -7,7 +7,8 @@ import torch
 from v2vlc_core.channel.corruption import lossy
 from v2vlc_core.config import config_from_dict, load_config
 from v2vlc_core.models.detector import CooperativeDetector
-from v2vlc_core.models.lcrn import LCRN, ElementLCRN, apply_kernels, lost_mask_bce
+from v2vlc_core.models.repair.lcrn import LCRN, ElementLCRN, apply_kernels, lost_mask_bce
+from v2vlc_core.offline_channel import channel_step
 
 
 def _build(seed, *args, **kwargs):
@@ -120,7 +121,8 @@ def test_detector_loss_adds_the_lost_mask_bce():
         model = CooperativeDetector(cfg)
     c, h, w = cfg.feature_shape
     clean = _clean(3, c, h, w, seed=4)
-    out = model.forward_features(clean, torch.tensor([3]), "lossy", 0.5, torch.Generator().manual_seed(0))
+    out = model.forward_features(clean, torch.tensor([3]),
+                                 channel_step(cfg, "lossy", 0.5, torch.Generator().manual_seed(0)))
     assert out["lost_mask"].shape == clean.shape and not out["lost_mask"][0].any()
     batch = {"gt_boxes": torch.zeros(1, 1, 7), "gt_mask": torch.zeros(1, 1, dtype=torch.bool)}
     total, parts = model.loss(out, batch)
@@ -153,8 +155,9 @@ def test_capacity_matched_control_never_sees_a_cav():
     c, h, w = cfg.feature_shape
     clean = _clean(3, c, h, w, seed=5)
     with torch.no_grad():
-        coop = model.forward_features(clean, torch.tensor([3]), "lossy", 0.5, torch.Generator().manual_seed(0))
-        alone = model.forward_features(clean[:1], torch.tensor([1]), "ideal")
+        coop = model.forward_features(clean, torch.tensor([3]),
+                                      channel_step(cfg, "lossy", 0.5, torch.Generator().manual_seed(0)))
+        alone = model.forward_features(clean[:1], torch.tensor([1]), channel_step(cfg))
     assert torch.equal(coop["cls"], alone["cls"]) and torch.equal(coop["reg"], alone["reg"])
     assert int(coop["record_len"].sum()) == 1
 
@@ -171,8 +174,9 @@ def test_fully_lost_cavs_leave_the_ego_only_output():
         for block in model.fusion.inter_att.blocks:
             block.null_logit.fill_(20.0)
         model.fusion.inter_att.gammas.fill_(1.0)
-        coop = model.forward_features(clean, torch.tensor([3]), "lossy", 1.0, torch.Generator().manual_seed(0))
-        alone = model.forward_features(clean[:1], torch.tensor([1]), "ideal")
+        coop = model.forward_features(clean, torch.tensor([3]),
+                                      channel_step(cfg, "lossy", 1.0, torch.Generator().manual_seed(0)))
+        alone = model.forward_features(clean[:1], torch.tensor([1]), channel_step(cfg))
     torch.testing.assert_close(coop["cls"], alone["cls"], atol=1e-4, rtol=0)
 
 
@@ -194,11 +198,11 @@ def test_cavs_judged_almost_all_lost_are_not_fused_offline_or_live():
     model.lcrn.repair_parts = judged
     with torch.no_grad():
         assert model.usable_cavs(model.repair_parts(clean[1:])["log_scale"]).tolist() == [True, False]
-        both = model.forward_features(clean, torch.tensor([3]), "ideal")
-        first = model.forward_features(clean[:2], torch.tensor([2]), "ideal")
-        ego_alone = model.forward_features(clean[:1], torch.tensor([1]), "ideal")
+        both = model.forward_features(clean, torch.tensor([3]), channel_step(cfg))
+        first = model.forward_features(clean[:2], torch.tensor([2]), channel_step(cfg))
+        ego_alone = model.forward_features(clean[:1], torch.tensor([1]), channel_step(cfg))
         two = torch.cat([clean[:1], clean[2:], clean[:1], clean[1:2]])  # sample 1: ego + lost CAV; 2: ego + CAV
-        batch = model.forward_features(two, torch.tensor([2, 2]), "ideal")
+        batch = model.forward_features(two, torch.tensor([2, 2]), channel_step(cfg))
         live = EgoProcessor(model, cfg).detect(clean[:1], [("3", clean[1], None), ("7", clean[2], None)])
     torch.testing.assert_close(both["cls"], first["cls"])  # the lost CAV left out = fused without it
     torch.testing.assert_close(batch["cls"][0], ego_alone["cls"][0])  # its sample falls back to the ego

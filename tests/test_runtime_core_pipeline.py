@@ -62,10 +62,10 @@ def setup(tmp_path_factory):
     assert frame.cav_ids == [0, 3, 7]
     batch = make_batch([frame.points_ego], [frame.gt_boxes], cfg, train=False)
     with torch.no_grad():
-        out = model(batch, channel="ideal")
+        out = model(batch)
         offline = model.decode(out)[0]
         ego_batch = make_batch([frame.points_ego[:1]], [frame.gt_boxes], cfg, train=False)
-        offline_ego = model.decode(model(ego_batch, channel="ideal"))[0]
+        offline_ego = model.decode(model(ego_batch))[0]
     assert len(offline[0]) > 0, "test model must produce boxes"
     # the runtime side, computed once: CAV payloads (raw codec) and the ego's own feature
     cav = CavProcessor(model, cfg, codec="raw")
@@ -306,7 +306,7 @@ def test_baseline_fusion_with_lcrn_equals_offline_batch(setup):
     assert not ego.incremental
     clean = setup["clean"]
     with torch.no_grad():
-        out = model.forward_features(clean, [3], channel="ideal")
+        out = model.forward_features(clean, [3])
         ref_boxes, ref_scores = model.decode(out)[0]
     try:
         frame = ego.new_frame()

@@ -14,7 +14,6 @@ from v2vlc_core.scenes.bag import (
     DETECTIONS,
     POINTCLOUD2,
     VEHICLE_META,
-    matrix_from_ros_pose,
     msg_definition,
     read_scene_bag,
     ros_pose_from_carla,
@@ -62,10 +61,23 @@ def test_own_reader_gives_back_the_scene(scene):
         assert fr.stamp_ns == 1_600_000_000 * 10**9 + sc.timestamps.index(ts) * 100_000_000
 
 
+def _matrix_from_ros_pose(pose: dict) -> np.ndarray:
+    """ROS Pose dict -> 4x4 right-handed matrix (the quaternion formula, independent of the bag code)."""
+    o = pose["orientation"]
+    x, y, z, w = o["x"], o["y"], o["z"], o["w"]
+    m = np.eye(4)
+    m[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    p = pose["position"]
+    m[:3, 3] = (p["x"], p["y"], p["z"])
+    return m
+
+
 def test_ros_pose_is_y_mirrored_carla_pose():
     pose = [3.0, -4.0, 1.9, 5.0, 40.0, -7.0]
     s = np.diag([1.0, -1.0, 1.0, 1.0])
-    m_ros = matrix_from_ros_pose(ros_pose_from_carla(pose))
+    m_ros = _matrix_from_ros_pose(ros_pose_from_carla(pose))
     assert np.allclose(m_ros, s @ pose_to_matrix(pose) @ s, atol=1e-12)
     assert np.isclose(np.linalg.det(m_ros[:3, :3]), 1.0)
     # yaw 90 (CARLA: x to +y = right) is -90 in ROS (x to -y = right).

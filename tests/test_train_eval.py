@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from v2vlc_core.checkpoint import load_model, read_checkpoint, save_checkpoint
+from v2vlc_core.checkpoint import load_model, read_checkpoint, save_checkpoint, write_checkpoint
 from v2vlc_core.config import load_config
 from v2vlc_core.errors import CheckpointError
 from v2vlc_core.twin import LidarConfig, generate_split
@@ -101,6 +101,29 @@ def test_checkpoint_with_mismatched_weights_is_rejected(tmp_path):
     save_checkpoint(path, model, load_config("cpu_v2vam_lcrn"))
     with pytest.raises(CheckpointError, match="do not match"):
         load_model(path)
+
+
+def test_checkpoint_writes_are_atomic_and_plain(tmp_path, monkeypatch):
+    from v2vlc_core.models.detector import seeded_detector
+
+    cfg = load_config("cpu_none")
+    path = tmp_path / "run" / "last.pt"
+    save_checkpoint(path, seeded_detector(cfg, 0), cfg, epoch=0)
+    state = read_checkpoint(path)
+    state["feature_range"] = [0.0, 1.0]
+    write_checkpoint(path, state)  # a read-modify-write round trip, as the trainer's feature range
+    assert sorted(p.name for p in path.parent.iterdir()) == ["last.pt"]  # no .tmp left behind
+    assert "config_obj" not in torch.load(path, weights_only=True)  # plain data only
+    assert read_checkpoint(path)["feature_range"] == [0.0, 1.0]
+
+    def crash(obj, f):
+        Path(f).write_bytes(b"half")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", crash)
+    with pytest.raises(OSError):
+        write_checkpoint(path, state)
+    assert read_checkpoint(path)["feature_range"] == [0.0, 1.0]  # the old file is intact
 
 
 def test_ddp_two_gloo_processes(tiny_data, tmp_path):

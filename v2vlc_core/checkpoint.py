@@ -13,14 +13,21 @@ from .errors import CheckpointError, ConfigError
 FORMAT = "v2vlc-checkpoint-1"
 
 
-def save_checkpoint(path: str | Path, model: torch.nn.Module, cfg: ExperimentConfig, **extra) -> None:
-    """Write model weights + config (+ optimiser state, history, ... in `extra`) atomically."""
+def write_checkpoint(path: str | Path, state: dict) -> None:
+    """Write a checkpoint dict atomically: to ``<path>.tmp`` next to it, then renamed over ``path``,
+    so a reader or a crash never sees a half-written file. ``config_obj`` (what
+    :func:`read_checkpoint` adds) is left out: a file holds only plain data. Every checkpoint write
+    goes through here."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    state = {"format": FORMAT, "config": cfg.to_dict(), "model": model.state_dict(), **extra}
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)  # never leave a half-written checkpoint behind
+    torch.save({k: v for k, v in state.items() if k != "config_obj"}, tmp)
+    tmp.replace(path)
+
+
+def save_checkpoint(path: str | Path, model: torch.nn.Module, cfg: ExperimentConfig, **extra) -> None:
+    """Write model weights + config (+ optimiser state, history, ... in `extra`) atomically."""
+    write_checkpoint(path, {"format": FORMAT, "config": cfg.to_dict(), "model": model.state_dict(), **extra})
 
 
 def read_checkpoint(path: str | Path) -> dict:

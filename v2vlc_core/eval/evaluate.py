@@ -11,7 +11,8 @@ from tqdm import tqdm
 
 from ..config import ExperimentConfig
 from ..data.dataset import Collate, CoopDataset
-from ..models.fusion import ego_only_features
+from ..models.agents import ego_only_features
+from ..offline_channel import channel_step
 from .ap import evaluate as ap_evaluate
 from .ap import filter_to_range
 
@@ -59,20 +60,20 @@ def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, prog
     ``infer_ms`` of a frame is its encode time plus the job's own time (a full single-job frame)."""
     model.eval()
     jobs = [_job(j) for j in jobs]
-    gens = [torch.Generator().manual_seed(seed) for _ in jobs]
+    # ego-only: no CAV left to corrupt, so the channel is ideal whatever the job names
+    steps = [channel_step(model.cfg, "ideal" if ego_only else channel, None if ego_only else p,
+                          torch.Generator().manual_seed(seed)) for channel, p, ego_only in jobs]
     frames: list[list[dict]] = [[] for _ in jobs]
     bar = tqdm(loader, desc=desc, unit="batch", disable=not progress, leave=False)
     for batch in bar:
         t0 = time.perf_counter()
         clean = model.encode_batch(batch)
         t_encode = time.perf_counter() - t0
-        for j, (channel, p, ego_only) in enumerate(jobs):
+        for j, (_, _, ego_only) in enumerate(jobs):
             t1 = time.perf_counter()
             feats, record_len = (ego_only_features(clean, batch["record_len"]) if ego_only
                                  else (clean, batch["record_len"]))
-            # ego-only: no CAV left to corrupt, so the channel is ideal whatever the job names
-            dets = model.decode(model.forward_features(feats, record_len, "ideal" if ego_only else channel,
-                                                       None if ego_only else p, gens[j]))
+            dets = model.decode(model.forward_features(feats, record_len, steps[j]))
             dt = (t_encode + time.perf_counter() - t1) / max(1, len(dets))
             for b, (boxes, scores) in enumerate(dets):
                 meta = batch["meta"][b]

@@ -24,6 +24,7 @@ from collections.abc import Iterable
 import numpy as np
 import torch
 
+from ..offline_channel import channel_step
 from .ap import EvalError
 
 
@@ -144,11 +145,11 @@ def collect_repair_stats(model, loader, channel: str = "lossy", ps=(0.1, 0.3, 0.
         raise EvalError(f"repair stats: channel must be lossy or ch_lossy (ideal has nothing to repair), got {channel!r}")
     model.eval()
     ps = list(ps)
-    gens = [torch.Generator().manual_seed(seed) for _ in ps]
+    steps = [channel_step(model.cfg, channel, p, torch.Generator().manual_seed(seed)) for p in ps]
     accs = [RepairStats() for _ in ps]
     for batch in tqdm(loader, desc=desc, unit="batch", disable=not progress, leave=False):
         clean = model.encode_batch(batch)
-        for j, p in enumerate(ps):
-            accs[j].add(model.forward_features(clean, batch["record_len"], channel, p, gens[j]))
+        for step, acc in zip(steps, accs):
+            acc.add(model.forward_features(clean, batch["record_len"], step))
     return [{"p": "U[0,1]" if p is None else float(p), "channel": channel} | acc.result()
             for p, acc in zip(ps, accs)]

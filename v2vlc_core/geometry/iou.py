@@ -116,20 +116,6 @@ def rotated_iou_bev(a, b) -> np.ndarray:
     return out
 
 
-def rotated_iou_bev_pairs(a, b) -> np.ndarray:
-    """Element-wise rotated BEV IoU of matching rows: a (N,7), b (N,7) -> (N,)."""
-    a = _as_boxes(a, "a")
-    b = _as_boxes(b, "b")
-    if a.shape[0] != b.shape[0]:
-        raise BoxShapeError(f"iou: pairwise IoU needs equal counts, got {a.shape[0]} and {b.shape[0]}")
-    out = np.zeros(a.shape[0], dtype=np.float64)
-    near = np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1]) < _radius(a) + _radius(b)
-    if near.any():
-        out[near] = _pair_iou(box_corners_bev(a[near]), box_corners_bev(b[near]),
-                              a[near, 3] * a[near, 4], b[near, 3] * b[near, 4])
-    return out
-
-
 def nms_bev(boxes, scores, iou_threshold: float, max_boxes: int | None = None) -> np.ndarray:
     """Greedy rotated-BEV NMS. Returns kept indices (int64) in descending score order.
 

@@ -1,16 +1,20 @@
-"""CooperativeDetector: PointPillars encoder -> (lossy channel) -> LCRN -> fusion -> anchor head.
+"""CooperativeDetector: PointPillars encoder -> (the caller's channel) -> repair -> fusion -> anchor head.
 
-Data flow of :meth:`CooperativeDetector.forward` (docs/ARCHITECTURE.md):
+The model is grouped by stage of the data flow (docs/ARCHITECTURE.md); this module assembles it:
 
-1. ``encode``: PillarVFE -> scatter -> BEV backbone -> shrink header = the SHARED feature
-   (A, C, H, W) of every agent (all CAV points were projected into the ego frame before
-   pillarisation, so every map lies on the ego grid).
-2. The clean features are kept (the repair target), then the channel corrupts the non-ego
-   agents (``channel.corruption.corrupt_shared``; the ego is never touched).
-3. ``fuse``: LCRN repairs every non-ego feature when ``cfg.lcrn.enabled``; then the fusion
-   module (``models.fusion.build_fusion``) merges each sample's agents into the ego's (B, C, H, W).
-   With ``fusion.uncertainty`` the LCRN log-scale maps go to the fusion as ``uncertainty``.
-4. ``head``: 1x1 convs -> class logits (B, n_a, H, W), box codes (B, 7 n_a, H, W).
+1. ``encode`` (``models.encoder``): PillarVFE -> scatter -> BEV backbone -> shrink header = the
+   SHARED feature (A, C, H, W) of every agent (all CAV points were projected into the ego frame
+   before pillarisation, so every map lies on the ego grid).
+2. The channel between the vehicles is not part of the model: ``forward`` / ``forward_features``
+   take it as an argument (``channel``, a callable on the clean features; offline it is
+   ``v2vlc_core.offline_channel.channel_step``, which corrupts the non-ego agents only). The clean
+   features are kept as the repair target.
+3. ``fuse``: the repair network (``models.repair``) repairs every non-ego feature when
+   ``cfg.lcrn.enabled``; then the fusion module (``models.fusion.registry.build_fusion``) merges
+   each sample's agents into the ego's (B, C, H, W). With ``fusion.uncertainty`` the LCRN
+   log-scale maps go to the fusion as ``uncertainty``.
+4. ``head`` (``models.head``): 1x1 convs -> class logits (B, n_a, H, W), box codes (B, 7 n_a, H, W);
+   ``decode``: boxes + rotated-BEV NMS (``models.head.decode``).
 
 Loss (:meth:`loss`): ``det_weight * (cls_weight * focal + reg_weight * smooth-L1)`` plus, when
 LCRN is on and the batch has CAVs, ``repair_weight * L_repair`` with
@@ -24,34 +28,35 @@ feature is a target and is detached too: the encoder is trained by the detection
 
 With the element-aware LCRN (``lcrn.design: element``, ours) the repair part is the paper's L1
 plus ``mask_weight`` times the mean BCE of every detection stage's lost/kept logits against the
-channel's true mask (``out["lost_mask"]``; part ``mask``); ``fusion.min_intact_share`` leaves out
-the CAVs it judges almost entirely lost (``usable_cavs``), and ``fusion.cavs: false`` reduces every
-sample to its ego (the capacity-matched ego-only control).
+channel's true mask (``out["lost_mask"]``, from the channel step; without one nothing was lost;
+part ``mask``); ``fusion.min_intact_share`` leaves out the CAVs it judges almost entirely lost
+(``usable_cavs``), and ``fusion.cavs: false`` reduces every sample to its ego before the channel
+(the capacity-matched ego-only control).
 
 A sample with ``record_len == 1`` is ego-only (No Fusion for that sample).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
-from ..channel.corruption import corrupt_shared
-from ..config import CHANNEL_MODES, ExperimentConfig
+from ..config import ExperimentConfig
 from ..errors import ConfigError
-from .backbone import BaseBEVBackbone, ShrinkHeader
-from .fusion import build_fusion, ego_only_features, non_ego_mask, sample_index
-from .head import (
-    AnchorHead,
-    assign_targets,
-    decode_predictions,
-    flatten_outputs,
-    make_anchors,
-    sigmoid_focal_loss,
-    smooth_l1_box_loss,
-)
-from .lcrn import LCRN, ElementLCRN, lost_mask_bce, repair_l1_loss, repair_laplace_nll
-from .pillars import PillarVFE, PointPillarScatter
+from .agents import ego_only_features, non_ego_mask, sample_index
+from .encoder.backbone import BaseBEVBackbone, ShrinkHeader
+from .encoder.pillars import PillarVFE, PointPillarScatter
+from .fusion.registry import build_fusion, fusion_options
+from .head.anchors import AnchorHead, flatten_outputs, make_anchors
+from .head.decode import decode_predictions
+from .head.loss import assign_targets, sigmoid_focal_loss, smooth_l1_box_loss
+from .repair.lcrn import ElementLCRN, build_lcrn, lost_mask_bce, repair_l1_loss, repair_laplace_nll
+
+# What a detector is handed between encode and fuse: (clean (A, C, H, W), record_len (B,)) ->
+# {"received": (A, C, H, W), ...}; further entries (p_used, lost_mask) go to the output as they are.
+ChannelStep = Callable[[torch.Tensor, torch.Tensor], dict]
 
 
 class CooperativeDetector(nn.Module):
@@ -69,14 +74,12 @@ class CooperativeDetector(nn.Module):
         c, h, w = cfg.feature_shape
         self.channels = c
         self.lcrn = build_lcrn(cfg) if cfg.lcrn.enabled else None
-        self.fusion = build_fusion(cfg.fusion.method, c, **_fusion_options(cfg))
+        self.fusion = build_fusion(cfg.fusion.method, c, **fusion_options(cfg))
         n_a = len(cfg.head.anchor_yaws_deg)
         self.anchor_head = AnchorHead(c, n_a)
         anchors = make_anchors((h, w), pc.lidar_range, pc.voxel_size, bc.feature_stride,
                                cfg.head.anchor_size, cfg.head.anchor_yaws_deg, cfg.head.anchor_z)
         self.register_buffer("anchors", anchors.reshape(-1, 7), persistent=False)
-        vr = cfg.channel.value_range
-        self.value_range = vr if vr == "auto" else tuple(vr)
 
     # ------------------------------------------------------------------ stages
     def encode(self, voxels, num_points, coords, num_agents: int) -> torch.Tensor:
@@ -137,7 +140,7 @@ class CooperativeDetector(nn.Module):
 
     def repair_parts(self, cav_features: torch.Tensor) -> dict:
         """LCRN outputs of received CAV features: ``repaired``, ``log_scale`` and, for the
-        element-aware LCRN with CAVs present, ``lost_logits`` and ``kept`` (see models/lcrn.py)."""
+        element-aware LCRN with CAVs present, ``lost_logits`` and ``kept`` (see models/repair/lcrn.py)."""
         if isinstance(self.lcrn, ElementLCRN) and cav_features.shape[0] > 0:
             return self.lcrn.repair_parts(cav_features)
         repaired, log_scale = self.repair(cav_features)
@@ -152,23 +155,19 @@ class CooperativeDetector(nn.Module):
         """(B, C, H, W) -> (cls (B, n_a, H, W), reg (B, 7 n_a, H, W))."""
         return self.anchor_head(fused)
 
-    def forward(self, batch: dict, channel: str | None = None, p: float | None = None,
-                generator: torch.Generator | None = None, channel_mode: str | None = None,
-                ideal_share: float = 0.0) -> dict:
+    def forward(self, batch: dict, channel: ChannelStep | None = None) -> dict:
         """Run the detector on a batch (data.batch / data.dataset layout).
 
         Args:
-            channel: "ideal" (default), "lossy" or "ch_lossy" (``channel_mode`` is an alias).
-            p: loss probability; None draws p ~ U[0, 1] per CAV (training).
-            generator: torch.Generator for the channel (required unless ideal).
+            channel: the channel between encode and fuse (``offline_channel.channel_step``); None:
+                every feature arrives as it was sent.
         Returns:
             dict with ``cls``, ``reg``, ``record_len``, ``clean`` (A, C, H, W) shared features
-            before the channel, ``received`` (after it), ``p_used`` (A,), ``cav_index`` and the
-            fusion aux (``repaired``, ``log_scale`` with LCRN).
+            before the channel, ``received`` (after it), the channel step's other entries
+            (``p_used`` (A,), ``lost_mask``), ``cav_index`` and the fusion aux (``repaired``,
+            ``log_scale`` with LCRN).
         """
-        mode = channel_mode or channel or "ideal"
-        return self.forward_features(self.encode_batch(batch), batch["record_len"], mode, p, generator,
-                                     ideal_share)
+        return self.forward_features(self.encode_batch(batch), batch["record_len"], channel)
 
     def encode_batch(self, batch: dict) -> torch.Tensor:
         """The clean shared features (A, C, H, W) of a batch (step 1 of the data flow)."""
@@ -178,24 +177,23 @@ class CooperativeDetector(nn.Module):
                            torch.as_tensor(batch["num_points"], device=dev),
                            torch.as_tensor(batch["coords"], device=dev), num_agents)
 
-    def forward_features(self, clean: torch.Tensor, record_len, channel: str = "ideal", p: float | None = None,
-                         generator: torch.Generator | None = None, ideal_share: float = 0.0) -> dict:
+    def forward_features(self, clean: torch.Tensor, record_len, channel: ChannelStep | None = None) -> dict:
         """Steps 2-4 (channel, repair + fusion, head) on already encoded clean features; the
         same output dict as :meth:`forward`. Lets an evaluation encode a frame once and run it
         under several channels."""
-        if channel not in CHANNEL_MODES:
-            raise ConfigError(f"detector.forward: channel must be one of {CHANNEL_MODES}, got {channel!r}")
+        if channel is not None and not callable(channel):
+            raise ConfigError(f"detector: channel must be a channel step (offline_channel.channel_step) or None, "
+                              f"got {channel!r}")
         dev = self.anchors.device
         record_len = torch.as_tensor(record_len, dtype=torch.long).reshape(-1)
         if not self.cfg.fusion.cavs:
             clean, record_len = ego_only_features(clean, record_len)
-        received, p_used, lost = corrupt_shared(clean, record_len, channel, p=p, value_range=self.value_range,
-                                                generator=generator, ideal_share=ideal_share)
+        sent = {"received": clean} if channel is None else channel(clean, record_len)
         rl_dev = record_len.to(dev)
-        fused, aux = self.fuse(received, rl_dev)
+        fused, aux = self.fuse(sent["received"], rl_dev)
         cls, reg = self.head(fused)
-        out = {"cls": cls, "reg": reg, "record_len": rl_dev, "clean": clean, "received": received,
-               "p_used": p_used, "lost_mask": lost, "cav_index": torch.nonzero(non_ego_mask(rl_dev)).reshape(-1)}
+        out = {"cls": cls, "reg": reg, "record_len": rl_dev, "clean": clean, **sent,
+               "cav_index": torch.nonzero(non_ego_mask(rl_dev)).reshape(-1)}
         out.update(aux)
         return out
 
@@ -217,7 +215,9 @@ class CooperativeDetector(nn.Module):
             clean_cav = out["clean"][out["cav_index"]].detach()
             repair = repair_l1_loss(out["repaired"], clean_cav)
             if out.get("lost_logits_stages") is not None:
-                truth = out["lost_mask"][out["cav_index"]]
+                lost = out.get("lost_mask")  # no channel step: nothing was lost
+                truth = (torch.zeros_like(out["repaired"], dtype=torch.bool) if lost is None
+                         else lost[out["cav_index"]])
                 stages = out["lost_logits_stages"]
                 lost_bce = sum(lost_mask_bce(logits, truth) for logits in stages) / len(stages)
             elif out.get("log_scale") is not None:
@@ -233,23 +233,11 @@ class CooperativeDetector(nn.Module):
                                   pp.max_boxes)
 
 
-def build_lcrn(cfg: ExperimentConfig) -> nn.Module:
-    """The repair network of ``cfg.lcrn.design``: the paper's kernel LCRN or our element-aware one."""
-    c = cfg.feature_shape[0]
-    lc = cfg.lcrn
-    if lc.design == "element":
-        return ElementLCRN(c, kernel_size=lc.kernel_size, base_channels=lc.base_channels,
-                           predict_uncertainty=lc.uncertainty)
-    return LCRN(c, kernel_size=lc.kernel_size, base_channels=lc.base_channels, predict_uncertainty=lc.uncertainty)
-
-
-def _fusion_options(cfg: ExperimentConfig) -> dict:
-    """Constructor options of the fusion module: V2VAM takes the branch / uncertainty / passes
-    switches; the baselines take none (build_fusion rejects unknown options)."""
-    if cfg.fusion.method != "v2vam":
-        return {}
-    return {"intra": cfg.fusion.intra, "inter": cfg.fusion.inter,
-            "uncertainty": cfg.fusion.uncertainty, "passes": cfg.fusion.passes,
-            "residual": cfg.fusion.residual, "inter_residual": cfg.fusion.inter_residual,
-            "pool_kernel": cfg.fusion.pool_kernel,
-            "out_norm": cfg.fusion.out_norm, "null_key": cfg.fusion.null_key}
+def seeded_detector(cfg: ExperimentConfig, seed: int) -> CooperativeDetector:
+    """A detector whose initial weights depend on ``seed`` alone (every rank and every rerun of a
+    training run start from the same weights). torch's module init draws from the global CPU
+    generator and takes no generator argument, so that generator is seeded inside
+    ``torch.random.fork_rng``: the caller's global random state is left as it was."""
+    with torch.random.fork_rng(devices=[]):
+        torch.default_generator.manual_seed(int(seed))
+        return CooperativeDetector(cfg)

@@ -179,19 +179,6 @@ def _quat_from_matrix(r) -> list:
     return [float(v) for v in q]
 
 
-def matrix_from_ros_pose(pose: dict) -> np.ndarray:
-    """ROS Pose dict -> 4x4 right-handed matrix (for checks and viewers)."""
-    o = pose["orientation"]
-    x, y, z, w = o["x"], o["y"], o["z"], o["w"]
-    m = np.eye(4)
-    m[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
-    p = pose["position"]
-    m[:3, 3] = (p["x"], p["y"], p["z"])
-    return m
-
-
 def _stamp(ns: int) -> dict:
     return {"sec": ns // 10**9, "nanosec": ns % 10**9}
 

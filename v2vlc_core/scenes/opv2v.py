@@ -177,11 +177,6 @@ class Scenario:
             raise SceneFormatError(f"{self.path}: no timestamp {ts}")
         return cav_id, ts
 
-    def read_meta(self, cav_id, ts) -> dict:
-        """The raw yaml mapping of one CAV frame."""
-        cav_id, ts = self._check(cav_id, ts)
-        return read_yaml(self.path / str(cav_id) / f"{ts}.yaml")
-
     def read_pose(self, cav_id, ts) -> np.ndarray:
         """LiDAR pose `(6,)` of one CAV frame (reads only the yaml)."""
         cav_id, ts = self._check(cav_id, ts)

@@ -11,6 +11,7 @@ import json
 import math
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +19,12 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from ..checkpoint import read_checkpoint, save_checkpoint
+from ..checkpoint import read_checkpoint, save_checkpoint, write_checkpoint
 from ..config import ExperimentConfig
 from ..errors import ConfigError
 from ..eval.evaluate import make_loader, run_inference, summarise
-from ..models.detector import CooperativeDetector
+from ..models.detector import CooperativeDetector, seeded_detector
+from ..offline_channel import channel_step
 
 SCHEMES = {"ideal": "Scheme I", "lossy": "Scheme II"}
 
@@ -31,6 +33,32 @@ def _dist_info():
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     return world, rank
+
+
+def _init_device(distributed: bool) -> torch.device:
+    """The training device; under torchrun also the process group (nccl on GPUs, gloo on CPU)."""
+    device = torch.device("cpu")
+    if distributed:
+        if torch.cuda.is_available():
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(device)
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    elif torch.cuda.is_available():
+        device = torch.device("cuda")
+    return device
+
+
+@dataclass
+class _Run:
+    """The state of one training run: what a checkpoint saves and a resume restores."""
+
+    model: CooperativeDetector
+    optim: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LRScheduler
+    channel_gen: torch.Generator
+    shuffle_gen: torch.Generator
+    history: dict
+    start_epoch: int = 0
 
 
 def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str | Path,
@@ -46,24 +74,56 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
         raise ConfigError(f"scheme must be one of {sorted(SCHEMES)}, got {scheme!r}")
     world, rank = _dist_info()
     distributed = world > 1
-    device = torch.device("cpu")
-    if distributed:
-        if torch.cuda.is_available():
-            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-            torch.cuda.set_device(device)
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    elif torch.cuda.is_available():
-        device = torch.device("cuda")
+    device = _init_device(distributed)
     out_dir = Path(out_dir)
     is_main = rank == 0
     if is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
-    tc = cfg.train
-    n_epochs = epochs or tc.epochs
+    n_epochs = epochs or cfg.train.epochs
+    run = _start_run(cfg, scheme, out_dir / "last.pt", device, rank, n_epochs, resume, is_main, log)
+    train_model = run.model
+    if distributed:
+        train_model = torch.nn.parallel.DistributedDataParallel(run.model, find_unused_parameters=True)
+    loader, sampler = _train_loader(cfg, data_dir, max_frames, run.shuffle_gen, world, rank)
+    val_loader = None
+    if val_dir is not None and is_main:
+        val_loader = make_loader(val_dir, cfg, train=False, batch_size=1, max_frames=cfg.train.val_max_frames)
 
+    channel_mode = "ideal" if scheme == "ideal" else cfg.channel.train_mode
+    # the ideal channel of Scheme I draws nothing, so train_ideal_share only acts in Scheme II
+    channel = channel_step(cfg, channel_mode, p=None, generator=run.channel_gen,
+                           ideal_share=cfg.channel.train_ideal_share)
+    t_start = time.perf_counter()
+    for epoch in range(run.start_epoch, n_epochs):
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        epoch_log = {"epoch": epoch + 1,
+                     **_train_epoch(run, train_model, loader, channel, device, cfg.train.grad_clip,
+                                    desc=f"epoch {epoch + 1}/{n_epochs}", progress=progress and is_main)}
+        if val_loader is not None and ((epoch + 1) % cfg.train.val_every_epochs == 0 or epoch + 1 == n_epochs):
+            frames = run_inference(run.model, val_loader, channel=channel_mode, p=None, seed=cfg.train.seed,
+                                   progress=False)
+            val = summarise(frames)
+            epoch_log.update({"val_ap_30": val["ap_30"], "val_ap_50": val["ap_50"], "val_ap_70": val["ap_70"]})
+        if is_main:
+            _save_epoch(run, cfg, scheme, out_dir, epoch, epoch_log, validated=val_loader is not None)
+            log(" ".join(f"{k}={v}" for k, v in epoch_log.items()))
+    if is_main:
+        run.history["train_seconds"] = round(time.perf_counter() - t_start, 1)
+        _record_feature_ranges(run, cfg, data_dir, out_dir, max_frames, loader.dataset, device)
+    if distributed:
+        dist.barrier()
+        dist.destroy_process_group()
+    return run.history
+
+
+def _start_run(cfg: ExperimentConfig, scheme: str, last: Path, device, rank: int, n_epochs: int,
+               resume: bool, is_main: bool, log) -> _Run:
+    """A fresh run (seeded init, optional ``train.init_from`` weights, seeded generators) or,
+    with ``resume`` and an existing ``last``, the run restored from it."""
+    tc = cfg.train
     # Seeded model init: identical weights on every rank and for every rerun.
-    torch.manual_seed(tc.seed)
-    model = CooperativeDetector(cfg).to(device)
+    model = seeded_detector(cfg, tc.seed).to(device)
     if tc.init_from:
         loaded, kept = init_weights_from(model, tc.init_from)
         if is_main:
@@ -71,11 +131,9 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
     optim = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(optim, step_size=lr_step_epochs(tc.lr_step_epochs, tc.epochs, n_epochs),
                                             gamma=tc.lr_gamma)
-    channel_gen = torch.Generator().manual_seed(tc.seed * 1000 + 17 + rank)
-    shuffle_gen = torch.Generator().manual_seed(tc.seed)
-    history = {"config": cfg.name, "scheme": scheme, "epochs": [], "best_ap_50": -1.0}
-    start_epoch = 0
-    last = out_dir / "last.pt"
+    run = _Run(model, optim, sched, channel_gen=torch.Generator().manual_seed(tc.seed * 1000 + 17 + rank),
+               shuffle_gen=torch.Generator().manual_seed(tc.seed),
+               history={"config": cfg.name, "scheme": scheme, "epochs": [], "best_ap_50": -1.0})
     if resume and last.is_file():
         state = read_checkpoint(last)
         if state["config"] != cfg.to_dict() or state.get("scheme") != scheme:
@@ -84,95 +142,94 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
         model.load_state_dict(state["model"])
         optim.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
-        channel_gen.set_state(state["channel_rng"])
-        shuffle_gen.set_state(state["shuffle_rng"])
-        history = state["history"]
-        start_epoch = state["epoch"] + 1
+        run.channel_gen.set_state(state["channel_rng"])
+        run.shuffle_gen.set_state(state["shuffle_rng"])
+        run.history = state["history"]
+        run.start_epoch = state["epoch"] + 1
         if is_main:
-            log(f"resumed {last} at epoch {start_epoch}/{n_epochs}")
+            log(f"resumed {last} at epoch {run.start_epoch}/{n_epochs}")
+    return run
 
-    train_model = model
-    if distributed:
-        train_model = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
-    sampler = None
+
+def _train_loader(cfg: ExperimentConfig, data_dir, max_frames: int, shuffle_gen, world: int, rank: int):
+    """(training loader, DistributedSampler or None): shuffled by ``shuffle_gen`` in one process,
+    by a DistributedSampler seeded by ``train.seed`` under DDP."""
+    tc = cfg.train
     loader = make_loader(data_dir, cfg, train=True, batch_size=tc.batch_size, max_frames=max_frames,
                          shuffle=True, generator=shuffle_gen, num_workers=tc.num_workers)
-    if distributed:
-        sampler = torch.utils.data.distributed.DistributedSampler(loader.dataset, num_replicas=world,
-                                                                  rank=rank, shuffle=True, seed=tc.seed)
-        loader = make_loader(data_dir, cfg, train=True, batch_size=tc.batch_size, max_frames=max_frames,
-                             sampler=sampler, num_workers=tc.num_workers, dataset=loader.dataset)
-    val_loader = None
-    if val_dir is not None and is_main:
-        val_loader = make_loader(val_dir, cfg, train=False, batch_size=1, max_frames=tc.val_max_frames)
+    if world <= 1:
+        return loader, None
+    sampler = torch.utils.data.distributed.DistributedSampler(loader.dataset, num_replicas=world,
+                                                              rank=rank, shuffle=True, seed=tc.seed)
+    loader = make_loader(data_dir, cfg, train=True, batch_size=tc.batch_size, max_frames=max_frames,
+                         sampler=sampler, num_workers=tc.num_workers, dataset=loader.dataset)
+    return loader, sampler
 
-    channel_mode = "ideal" if scheme == "ideal" else cfg.channel.train_mode
-    t_start = time.perf_counter()
-    for epoch in range(start_epoch, n_epochs):
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-        model.train()
-        sums: dict[str, float] = {}
-        steps = 0
-        t_epoch = time.perf_counter()
-        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{n_epochs}", unit="step",
-                   disable=not (progress and is_main), leave=False)
-        for batch in bar:
-            batch = _to_device(batch, device)
-            out = train_model(batch, channel_mode=channel_mode, p=None, generator=channel_gen,
-                              ideal_share=cfg.channel.train_ideal_share)  # no effect in Scheme I (ideal)
-            total, parts = model.loss(out, batch)
-            optim.zero_grad(set_to_none=True)
-            total.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
-            optim.step()
-            steps += 1
-            for k, v in parts.items():
-                sums[k] = sums.get(k, 0.0) + float(v.detach() if torch.is_tensor(v) else v)
-            bar.set_postfix(loss=f"{float(total.detach()):.3f}")
-        sched.step()
-        epoch_log = {"epoch": epoch + 1, "steps": steps, "lr": optim.param_groups[0]["lr"],
-                     "seconds": round(time.perf_counter() - t_epoch, 1),
-                     **{f"loss_{k}": round(v / max(1, steps), 5) for k, v in sums.items()}}
-        if val_loader is not None and ((epoch + 1) % tc.val_every_epochs == 0 or epoch + 1 == n_epochs):
-            frames = run_inference(model, val_loader, channel=channel_mode, p=None, seed=tc.seed,
-                                   progress=False)
-            val = summarise(frames)
-            epoch_log.update({"val_ap_30": val["ap_30"], "val_ap_50": val["ap_50"], "val_ap_70": val["ap_70"]})
-        if is_main:
-            history["epochs"].append(epoch_log)
-            improved = epoch_log.get("val_ap_50", -1.0) > history["best_ap_50"]
-            if improved:
-                history["best_ap_50"] = epoch_log["val_ap_50"]
-            common = {"scheme": scheme, "history": history, "epoch": epoch}
-            save_checkpoint(last, model, cfg, optimizer=optim.state_dict(), scheduler=sched.state_dict(),
-                            channel_rng=channel_gen.get_state(), shuffle_rng=shuffle_gen.get_state(), **common)
-            if improved or val_loader is None:
-                save_checkpoint(out_dir / "best.pt", model, cfg, **common)
-            (out_dir / "history.json").write_text(json.dumps(history, indent=2))
-            log(" ".join(f"{k}={v}" for k, v in epoch_log.items()))
-    if is_main:
-        history["train_seconds"] = round(time.perf_counter() - t_start, 1)
-        # Each checkpoint gets the range of ITS OWN weights' shared feature (best.pt is usually
-        # an earlier epoch than last.pt), measured on the same unshuffled training batches for both
-        # (the shuffled loader would hand each measurement other frames); the model ends with the
-        # last epoch's weights.
-        range_loader = make_loader(data_dir, cfg, train=True, batch_size=tc.batch_size, max_frames=max_frames,
-                                   dataset=loader.dataset)
-        for name in ("best.pt", "last.pt"):
-            p = out_dir / name
-            if p.is_file():
-                state = read_checkpoint(p)
-                state.pop("config_obj")
-                model.load_state_dict(state["model"])
-                state["feature_range"] = measure_feature_range(model, range_loader, device, max_batches=8)
-                torch.save(state, p)
-                history[f"feature_range_{p.stem}"] = state["feature_range"]
-        (out_dir / "history.json").write_text(json.dumps(history, indent=2))
-    if distributed:
-        dist.barrier()
-        dist.destroy_process_group()
-    return history
+
+def _train_epoch(run: _Run, train_model, loader, channel, device, grad_clip: float, desc: str,
+                 progress: bool) -> dict:
+    """One pass over the loader (forward through ``channel``, loss, clipped Adam step), then the
+    scheduler step; returns the epoch's log entry (steps, learning rate, seconds, mean loss parts)."""
+    model, optim = run.model, run.optim
+    model.train()
+    sums: dict[str, float] = {}
+    steps = 0
+    t_epoch = time.perf_counter()
+    bar = tqdm(loader, desc=desc, unit="step", disable=not progress, leave=False)
+    for batch in bar:
+        batch = _to_device(batch, device)
+        out = train_model(batch, channel=channel)
+        total, parts = model.loss(out, batch)
+        optim.zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+        optim.step()
+        steps += 1
+        for k, v in parts.items():
+            sums[k] = sums.get(k, 0.0) + float(v.detach() if torch.is_tensor(v) else v)
+        bar.set_postfix(loss=f"{float(total.detach()):.3f}")
+    run.sched.step()
+    return {"steps": steps, "lr": optim.param_groups[0]["lr"],
+            "seconds": round(time.perf_counter() - t_epoch, 1),
+            **{f"loss_{k}": round(v / max(1, steps), 5) for k, v in sums.items()}}
+
+
+def _save_epoch(run: _Run, cfg: ExperimentConfig, scheme: str, out_dir: Path, epoch: int, epoch_log: dict,
+                validated: bool) -> None:
+    """Append the epoch to the history; write last.pt (resumable), best.pt (best validation
+    AP@0.5, or every epoch without validation) and history.json."""
+    history = run.history
+    history["epochs"].append(epoch_log)
+    improved = epoch_log.get("val_ap_50", -1.0) > history["best_ap_50"]
+    if improved:
+        history["best_ap_50"] = epoch_log["val_ap_50"]
+    common = {"scheme": scheme, "history": history, "epoch": epoch}
+    save_checkpoint(out_dir / "last.pt", run.model, cfg, optimizer=run.optim.state_dict(),
+                    scheduler=run.sched.state_dict(), channel_rng=run.channel_gen.get_state(),
+                    shuffle_rng=run.shuffle_gen.get_state(), **common)
+    if improved or not validated:
+        save_checkpoint(out_dir / "best.pt", run.model, cfg, **common)
+    (out_dir / "history.json").write_text(json.dumps(history, indent=2))
+
+
+def _record_feature_ranges(run: _Run, cfg: ExperimentConfig, data_dir, out_dir: Path, max_frames: int,
+                           dataset, device) -> None:
+    """Each checkpoint gets the range of ITS OWN weights' shared feature (best.pt is usually an
+    earlier epoch than last.pt), measured on the same unshuffled training batches for both (the
+    shuffled loader would hand each measurement other frames); the model ends with the last
+    epoch's weights. Rewrites history.json with both ranges."""
+    model, history = run.model, run.history
+    range_loader = make_loader(data_dir, cfg, train=True, batch_size=cfg.train.batch_size, max_frames=max_frames,
+                               dataset=dataset)
+    for name in ("best.pt", "last.pt"):
+        p = out_dir / name
+        if p.is_file():
+            state = read_checkpoint(p)
+            model.load_state_dict(state["model"])
+            state["feature_range"] = measure_feature_range(model, range_loader, device, max_batches=8)
+            write_checkpoint(p, state)
+            history[f"feature_range_{p.stem}"] = state["feature_range"]
+    (out_dir / "history.json").write_text(json.dumps(history, indent=2))
 
 
 def init_weights_from(model: torch.nn.Module, checkpoint: str | Path) -> tuple[int, int]:

@@ -36,9 +36,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..errors import ConfigError
+from ...errors import ConfigError
+from ..agents import cav_uncertainty, check_record_len, ego_indices, non_ego_mask, sample_index
 from .attention import RecurrentCrissCross
-from .fusion import cav_uncertainty, check_record_len, ego_indices, non_ego_mask, sample_index
 
 _OFF_MODES = ("identity", "zero")
 
@@ -96,12 +96,12 @@ class V2VAM(nn.Module):
         super().__init__()
         for key, val in (("intra_off", intra_off), ("inter_off", inter_off)):
             if val not in _OFF_MODES:
-                raise ConfigError(f"model.fusion.{key}: {val!r} is not one of {_OFF_MODES}")
+                raise ConfigError(f"fusion.{key}: {val!r} is not one of {_OFF_MODES}")
         for key, val in (("pool_kernel", pool_kernel), ("out_kernel", out_kernel)):
             if val < 1 or val % 2 == 0:
-                raise ConfigError(f"model.fusion.{key}: must be a positive odd integer, got {val}")
+                raise ConfigError(f"fusion.{key}: must be a positive odd integer, got {val}")
         if uncertainty_init <= 0:
-            raise ConfigError(f"model.fusion.uncertainty_init: must be > 0, got {uncertainty_init}")
+            raise ConfigError(f"fusion.uncertainty_init: must be > 0, got {uncertainty_init}")
         self.channels = channels
         self.use_intra = bool(intra)
         self.use_inter = bool(inter)

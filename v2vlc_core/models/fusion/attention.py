@@ -40,7 +40,7 @@ import math
 import torch
 from torch import nn
 
-from ..errors import V2VLCError
+from ...errors import V2VLCError
 
 
 class AttentionInputError(V2VLCError):

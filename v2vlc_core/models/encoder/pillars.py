@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..errors import V2VLCError
+from ...errors import V2VLCError
 
 
 class PillarInputError(V2VLCError):

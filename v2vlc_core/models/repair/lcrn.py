@@ -35,7 +35,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..errors import ConfigError, V2VLCError
+from ...config import ExperimentConfig
+from ...errors import ConfigError, V2VLCError
 
 
 class RepairInputError(V2VLCError):
@@ -376,3 +377,13 @@ class ElementLCRN(nn.Module):
             return x, empty
         parts = self.repair_parts(x)
         return parts["repaired"], parts["log_scale"]
+
+
+def build_lcrn(cfg: ExperimentConfig) -> nn.Module:
+    """The repair network of ``cfg.lcrn.design``: the paper's kernel LCRN or our element-aware one."""
+    c = cfg.feature_shape[0]
+    lc = cfg.lcrn
+    if lc.design == "element":
+        return ElementLCRN(c, kernel_size=lc.kernel_size, base_channels=lc.base_channels,
+                           predict_uncertainty=lc.uncertainty)
+    return LCRN(c, kernel_size=lc.kernel_size, base_channels=lc.base_channels, predict_uncertainty=lc.uncertainty)

@@ -1,0 +1,87 @@
+"""The offline channel step between the detector's encode and fuse: the same corruption as
+channel.corruption.corrupt_shared with the config's value range, draws in call order, the ego
+untouched; a detector without a step sees its clean features; the seeded detector init."""
+
+import pytest
+import torch
+
+from v2vlc_core.channel.corruption import corrupt_shared
+from v2vlc_core.config import config_from_dict, load_config
+from v2vlc_core.errors import ConfigError
+from v2vlc_core.models.detector import CooperativeDetector, seeded_detector
+from v2vlc_core.offline_channel import channel_step
+
+
+def _features(a=3, c=4, h=5, w=6, seed=0):
+    return torch.rand(a, c, h, w, generator=torch.Generator().manual_seed(seed)) * 10.0
+
+
+@pytest.mark.parametrize("value_range", ["auto", [0.0, 29.5]])
+@pytest.mark.parametrize("mode,p", [("lossy", 0.4), ("ch_lossy", None), ("lossy", None)])
+def test_step_is_corrupt_shared_with_the_config_range(value_range, mode, p):
+    raw = load_config("cpu_v2vam_lcrn").to_dict()
+    raw["channel"]["value_range"] = value_range
+    cfg = config_from_dict(raw, where="test")
+    feats, rl = _features(), torch.tensor([1, 2])
+    step = channel_step(cfg, mode, p=p, generator=torch.Generator().manual_seed(3))
+    g = torch.Generator().manual_seed(3)
+    vr = value_range if value_range == "auto" else tuple(value_range)
+    drawn = []
+    for _ in range(2):  # the second call continues the same generator, as in training
+        got = step(feats, rl)
+        drawn.append(float(got["p_used"][2]))
+        want = corrupt_shared(feats, rl, mode, p=p, value_range=vr, generator=g)
+        assert set(got) == {"received", "p_used", "lost_mask"}
+        for key, ref in zip(("received", "p_used", "lost_mask"), want):
+            assert torch.equal(got[key], ref)
+        assert torch.equal(got["received"][[0, 1]], feats[[0, 1]])  # both egos bit-identical
+        assert float(got["p_used"][0]) == float(got["p_used"][1]) == 0.0 and float(got["p_used"][2]) > 0
+    assert (drawn[0] != drawn[1]) == (p is None)  # p = None: a new p per CAV on every call
+
+
+def test_ideal_step_and_bad_mode():
+    cfg = load_config("cpu_none")
+    feats, rl = _features(), torch.tensor([3])
+    out = channel_step(cfg)(feats, rl)
+    assert out["received"] is feats and not out["lost_mask"].any() and not out["p_used"].any()
+    with pytest.raises(ConfigError, match="mode must be one of"):
+        channel_step(cfg, "lossless", generator=torch.Generator())(feats, rl)
+
+
+def _tiny_cfg(name="cpu_v2vam_lcrn"):
+    raw = load_config(name).to_dict()
+    raw["train"]["init_from"] = ""
+    for key in ("num_filters", "num_upsample_filters"):
+        raw["backbone"][key] = [8, 8, 8]
+    raw["backbone"].update(vfe_filters=8, shrink_channels=8)
+    raw["lcrn"]["base_channels"] = 4
+    return config_from_dict(raw, where="test")
+
+
+def test_detector_without_a_step_equals_the_ideal_step_and_rejects_a_mode_name():
+    cfg = _tiny_cfg()
+    model = seeded_detector(cfg, 0).eval()
+    c, h, w = cfg.feature_shape
+    clean, rl = _features(3, c, h, w, seed=1), torch.tensor([3])
+    with torch.no_grad():
+        plain = model.forward_features(clean, rl)
+        ideal = model.forward_features(clean, rl, channel_step(cfg))
+        lossy = model.forward_features(clean, rl, channel_step(cfg, "lossy", 0.5, torch.Generator().manual_seed(0)))
+    assert plain["received"] is clean and "p_used" not in plain
+    assert torch.equal(plain["cls"], ideal["cls"]) and torch.equal(plain["reg"], ideal["reg"])
+    assert lossy["p_used"].tolist() == [0.0, 0.5, 0.5] and not torch.equal(lossy["cls"], plain["cls"])
+    with pytest.raises(ConfigError, match="channel step"):
+        model.forward_features(clean, rl, "lossy")
+
+
+def test_seeded_detector_is_the_seeded_init_and_keeps_the_global_rng():
+    cfg = _tiny_cfg("cpu_avefuse")
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(5)
+        ref = CooperativeDetector(cfg).state_dict()
+    before = torch.random.get_rng_state()
+    got = seeded_detector(cfg, 5).state_dict()
+    assert torch.equal(torch.random.get_rng_state(), before)
+    assert list(got) == list(ref) and all(torch.equal(got[k], ref[k]) for k in ref)
+    other = seeded_detector(cfg, 6).state_dict()
+    assert not all(torch.equal(other[k], ref[k]) for k in ref)

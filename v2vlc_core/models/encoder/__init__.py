@@ -1,0 +1,1 @@
+"""Encoder stage: PointPillars pillar features, BEV scatter, backbone and shrink header -> the shared feature."""

@@ -1,0 +1,1 @@
+"""Head stage: anchors and box coding, the anchor head's training targets and losses, decoding + NMS."""
