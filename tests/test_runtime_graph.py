@@ -139,8 +139,7 @@ def test_total_packet_loss_gives_ego_only_output_every_frame(world):
         assert fr["fused_ids"] == [str(fr["ego_id"])] and len(fr["missing_ids"]) == 2
         cf = build_cooperative_frame(sc, fr["timestamp"], max_cav=cfg.data.max_cav, comm_range=cfg.data.comm_range)
         with torch.no_grad():
-            boxes, scores = model.decode(model(make_batch([cf.points_ego[:1]], [cf.gt_boxes], cfg, train=False),
-                                               channel="ideal"))[0]
+            boxes, scores = model.decode(model(make_batch([cf.points_ego[:1]], [cf.gt_boxes], cfg, train=False)))[0]
         np.testing.assert_allclose(_canon(fr["pred_boxes_full"], fr["pred_scores_full"])[0],
                                    _canon(boxes, scores)[0], atol=1e-4)
     links = res["links"][str(res["ego_id"])]["rx"]

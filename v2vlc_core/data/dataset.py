@@ -2,7 +2,7 @@
 
 Each item is the ego plus up to `max_cav - 1` CAVs within the communication range, every CAV's
 points already projected into the ego LiDAR frame (the paper's V2V metadata sharing), and the
-ground truth in the ego frame. `collate` turns items into the batch dict of the detector
+ground truth in the ego frame. `Collate` turns items into the batch dict of the detector
 (pillarisation happens there, in DataLoader workers when `num_workers > 0`).
 """
 
