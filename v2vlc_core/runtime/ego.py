@@ -352,7 +352,7 @@ class EgoProcessor:
         self.cfg = cfg
         self.shape = tuple(int(s) for s in cfg.feature_shape)
         self.cav_order = None if cav_order is None else [str(i) for i in cav_order]
-        # V2VAM splits into per-CAV terms (models.v2vam.V2VAM.cav_term); the baselines do not
+        # V2VAM splits into per-CAV terms (models.fusion.v2vam.V2VAM.cav_term); the baselines do not
         self.incremental = all(hasattr(model.fusion, m) for m in ("ego_context", "cav_term", "combine"))
         if workers < 0:
             raise RuntimeInputError(f"EgoProcessor: workers must be >= 0, got {workers}")
