@@ -13,7 +13,6 @@ from v2vlc_core.channel.packet import (
     Reassembler,
     TokenBucket,
     fragment,
-    message_survival_probability,
     parse_fragment,
 )
 from v2vlc_core.errors import V2VLCError
@@ -99,7 +98,7 @@ def test_message_survival_matches_simulation():
     m = BernoulliLoss(0.02, np.random.default_rng(2))
     n_frag, trials = 30, 4000
     whole = np.mean([not m.lost(n_frag).any() for _ in range(trials)])
-    p = message_survival_probability(0.02, n_frag)
+    p = (1 - 0.02) ** n_frag   # independent loss: every fragment must arrive
     assert abs(whole - p) < 4 * math.sqrt(p * (1 - p) / trials)
 
 
@@ -128,7 +127,7 @@ def test_round_trip_shuffled_with_duplicates(size):
     for i in order:
         assert r.add(frags[i])
     assert not r.add(frags[0])  # duplicate ignored
-    assert r.duplicates == 1 and r.is_complete(42)
+    assert r.duplicates == 1 and r.missing_ranges(42) == []
     out = r.pop(42)
     assert out.payload == msg and out.missing == [] and out.complete
     assert r.pop(42) is None and r.pending() == []

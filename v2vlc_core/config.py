@@ -16,12 +16,13 @@ from pathlib import Path
 
 import yaml
 
+from .channel.spec import FEATURE_MODES, LOSSY, MODEL_MODES, ChannelConfigError, check_value_range
 from .errors import ConfigError
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 
 FUSION_METHODS = ("none", "avefuse", "fcooper", "attfuse", "v2vnet", "v2vam")
-CHANNEL_MODES = ("ideal", "lossy", "ch_lossy")
+CHANNEL_MODES = MODEL_MODES  # the channels a model runs under (the schema: channel.spec)
 LCRN_DESIGNS = ("kernel", "element")
 
 
@@ -200,20 +201,21 @@ class LossConfig:
 class ChannelConfig:
     """The lossy channel used in Scheme II training (and by default in lossy evaluation)."""
 
-    train_mode: str = "lossy"  # the corruption Scheme II trains with: lossy | ch_lossy
+    train_mode: str = LOSSY  # the corruption Scheme II trains with: one of spec.FEATURE_MODES
     value_range: typing.Any = "auto"  # "auto" (each transmitted feature's own min/max) or [lo, hi]
     # Scheme II curriculum: the share of training CAV features that arrive intact (p = 0); the
     # rest draw p ~ U[0,1] (0: the paper's U[0,1]). Evaluation never uses it.
     train_ideal_share: float = 0.0
 
     def validate(self, where):
-        _check(self.train_mode in ("lossy", "ch_lossy"), where, "train_mode", "must be lossy or ch_lossy")
+        _check(self.train_mode in FEATURE_MODES, where, "train_mode", f"must be one of {FEATURE_MODES}")
         _check(0.0 <= self.train_ideal_share < 1.0, where, "train_ideal_share", "must be in [0, 1)")
-        ok = self.value_range == "auto" or (
-            isinstance(self.value_range, list) and len(self.value_range) == 2
-            and all(isinstance(v, int | float) for v in self.value_range)
-            and self.value_range[0] < self.value_range[1])
-        _check(ok, where, "value_range", 'must be "auto" or [lo, hi] with lo < hi')
+        # YAML gives the pair as a list; the range rule itself is the schema's
+        try:
+            ok = isinstance(self.value_range, str | list) and bool(check_value_range(self.value_range))
+        except ChannelConfigError:
+            ok = False
+        _check(ok, where, "value_range", 'must be "auto" or [lo, hi], finite, with lo < hi')
 
 
 @dataclass

@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from .channel.spec import MODEL_MODES
+
 # (config, scheme) pairs of Tables I, II and IV. No Fusion never receives a shared feature, so
 # one model serves both schemes.
 SCHEME_I = ["cpu_none", "cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_v2vam", "cpu_v2vam_lcrn"]
@@ -25,7 +27,7 @@ SCHEME_II = ["cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_v2vam_lcrn", "cpu_
              "cpu_v2vam_wo_inter", "cpu_v2vam", "cpu_avefuse_lcrn"]
 RUNS = [(c, "ideal") for c in SCHEME_I] + [(c, "lossy") for c in SCHEME_II]
 SPLITS = ("test", "test_heldout")
-CHANNELS = ("ideal", "lossy", "ch_lossy")
+CHANNELS = MODEL_MODES
 CURVE_P = tuple(round(0.1 * i, 1) for i in range(11))
 
 

@@ -119,13 +119,7 @@ def decode_tensor(payload: bytes, dtype, shape, codec: str, params: dict | None 
         matching the shape, missing/bad int8 parameters, corrupt zlib data, NaN/Inf values.
     """
     use_zlib, base = _split(codec)
-    try:
-        dt = np.dtype(dtype)
-    except TypeError as exc:
-        raise CodecError(f"codec: unknown dtype {dtype!r}") from exc
-    if dt != np.float32:
-        raise CodecError(f"codec: only float32 tensors are supported, got dtype {dt}")
-    shp = _check_shape(shape)
+    shp = _check_declared(dtype, shape)
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise CodecError(f"codec: payload must be bytes, got {type(payload).__name__}")
     payload = bytes(payload)
@@ -133,56 +127,18 @@ def decode_tensor(payload: bytes, dtype, shape, codec: str, params: dict | None 
     wire = BASE_CODECS[base]
     count = int(np.prod(shp, dtype=np.int64)) if shp else 1
     expected = count * wire.itemsize
-
     if use_zlib:
-        cut = min((s for s, _ in ranges), default=None)
-        if cut is None:
-            try:
-                data = zlib.decompress(payload)
-            except zlib.error as exc:
-                raise CodecError(f"codec: corrupt zlib payload ({exc})") from exc
-        else:
-            # decode the intact prefix; the stream cannot be resynchronised after a hole
-            try:
-                data = zlib.decompressobj().decompress(payload[:cut], expected)
-            except zlib.error:
-                data = b""
-        if len(data) > expected or (cut is None and len(data) != expected):
-            raise CodecError(f"codec: {codec} payload decompresses to {len(data)} bytes, "
-                             f"shape {shp} needs {expected}")
-        n_valid_bytes = len(data)
-        raw = data + bytes(expected - len(data))
-        valid_bytes = None
-        if cut is not None:
-            valid_bytes = np.zeros(expected, dtype=bool)
-            valid_bytes[:n_valid_bytes] = True
+        raw, valid_bytes = _inflate(payload, ranges, expected, codec, shp)
     else:
         if len(payload) != expected:
             raise CodecError(f"codec: {codec} payload has {len(payload)} bytes, shape {shp} "
                              f"({count} elements) needs {expected}")
-        raw = payload
-        valid_bytes = None
+        raw, valid_bytes = payload, None
         if ranges:
             valid_bytes = np.ones(expected, dtype=bool)
             for s, e in ranges:
                 valid_bytes[s:e] = False
-
-    q = np.frombuffer(raw, dtype=wire, count=count)
-    if base == "int8":
-        params = params or {}
-        try:
-            scale = float(params["scale"])
-            offset = float(params["offset"])
-        except KeyError as exc:
-            raise CodecError(f"codec: int8 params need key {exc.args[0]!r}, got {sorted(params)}") from exc
-        except (TypeError, ValueError) as exc:
-            raise CodecError(f"codec: int8 params scale/offset must be numbers, got {params!r}") from exc
-        if not (np.isfinite(scale) and np.isfinite(offset)) or scale <= 0:
-            raise CodecError(f"codec: int8 params need finite scale > 0 and finite offset, got {params!r}")
-        arr = (q.astype(np.float64) * scale + offset).astype(np.float32)
-    else:
-        arr = q.astype(np.float32)
-
+    arr = _dequantise(np.frombuffer(raw, dtype=wire, count=count), base, params)
     mask = None
     if valid_bytes is not None:
         mask = valid_bytes.reshape(count, wire.itemsize).all(axis=1)
@@ -191,3 +147,56 @@ def decode_tensor(payload: bytes, dtype, shape, codec: str, params: dict | None 
         raise CodecError(f"codec: decoded {codec} tensor holds NaN or Inf values")
     arr = arr.reshape(shp)
     return arr, (None if mask is None else mask.reshape(shp))
+
+
+def _check_declared(dtype, shape) -> tuple[int, ...]:
+    """The declared dtype (float32 only) and shape of a payload -> the shape."""
+    try:
+        dt = np.dtype(dtype)
+    except TypeError as exc:
+        raise CodecError(f"codec: unknown dtype {dtype!r}") from exc
+    if dt != np.float32:
+        raise CodecError(f"codec: only float32 tensors are supported, got dtype {dt}")
+    return _check_shape(shape)
+
+
+def _inflate(payload: bytes, ranges, expected: int, codec: str, shp) -> tuple[bytes, np.ndarray | None]:
+    """A zlib payload -> (``expected`` raw bytes, valid-byte mask or None when nothing was missing).
+
+    After the first missing byte the stream cannot be resynchronised: only the prefix decodes."""
+    cut = min((s for s, _ in ranges), default=None)
+    if cut is None:
+        try:
+            data = zlib.decompress(payload)
+        except zlib.error as exc:
+            raise CodecError(f"codec: corrupt zlib payload ({exc})") from exc
+    else:
+        try:
+            data = zlib.decompressobj().decompress(payload[:cut], expected)
+        except zlib.error:
+            data = b""
+    if len(data) > expected or (cut is None and len(data) != expected):
+        raise CodecError(f"codec: {codec} payload decompresses to {len(data)} bytes, "
+                         f"shape {shp} needs {expected}")
+    valid_bytes = None
+    if cut is not None:
+        valid_bytes = np.zeros(expected, dtype=bool)
+        valid_bytes[:len(data)] = True
+    return data + bytes(expected - len(data)), valid_bytes
+
+
+def _dequantise(q: np.ndarray, base: str, params: dict | None) -> np.ndarray:
+    """Wire elements of codec ``base`` -> float32 (int8: ``q * scale + offset`` from ``params``)."""
+    if base != "int8":
+        return q.astype(np.float32)
+    params = params or {}
+    try:
+        scale = float(params["scale"])
+        offset = float(params["offset"])
+    except KeyError as exc:
+        raise CodecError(f"codec: int8 params need key {exc.args[0]!r}, got {sorted(params)}") from exc
+    except (TypeError, ValueError) as exc:
+        raise CodecError(f"codec: int8 params scale/offset must be numbers, got {params!r}") from exc
+    if not (np.isfinite(scale) and np.isfinite(offset)) or scale <= 0:
+        raise CodecError(f"codec: int8 params need finite scale > 0 and finite offset, got {params!r}")
+    return (q.astype(np.float64) * scale + offset).astype(np.float32)

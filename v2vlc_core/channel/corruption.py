@@ -34,9 +34,8 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 import torch
 
+from v2vlc_core.channel.spec import AUTO, DRAW_P, IDEAL, LOSSY, MODEL_MODES, check_p, check_value_range
 from v2vlc_core.errors import ConfigError
-
-MODES = ("ideal", "lossy", "ch_lossy")
 
 # floor(p*C) with a tiny slack so that e.g. p=0.29, C=100 gives 29 and not 28 because of
 # binary floating point (0.29*100 = 28.999999999999996).
@@ -49,32 +48,15 @@ def _check_generator(generator: torch.Generator | None, where: str) -> torch.Gen
     return generator
 
 
-def _check_p(p: float, where: str) -> float:
-    try:
-        pf = float(p)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}: p must be a number in [0, 1], got {p!r}") from exc
-    if not (0.0 <= pf <= 1.0) or math.isnan(pf):
-        raise ConfigError(f"{where}: p must be in [0, 1], got {pf}")
-    return pf
-
-
 def _resolve_range(x: torch.Tensor, value_range, where: str) -> tuple[float, float]:
     """(lo, hi) floats from an explicit pair or "auto" (min/max of ``x``, detached)."""
-    if isinstance(value_range, str):
-        if value_range != "auto":
-            raise ConfigError(f"{where}: value_range must be (lo, hi) or 'auto', got {value_range!r}")
-        if x.numel() == 0:
-            return 0.0, 0.0
-        xd = x.detach()
-        return float(xd.min()), float(xd.max())
-    try:
-        lo, hi = (float(v) for v in value_range)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}: value_range must be (lo, hi) or 'auto', got {value_range!r}") from exc
-    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-        raise ConfigError(f"{where}: value_range needs finite lo <= hi, got ({lo}, {hi})")
-    return lo, hi
+    vr = check_value_range(value_range, where)
+    if vr != AUTO:
+        return vr
+    if x.numel() == 0:
+        return 0.0, 0.0
+    xd = x.detach()
+    return float(xd.min()), float(xd.max())
 
 
 def _rand(shape, generator: torch.Generator, like: torch.Tensor) -> torch.Tensor:
@@ -97,11 +79,11 @@ def _per_sample_p(p, n: int, where: str) -> list[float]:
     if isinstance(p, torch.Tensor):
         p = p.detach().cpu().reshape(-1).tolist()
     if isinstance(p, (Sequence, np.ndarray)) and not isinstance(p, str):
-        ps = [_check_p(v, where) for v in p]
+        ps = [check_p(v, where) for v in p]
         if len(ps) != n:
             raise ConfigError(f"{where}: {len(ps)} p values for {n} feature maps")
         return ps
-    return [_check_p(p, where)] * n
+    return [check_p(p, where)] * n
 
 
 def lossy(x: torch.Tensor, p, value_range, generator: torch.Generator, return_mask: bool = False):
@@ -215,8 +197,8 @@ def corrupt_shared(
         replaced elements)``. In ``"ideal"`` mode ``corrupted`` is ``features`` itself.
     """
     where = "corruption.corrupt_shared"
-    if mode not in MODES:
-        raise ConfigError(f"{where}: mode must be one of {MODES}, got {mode!r}")
+    if mode not in MODEL_MODES:
+        raise ConfigError(f"{where}: mode must be one of {MODEL_MODES}, got {mode!r}")
     if not isinstance(features, torch.Tensor) or features.dim() != 4:
         shape = tuple(features.shape) if isinstance(features, torch.Tensor) else type(features).__name__
         raise ConfigError(f"{where}: features must be an (A,C,H,W) tensor, got {shape}")
@@ -224,7 +206,7 @@ def corrupt_shared(
     egos = ego_indices(record_len, a)
     p_used = torch.zeros(a, dtype=torch.float32, device=features.device)
     mask = torch.zeros(features.shape, dtype=torch.bool, device=features.device)
-    if mode == "ideal":
+    if mode == IDEAL:
         return features, p_used, mask
     g = _check_generator(generator, where)
     is_cav = torch.ones(a, dtype=torch.bool)
@@ -233,15 +215,15 @@ def corrupt_shared(
     n = int(cav_idx.numel())
     if n == 0:
         return features.clone(), p_used, mask
-    if p is None:
+    if p is DRAW_P:
         ps = torch.rand(n, generator=g, device=g.device, dtype=torch.float32).cpu()
         if ideal_share > 0:
             intact = torch.rand(n, generator=g, device=g.device, dtype=torch.float32).cpu() < ideal_share
             ps = ps.masked_fill(intact, 0.0)
     else:
-        ps = torch.full((n,), _check_p(p, where), dtype=torch.float32)
+        ps = torch.full((n,), check_p(p, where), dtype=torch.float32)
     idx = cav_idx.to(features.device)
-    fn = lossy if mode == "lossy" else ch_lossy
+    fn = lossy if mode == LOSSY else ch_lossy
     corrupted_cav, mask_cav = fn(features[idx], ps, value_range, g, return_mask=True)
     # index_copy keeps the ego rows as exact copies and stays differentiable for the CAV rows.
     out = features.index_copy(0, idx, corrupted_cav)

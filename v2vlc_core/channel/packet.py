@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from v2vlc_core.channel.spec import DEFAULT_MTU
 from v2vlc_core.errors import V2VLCError
 
 MAGIC = b"VF"
@@ -42,7 +43,6 @@ _HEAD = struct.Struct("<2sBBIHHIIH")  # everything but the crc
 _CRC = struct.Struct("<I")
 HEADER_SIZE = _HEAD.size + _CRC.size  # 26
 MAX_FRAGMENTS = 0xFFFF
-DEFAULT_MTU = 1200  # bytes per fragment incl. header; below common 1500-byte Ethernet/802.11 MTUs
 
 
 class PacketError(V2VLCError):
@@ -194,10 +194,6 @@ class Reassembler:
     def pending(self) -> list[int]:
         """Ids of messages with at least one fragment stored and not yet popped."""
         return list(self._msgs)
-
-    def is_complete(self, message_id: int) -> bool:
-        m = self._msgs.get(message_id)
-        return m is not None and len(m.spans) == m.count
 
     def missing_ranges(self, message_id: int) -> list[tuple[int, int]] | None:
         """Missing ``[start, end)`` byte ranges so far, or None for an unknown id."""
@@ -365,11 +361,6 @@ class GilbertElliottLoss:
         if p_loss == 0.0:
             return 0.0
         return math.inf if p_start == 0.0 else p_loss / p_start
-
-
-def message_survival_probability(per: float, n_fragments: int) -> float:
-    """Probability that a message of n fragments arrives whole under independent loss."""
-    return (1.0 - _check_prob(per, "per")) ** int(n_fragments)
 
 
 # --------------------------------------------------------------------------- delay, bandwidth

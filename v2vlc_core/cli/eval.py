@@ -3,6 +3,8 @@ cooperation controls (ego-only run, cooperation gain with bootstrap intervals, r
 
 from __future__ import annotations
 
+from ..channel import spec
+
 
 def register(sub):
     p = sub.add_parser("eval", help="evaluate a checkpoint: AP@0.3/0.5/0.7 under a channel",
@@ -12,7 +14,7 @@ def register(sub):
                        "--ego-only, --cooperation and --repair-stats are the cooperation controls.")
     p.add_argument("checkpoint", help="checkpoint file (carries its config)")
     p.add_argument("--data", required=True, help="split folder (OPV2V layout)")
-    p.add_argument("--channel", default=None, choices=["ideal", "lossy", "ch_lossy"],
+    p.add_argument("--channel", default=None, choices=spec.MODEL_MODES,
                    help="default: ideal; lossy with --p-sweep or --repair-stats")
     p.add_argument("--p", type=float, default=None,
                    help="fixed loss probability; default: p ~ U[0,1] per CAV per frame (the paper's test)")
@@ -65,8 +67,8 @@ def _check(args):
     """Validate the flag combination; returns (channel, list of p to run)."""
     from ..errors import ConfigError
 
-    if args.p is not None and not 0.0 <= args.p <= 1.0:
-        raise ConfigError(f"--p must be in [0, 1], got {args.p}")
+    if args.p is not spec.DRAW_P:
+        spec.check_p(args.p, "--p")
     sweep = parse_p_sweep(args.p_sweep) if args.p_sweep is not None else None
     if sweep is not None and not (args.cooperation or args.repair_stats):
         raise ConfigError("--p-sweep goes with --cooperation or --repair-stats (plain AP at one p: --p)")
@@ -76,17 +78,18 @@ def _check(args):
         raise ConfigError("--bootstrap / --bootstrap-seed go with --cooperation")
     if args.bootstrap is not None and args.bootstrap < 1:
         raise ConfigError(f"--bootstrap must be >= 1 resample, got {args.bootstrap}")
-    if args.ego_only and ((args.channel or "ideal") != "ideal" or args.p is not None):
+    if args.ego_only and ((args.channel or spec.IDEAL) != spec.IDEAL or args.p is not spec.DRAW_P):
         raise ConfigError("--ego-only runs the model without CAVs, so --channel / --p do not apply "
                           "(--cooperation runs a channel and the ego-only control together)")
     if args.dump_detections and (args.cooperation or args.repair_stats):
         raise ConfigError("--dump-detections goes with a plain or --ego-only eval, not --cooperation / --repair-stats")
-    channel = args.channel or ("lossy" if (args.repair_stats or sweep is not None) else "ideal")
-    if args.repair_stats and channel == "ideal":
-        raise ConfigError("--repair-stats needs a lossy channel (--channel lossy or ch_lossy): "
+    channel = args.channel or (spec.LOSSY if (args.repair_stats or sweep is not None) else spec.IDEAL)
+    lossy = " or ".join(spec.FEATURE_MODES)
+    if args.repair_stats and channel == spec.IDEAL:
+        raise ConfigError(f"--repair-stats needs a lossy channel (--channel {lossy}): "
                           "the ideal channel leaves nothing to repair")
-    if sweep is not None and channel == "ideal":
-        raise ConfigError("--p-sweep needs --channel lossy or ch_lossy (the ideal channel has no p)")
+    if sweep is not None and channel == spec.IDEAL:
+        raise ConfigError(f"--p-sweep needs --channel {lossy} (the ideal channel has no p)")
     return channel, sweep if sweep is not None else [args.p]
 
 

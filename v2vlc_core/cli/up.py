@@ -28,13 +28,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..channel import spec
 from ..errors import ConfigError
 
-CHANNEL_KEYS = {"mode": str, "p": float, "value_range": str, "loss_model": str, "per": float, "ge_p": float,
-                "ge_r": float, "ge_k": float, "ge_h": float, "mtu": int,
-                "partial": str, "delay_ms": float, "bandwidth_mbps": float, "max_backlog_s": float, "seed": int}
-CHANNEL_MODES = ("ideal", "lossy", "ch_lossy", "packet")
-LOSS_MODELS = ("bernoulli", "gilbert_elliott")
+CHANNEL_KEYS = spec.KEYS  # the channel schema: v2vlc_core.channel.spec
 KEYS = {"name": str, "bag": str, "scene": str, "ego": (str, int), "vehicles": (list, str),
         "checkpoint": str, "codec": str, "channel": dict, "deadline_s": float, "strict": bool,
         "give_up_s": float, "rate": float, "frames": int, "domains": (list, str), "zenoh_port": (int, str),
@@ -67,47 +64,20 @@ def _path(value: str, base: Path, where: str, must_exist: bool = True, is_dir: b
     return str(cands[0])
 
 
-def parse_channel_override(text: str) -> dict:
-    """``--channel`` text: ``MODE`` or ``MODE:key=value,key=value`` -> a channel dict."""
-    mode, _, rest = text.partition(":")
-    out: dict = {"mode": mode.strip()}
-    for item in filter(None, (s.strip() for s in rest.split(","))):
-        k, eq, v = item.partition("=")
-        if not eq:
-            raise ConfigError(f"--channel: {item!r} is not key=value")
-        k = k.strip()
+def _channel(given: dict | None, override: str | None, path) -> dict:
+    """The scenario's channel dict (a ``--channel`` override merged in), typed and checked by the
+    link's own schema, so a bad channel fails before anything starts."""
+    ch = dict(given or {"mode": spec.IDEAL})
+    if override:
+        over = spec.parse_override(override)
+        ch = over if over["mode"] != ch.get("mode") else {**ch, **over}
+    for k, v in ch.items():
         if k not in CHANNEL_KEYS:
-            raise ConfigError(f"--channel: unknown key {k!r}; allowed: {', '.join(sorted(CHANNEL_KEYS))}")
-        try:
-            out[k] = CHANNEL_KEYS[k](v) if CHANNEL_KEYS[k] is not str else v
-        except ValueError:
-            raise ConfigError(f"--channel: {k}={v!r} is not a {CHANNEL_KEYS[k].__name__}") from None
-    return out
-
-
-def _check_channel(ch: dict, path) -> None:
-    """The link's own parameter checks, done here so a bad channel fails before anything starts."""
-    from ..channel.packet import HEADER_SIZE
-
-    if ch.get("loss_model", "bernoulli") not in LOSS_MODELS:
-        raise ConfigError(f"{path}: channel.loss_model must be one of {LOSS_MODELS}, got {ch['loss_model']!r}")
-    if ch.get("partial", "deliver") not in ("deliver", "drop"):
-        raise ConfigError(f"{path}: channel.partial must be 'deliver' or 'drop', got {ch['partial']!r}")
-    if "mtu" in ch and not HEADER_SIZE < ch["mtu"] <= 65535:
-        raise ConfigError(f"{path}: channel.mtu must be in ({HEADER_SIZE}, 65535] bytes (fragment header "
-                          f"included), got {ch['mtu']}")
-    for k in ("delay_ms", "bandwidth_mbps", "max_backlog_s"):
-        if ch.get(k, 0.0) < 0:
-            raise ConfigError(f"{path}: channel.{k} must be >= 0, got {ch[k]}")
-    vr = ch.get("value_range", "auto")
-    if vr != "auto":
-        try:
-            lo, hi = (float(v) for v in vr.split(","))
-            ok = lo <= hi
-        except ValueError:
-            ok = False
-        if not ok:
-            raise ConfigError(f"{path}: channel.value_range must be 'auto' or 'lo,hi' with lo <= hi, got {vr!r}")
+            raise ConfigError(f"{path}: channel.{k}: unknown key; allowed: {', '.join(sorted(CHANNEL_KEYS))}")
+        ch[k] = _typed(v, CHANNEL_KEYS[k], f"{path}: channel.{k}")
+    ch.setdefault("mode", spec.IDEAL)
+    spec.ChannelSpec.from_values(ch, where=f"{path}: channel")
+    return ch
 
 
 def load_scenario(path, channel: str | None = None, frames: int | None = None) -> dict:
@@ -143,24 +113,7 @@ def load_scenario(path, channel: str | None = None, frames: int | None = None) -
     if "checkpoint" not in sc:
         raise ConfigError(f"{path}: 'checkpoint' is required")
     sc["checkpoint"] = _path(sc["checkpoint"], base, f"{path}: checkpoint")
-    ch = dict(sc.get("channel") or {"mode": "ideal"})
-    if channel:
-        over = parse_channel_override(channel)
-        ch = over if over["mode"] != ch.get("mode") else {**ch, **over}
-    for k, v in ch.items():
-        if k not in CHANNEL_KEYS:
-            raise ConfigError(f"{path}: channel.{k}: unknown key; allowed: {', '.join(sorted(CHANNEL_KEYS))}")
-        ch[k] = _typed(v, CHANNEL_KEYS[k], f"{path}: channel.{k}")
-    ch.setdefault("mode", "ideal")
-    if ch["mode"] not in CHANNEL_MODES:
-        raise ConfigError(f"{path}: channel.mode must be one of {CHANNEL_MODES}, got {ch['mode']!r}")
-    for k in ("per", "ge_p", "ge_r", "ge_k", "ge_h"):
-        if k in ch and not 0.0 <= ch[k] <= 1.0:
-            raise ConfigError(f"{path}: channel.{k} must be in [0, 1], got {ch[k]}")
-    if ch.get("p", 0.0) > 1.0:
-        raise ConfigError(f"{path}: channel.p must be <= 1 (negative: U[0,1]), got {ch['p']}")
-    _check_channel(ch, path)
-    sc["channel"] = ch
+    sc["channel"] = _channel(sc.get("channel"), channel, path)
     if frames is not None:
         sc["frames"] = int(frames)
     for k in ("deadline_s", "give_up_s", "rate", "startup_timeout_s"):
@@ -197,7 +150,7 @@ def register(sub):
     p.add_argument("scenario", help="scenario YAML (scenarios/*.yaml)")
     p.add_argument("--channel", default=None,
                    help="override the channel: MODE or MODE:key=value,... e.g. 'packet:per=0.2,mtu=1200' "
-                   "or 'lossy:p=-1' (modes: ideal, lossy, ch_lossy, packet)")
+                   f"or 'lossy:p=-1' (modes: {', '.join(spec.LINK_MODES)})")
     p.add_argument("--frames", type=int, default=None, help="play at most N frames")
     p.add_argument("--json", required=True, help="write per-frame detections, timings and AP here")
     p.add_argument("--record", default=None, help="MCAP of the ego outputs (default: next to --json)")

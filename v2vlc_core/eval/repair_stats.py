@@ -24,6 +24,7 @@ from collections.abc import Iterable
 import numpy as np
 import torch
 
+from ..channel.spec import FEATURE_MODES, LOSSY
 from .ap import EvalError
 
 
@@ -132,7 +133,7 @@ def repair_stats(outputs: Iterable[dict]) -> dict:
 
 
 @torch.no_grad()
-def collect_repair_stats(model, loader, channel: str = "lossy", ps=(0.1, 0.3, 0.5, 0.7, 1.0), seed: int = 0,
+def collect_repair_stats(model, loader, channel: str = LOSSY, ps=(0.1, 0.3, 0.5, 0.7, 1.0), seed: int = 0,
                          progress: bool = True, desc: str = "repair") -> list[dict]:
     """:func:`repair_stats` of a model over a split for each loss probability in ``ps`` (None:
     p ~ U[0,1] per CAV). Every frame is encoded once and run under each p; each p has its own
@@ -140,8 +141,9 @@ def collect_repair_stats(model, loader, channel: str = "lossy", ps=(0.1, 0.3, 0.
     seed)`` draws. Returns one dict per p (``p``, ``channel`` and the statistics)."""
     from tqdm import tqdm
 
-    if channel not in ("lossy", "ch_lossy"):
-        raise EvalError(f"repair stats: channel must be lossy or ch_lossy (ideal has nothing to repair), got {channel!r}")
+    if channel not in FEATURE_MODES:
+        raise EvalError(f"repair stats: channel must be one of {FEATURE_MODES} (ideal has nothing to repair), "
+                        f"got {channel!r}")
     model.eval()
     ps = list(ps)
     gens = [torch.Generator().manual_seed(seed) for _ in ps]

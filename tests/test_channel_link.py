@@ -1,25 +1,14 @@
-"""The link's channel glue (pure) over the core's packet channel: fragment loss rates, burst
-lengths, reassembled bytes and missing ranges, scheduling."""
+"""The link's channel (channel.link) over the core's packet channel: fragment loss rates, burst
+lengths, reassembled bytes and missing ranges, scheduling; its parameters (channel.spec)."""
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "v2vlc_ros"))
-
-from v2vlc_ros.link_channel import (  # noqa: E402
-    ChannelConfig,
-    ChannelConfigError,
-    LinkScheduler,
-    PacketStream,
-    message_rng,
-    stream_rng,
-)
-
-from v2vlc_core.channel.packet import HEADER_SIZE, GilbertElliottLoss  # noqa: E402
+from v2vlc_core.channel.link import LinkScheduler, PacketStream, loss_model, message_rng, stream_rng
+from v2vlc_core.channel.packet import HEADER_SIZE, GilbertElliottLoss
+from v2vlc_core.channel.spec import ChannelConfigError, ChannelSpec
 
 
 def _bursts(lost: np.ndarray) -> list[int]:
@@ -41,7 +30,7 @@ def _msg(n: int, seed: int = 0) -> bytes:
 
 def test_bernoulli_fragment_loss_rate_and_message_survival():
     mtu = 1000 + HEADER_SIZE   # 1000 payload bytes per fragment
-    cfg = ChannelConfig(mode="packet", per=0.1, mtu=mtu).validate()
+    cfg = ChannelSpec(mode="packet", per=0.1, mtu=mtu).validate()
     ch = PacketStream(cfg, np.random.default_rng(1))
     msg = _msg(10_000)
     txs = [ch.transmit(msg, i) for i in range(3000)]   # 10 fragments each
@@ -69,8 +58,8 @@ def test_bernoulli_fragment_loss_rate_and_message_survival():
 
 def test_gilbert_elliott_mean_loss_and_burst_length():
     p, r = 0.05, 0.25
-    cfg = ChannelConfig(mode="packet", loss_model="gilbert_elliott", ge_p=p, ge_r=r, ge_k=1.0, ge_h=0.0)
-    m = cfg.loss_model_for(np.random.default_rng(2))
+    cfg = ChannelSpec(mode="packet", loss_model="gilbert_elliott", ge_p=p, ge_r=r, ge_k=1.0, ge_h=0.0)
+    m = loss_model(cfg, np.random.default_rng(2))
     assert isinstance(m, GilbertElliottLoss)
     assert m.mean_loss() == pytest.approx(p / (p + r)) and m.mean_burst_length() == pytest.approx(1 / r)
     lost = np.concatenate([m.lost(1000) for _ in range(60)])   # state carries across calls
@@ -80,7 +69,7 @@ def test_gilbert_elliott_mean_loss_and_burst_length():
 
 
 def test_gilbert_elliott_partial_loss_states():
-    cfg = ChannelConfig(mode="packet", loss_model="gilbert_elliott", ge_p=0.1, ge_r=0.4, ge_k=0.98, ge_h=0.3)
+    cfg = ChannelSpec(mode="packet", loss_model="gilbert_elliott", ge_p=0.1, ge_r=0.4, ge_k=0.98, ge_h=0.3)
     want = 0.1 / 0.5 * 0.7 + 0.4 / 0.5 * 0.02
     ch = PacketStream(cfg, np.random.default_rng(3))
     assert ch.model.mean_loss() == pytest.approx(want)
@@ -91,16 +80,16 @@ def test_gilbert_elliott_partial_loss_states():
 
 
 def test_full_loss_no_loss_and_ranges():
-    ch = PacketStream(ChannelConfig(mode="packet", per=1.0, mtu=100), np.random.default_rng(0))
+    ch = PacketStream(ChannelSpec(mode="packet", per=1.0, mtu=100), np.random.default_rng(0))
     t = ch.transmit(_msg(1234), 0)
     chunk = 100 - HEADER_SIZE
     assert t.n_fragments == math.ceil(1234 / chunk) == t.n_lost
     assert t.payload is None and t.missing == [(0, 1234)] and not t.complete
     msg = _msg(5000, 1)
-    ok = PacketStream(ChannelConfig(mode="packet", per=0.0), np.random.default_rng(0)).transmit(msg, 7)
+    ok = PacketStream(ChannelSpec(mode="packet", per=0.0), np.random.default_rng(0)).transmit(msg, 7)
     assert ok.complete and ok.missing == [] and ok.payload == msg   # bit-exact reassembly
     # half the fragments lost: missing ranges are merged runs of whole fragments
-    half = PacketStream(ChannelConfig(mode="packet", per=0.5, mtu=100), np.random.default_rng(4))
+    half = PacketStream(ChannelSpec(mode="packet", per=0.5, mtu=100), np.random.default_rng(4))
     t = half.transmit(msg, 1)
     assert 0 < t.n_lost < t.n_fragments
     assert sum(e - s for s, e in t.missing) <= t.n_lost * chunk
@@ -109,26 +98,27 @@ def test_full_loss_no_loss_and_ranges():
 
 def test_same_seed_same_losses():
     def run(seed):
-        ch = PacketStream(ChannelConfig(mode="packet", per=0.3, mtu=64), np.random.default_rng(seed))
+        ch = PacketStream(ChannelSpec(mode="packet", per=0.3, mtu=64), np.random.default_rng(seed))
         return [ch.transmit(_msg(4096), i).missing for i in range(20)]
 
     assert run(5) == run(5) and run(5) != run(6)
 
 
 def test_scheduler_bandwidth_delay_backlog():
-    cfg = ChannelConfig(bandwidth_mbps=8.0, delay_ms=20.0, max_backlog_s=1.5)
+    cfg = ChannelSpec(bandwidth_mbps=8.0, delay_ms=20.0, max_backlog_s=1.5)
     s = LinkScheduler(cfg)
     assert s.schedule(0.0, 1_000_000) == pytest.approx(1.02)    # 8 Mbit at 8 Mbps + 20 ms
     assert s.schedule(0.0, 1_000_000) == pytest.approx(2.02)    # queued behind the first
     assert s.schedule(0.0, 1_000_000) is None                   # would wait 2 s > 1.5 s
-    assert LinkScheduler(ChannelConfig(delay_ms=5)).schedule(1.0, 10**9) == pytest.approx(1.005)
+    assert LinkScheduler(ChannelSpec(delay_ms=5)).schedule(1.0, 10**9) == pytest.approx(1.005)
 
 
 @pytest.mark.parametrize("bad", [dict(mode="nope"), dict(per=1.5), dict(mtu=HEADER_SIZE), dict(partial="x"),
-                                 dict(loss_model="markov"), dict(value_range="3"), dict(delay_ms=-1)])
+                                 dict(loss_model="markov"), dict(value_range="3"), dict(delay_ms=-1),
+                                 dict(mtu=65536), dict(value_range=(1.0, 1.0)), dict(p=1.5), dict(p=-1.0)])
 def test_config_validation(bad):
     with pytest.raises(ChannelConfigError):
-        ChannelConfig(**bad).validate()
+        ChannelSpec(**bad).validate()
 
 
 def test_channel_draws_depend_on_identity_not_arrival_order():
