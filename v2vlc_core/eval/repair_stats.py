@@ -24,7 +24,7 @@ from collections.abc import Iterable
 import numpy as np
 import torch
 
-from ..channel.spec import FEATURE_MODES, LOSSY
+from ..channel.spec import DRAW_P, FEATURE_MODES, LOSSY
 from .ap import EvalError
 
 
@@ -152,5 +152,5 @@ def collect_repair_stats(model, loader, channel: str = LOSSY, ps=(0.1, 0.3, 0.5,
         clean = model.encode_batch(batch)
         for j, p in enumerate(ps):
             accs[j].add(model.forward_features(clean, batch["record_len"], channel, p, gens[j]))
-    return [{"p": "U[0,1]" if p is None else float(p), "channel": channel} | acc.result()
+    return [{"p": "U[0,1]" if p is DRAW_P else float(p), "channel": channel} | acc.result()
             for p, acc in zip(ps, accs)]
