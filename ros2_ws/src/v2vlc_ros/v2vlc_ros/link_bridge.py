@@ -21,7 +21,7 @@ from collections.abc import Callable
 import zenoh
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from v2vlc_core.runtime.link import LinkParams, SendCounters, make_attachment, topic_to_key
+from v2vlc_core.link.pipeline import LinkParams, SendCounters, make_attachment, topic_to_key
 
 QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 

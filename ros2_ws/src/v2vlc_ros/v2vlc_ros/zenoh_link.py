@@ -1,8 +1,8 @@
 """v2v_link: one vehicle's V2V radio - a bridge between its own ROS 2 domain and Zenoh.
 
-Three parts: the parameters (``v2vlc_core.runtime.link.LinkParams``, the channel's from
+Three parts: the parameters (``v2vlc_core.link.pipeline.LinkParams``, the channel's from
 ``v2vlc_core.channel.spec``), the Zenoh bridge (``link_bridge``: session, forwarding,
-subscribers, republishing) and the receive pipeline (``v2vlc_core.runtime.link``: validation of
+subscribers, republishing) and the receive pipeline (``v2vlc_core.link.pipeline``: validation of
 key, attachment, type, CDR and FeatureMap sender/size - anything bad is *rejected and counted*,
 never raised - then the channel ``ideal | lossy | ch_lossy | packet``, delay and bandwidth on
 message types in ``channel_types``, then delivery at the channel's time). This node wires them
@@ -40,7 +40,7 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 
 from v2vlc_core.channel.spec import DEFAULTS, FEATURE_MODES, ChannelConfigError, param_name
-from v2vlc_core.runtime.link import (
+from v2vlc_core.link.pipeline import (
     LinkParams,
     MessageOps,
     ReceivePipeline,

@@ -1,4 +1,4 @@
-"""The link's receive pipeline without ROS (runtime.link): validation and rejections counted by
+"""The link's receive pipeline without ROS (link.pipeline): validation and rejections counted by
 reason, the channel per mode (ideal bit-exact, lossy reproducible per message, packet loss,
 partial delivery and header loss), backlog drops, the delivery worker, stats and diagnostics."""
 
@@ -14,7 +14,7 @@ import torch
 from v2vlc_core.channel import corruption
 from v2vlc_core.channel.link import message_rng
 from v2vlc_core.channel.spec import DRAW_P, ChannelConfigError
-from v2vlc_core.runtime.link import (
+from v2vlc_core.link.pipeline import (
     FEATURE_TYPE,
     LinkParams,
     MessageOps,
