@@ -74,8 +74,9 @@ def decode_feature(msg) -> np.ndarray:
         return np.frombuffer(bytes(msg.data), dtype=np.dtype(msg.dtype).newbyteorder("<")).reshape(shape)
     from v2vlc_core.channel import codec
 
-    return np.asarray(codec.decode_tensor(bytes(msg.data), msg.dtype, shape, msg.codec,
-                                          json.loads(msg.codec_params or "{}")))
+    array, _ = codec.decode_tensor(bytes(msg.data), msg.dtype, shape, msg.codec,
+                                   json.loads(msg.codec_params or "{}"))
+    return np.asarray(array)
 
 
 def encode_feature(msg, arr: np.ndarray) -> None:

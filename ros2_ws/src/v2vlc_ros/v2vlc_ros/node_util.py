@@ -14,8 +14,6 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from v2vlc_core.runtime.status import StatusFile, str_list  # noqa: F401 - re-exported (zenoh_link)
-
 QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 DYN = ParameterDescriptor(dynamic_typing=True)
 

@@ -25,11 +25,11 @@ from collections import defaultdict
 
 from rclpy.node import Node
 
+from v2vlc_core.link.pipeline import parse_topic_spec
 from v2vlc_core.runtime.status import StatusFile, str_list
 from v2vlc_core.scenes.bag import cdr_header_stamp_ns, rosbag2_metadata
 from v2vlc_ros.convert import get_message_class
 from v2vlc_ros.node_util import QOS, run_node
-from v2vlc_ros.zenoh_link import parse_topic_spec
 
 
 class Recorder(Node):
