@@ -57,10 +57,10 @@ def run_one(method: str, steps: int, data: str | None, n_agents: int) -> dict:
     import numpy as np
     import torch
 
+    from v2vlc_core.channel.offline import channel_step
     from v2vlc_core.config import load_config
     from v2vlc_core.data.batch import make_batch
     from v2vlc_core.models.detector import seeded_detector
-    from v2vlc_core.offline_channel import channel_step
 
     cfg = load_config(method)
     rng = np.random.default_rng(0)

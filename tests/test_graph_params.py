@@ -1,8 +1,9 @@
 """Typed node parameters (v2vlc_core.graph.params): the ``-p`` values come back from ROS with the
-declared type, and every default is the one the node declares (read from the node's source, so
-no ROS is needed)."""
+declared type, and the nodes declare them through the dataclasses (their source read, so no ROS is
+needed)."""
 
 import ast
+import re
 import typing
 from dataclasses import MISSING, fields
 from pathlib import Path
@@ -17,6 +18,8 @@ from v2vlc_core.graph.params import (
     RecorderParams,
     ReplayParams,
     channel_parameters,
+    declaration,
+    from_declared,
     render_value,
     ros_args,
 )
@@ -87,43 +90,41 @@ def test_link_channel_flattened_under_the_links_names():
 
 # ---------------------------------------------------------------------------- the nodes' defaults
 
-def _node_defaults(path: Path) -> dict:
-    """name -> default expression of every ``dp("name", default, ...)`` in a node file."""
-    tree = ast.parse(path.read_text())
-    consts = {t.id: n.value for n in tree.body if isinstance(n, ast.Assign)
-              for t in n.targets if isinstance(t, ast.Name)}
-    out = {}
-    for n in ast.walk(tree):
+def _hand_declared(path: Path) -> set:
+    """Names of every parameter a node file declares by hand (``dp("name", ...)`` /
+    ``declare_parameter("name", ...)``)."""
+    out = set()
+    for n in ast.walk(ast.parse(path.read_text())):
         if (isinstance(n, ast.Call) and getattr(n.func, "id", getattr(n.func, "attr", None)) in
                 ("dp", "declare_parameter") and n.args and isinstance(n.args[0], ast.Constant)):
-            out[n.args[0].value] = (n.args[1] if len(n.args) > 1 else None, consts)
+            out.add(n.args[0].value)
     return out
 
 
-def _value(expr, consts, cls, name):
-    """A default expression's value: a literal, a module constant, or ``<cls>.<name>`` itself."""
-    if isinstance(expr, ast.Attribute) and getattr(expr.value, "id", None) == cls.__name__ and expr.attr == name:
-        return getattr(cls, name)
-    resolved = ast.parse(ast.unparse(expr), mode="eval").body
-
-    class Inline(ast.NodeTransformer):
-        def visit_Name(self, node):
-            return consts.get(node.id, node)
-
-    return ast.literal_eval(Inline().visit(resolved))
-
-
 @pytest.mark.parametrize("cls", list(KINDS), ids=lambda c: c.__name__)
-def test_dataclass_defaults_are_the_nodes(cls):
-    declared = _node_defaults(NODES / KINDS[cls])
-    for f in fields(cls):
-        if f.name == "channel":   # the link's channel model: its own schema, not a field default
-            continue
-        assert f.name in declared, f"{KINDS[cls]} declares no parameter {f.name!r}"
-        if f.default is MISSING:
-            continue   # required (the node refuses to start without it)
-        value = _value(*declared[f.name], cls, f.name)
-        if isinstance(value, list):
-            # ROS needs a typed placeholder where the dataclass has an empty tuple
-            value = tuple(v for v in value if v not in ("", -1))
-        assert value == f.default, f"{cls.__name__}.{f.name} = {f.default!r}, {KINDS[cls]} declares {value!r}"
+def test_each_node_declares_its_dataclass_and_nothing_of_it_by_hand(cls):
+    """The defaults live in one place: the node declares the dataclass's parameters through
+    ``declare_params(node, cls)`` and repeats none of them."""
+    src = (NODES / KINDS[cls]).read_text()
+    assert re.search(rf"declare_params\((self|self\.ctrl|node), {cls.__name__}\)", src)
+    assert not (_hand_declared(NODES / KINDS[cls]) & {f.name for f in fields(cls)})
+
+
+def test_declaration_round_trip():
+    """What a node declares for a dataclass and reads back unchanged is the dataclass's defaults;
+    list placeholders are dropped and ids given as integers become strings."""
+    for cls in KINDS:
+        decl = declaration(cls)
+        assert "channel" not in decl
+        for name, v in decl.items():   # ROS can type every declared default
+            assert not (isinstance(v, list) and not v), name
+        back = from_declared(cls, decl)
+        for f in fields(cls):
+            if f.default is not MISSING:
+                assert getattr(back, f.name) == f.default, (cls.__name__, f.name)
+    assert declaration(ReplayParams)["domains"] == [-1] and declaration(EgoParams)["cav_ids"] == [""]
+    ego = from_declared(EgoParams, {**declaration(EgoParams), "vehicle_id": 3, "cav_ids": [1, "", 2],
+                                    "checkpoint": "m.pt"})
+    assert ego.vehicle_id == "3" and ego.cav_ids == ("1", "2") and ego.deadline_s == 0.1
+    replay = from_declared(ReplayParams, {**declaration(ReplayParams), "bag": "b", "domains": [-1, 4]})
+    assert replay.domains == (4,)

@@ -16,7 +16,7 @@ from v2vlc_core.channel.link import message_rng
 from v2vlc_core.channel.spec import DRAW_P, ChannelConfigError
 from v2vlc_core.link.pipeline import (
     FEATURE_TYPE,
-    LinkParams,
+    LinkConfig,
     MessageOps,
     ReceivePipeline,
     ReceiveWorker,
@@ -97,8 +97,8 @@ def feature(seed=0, **kw) -> Feature:
     return Feature(data=arr.tobytes(), **kw)
 
 
-def params(vehicle="0", receive=(f"{TOPIC}={FEATURE_TYPE}",), **channel) -> LinkParams:
-    return LinkParams.from_values(vehicle, {"receive": list(receive)}, channel)
+def params(vehicle="0", receive=(f"{TOPIC}={FEATURE_TYPE}",), **channel) -> LinkConfig:
+    return LinkConfig.from_values(vehicle, {"receive": list(receive)}, channel)
 
 
 def att(seq=0, type_name=FEATURE_TYPE, t=0):
@@ -131,7 +131,7 @@ def test_params_checked():
     assert p.receive == ((TOPIC, FEATURE_TYPE),) and p.channel.mode == "ideal" and p.key_prefix == "v2v"
     assert p.forward == () and p.listen == () and p.channel_types == {FEATURE_TYPE}
     assert params(mode="lossy", p=-1.0).channel.p is DRAW_P   # the link's number form of the sentinel
-    fwd = LinkParams.from_values(1, {"forward": ["/a", "/b=x/msg/Y", ""], "key_prefix": "/v/"}, {})
+    fwd = LinkConfig.from_values(1, {"forward": ["/a", "/b=x/msg/Y", ""], "key_prefix": "/v/"}, {})
     assert fwd.vehicle_id == "1" and fwd.forward == (("/a", None), ("/b", "x/msg/Y")) and fwd.key_prefix == "v"
     for vid, recv, ch, msg in (("", (), {}, "vehicle_id"), ("a/b", (), {}, "vehicle_id"),
                                ("0", ("/t",), {}, "needs '=pkg/msg/Type'"),
@@ -195,7 +195,7 @@ def test_packet_full_loss_and_channel_types():
     rx = pipe.rx_stats()["rx"]["1/cav_1/feature"]
     assert rx["lost"] == 1 and rx["fragments"] == rx["fragments_lost"] == -(-len(payload) // (100 - 26))
     # a type outside channel_types crosses intact
-    other = LinkParams.from_values("0", {"receive": [f"{TOPIC}={FEATURE_TYPE}"], "channel_types": [""]},
+    other = LinkConfig.from_values("0", {"receive": [f"{TOPIC}={FEATURE_TYPE}"], "channel_types": [""]},
                                    {"mode": "packet", "per": 1.0})
     assert ReceivePipeline(other, OPS).process(KEY, payload, att()).data == payload
 

@@ -5,12 +5,12 @@ import math
 import numpy as np
 import torch
 
+from v2vlc_core.channel.offline import channel_step
 from v2vlc_core.config import config_from_dict, load_config
 from v2vlc_core.models.detector import CooperativeDetector
 from v2vlc_core.models.head.anchors import decode_boxes, encode_boxes, make_anchors
 from v2vlc_core.models.head.decode import decode_predictions
 from v2vlc_core.models.head.loss import assign_targets, sigmoid_focal_loss, smooth_l1_box_loss
-from v2vlc_core.offline_channel import channel_step
 
 
 def _random_batch(cfg, agents=2, pillars=64, seed=0):

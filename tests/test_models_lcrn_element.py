@@ -3,12 +3,13 @@ uncertainty is -log of the intact share, old kernel-LCRN state dicts still load,
 learns to find the lost elements, and the detector's loss adds the lost-mask BCE."""
 
 import torch
+from model_util import tiny_model
 
 from v2vlc_core.channel.corruption import lossy
+from v2vlc_core.channel.offline import channel_step
 from v2vlc_core.config import config_from_dict, load_config
 from v2vlc_core.models.detector import CooperativeDetector
 from v2vlc_core.models.repair.lcrn import LCRN, ElementLCRN, apply_kernels, lost_mask_bce
-from v2vlc_core.offline_channel import channel_step
 
 
 def _build(seed, *args, **kwargs):
@@ -134,23 +135,8 @@ def test_detector_loss_adds_the_lost_mask_bce():
                                + lc.mask_weight * parts["mask"])
 
 
-def _tiny(name, **fusion):
-    raw = load_config(name).to_dict()
-    raw["train"]["init_from"] = ""
-    for key in ("num_filters", "num_upsample_filters"):
-        raw["backbone"][key] = [8, 8, 8]
-    raw["backbone"].update(vfe_filters=8, shrink_channels=8)
-    raw["lcrn"]["base_channels"] = 4
-    raw["fusion"].update(fusion)
-    cfg = config_from_dict(raw, where="test")
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(0)
-        model = CooperativeDetector(cfg).eval()
-    return model, cfg
-
-
 def test_capacity_matched_control_never_sees_a_cav():
-    model, cfg = _tiny("cpu_v2vam_elcrn_ego")
+    model, cfg = tiny_model("cpu_v2vam_elcrn_ego")
     assert not cfg.fusion.cavs
     c, h, w = cfg.feature_shape
     clean = _clean(3, c, h, w, seed=5)
@@ -165,7 +151,7 @@ def test_capacity_matched_control_never_sees_a_cav():
 def test_fully_lost_cavs_leave_the_ego_only_output():
     """With the null key and the intact-share gate, CAVs the repair calls entirely lost add
     (almost) nothing: the fused output is the model's own ego-only output."""
-    model, cfg = _tiny("cpu_v2vam_elcrn")
+    model, cfg = tiny_model("cpu_v2vam_elcrn")
     c, h, w = cfg.feature_shape
     clean = _clean(3, c, h, w, seed=6)
     with torch.no_grad():
@@ -185,7 +171,7 @@ def test_cavs_judged_almost_all_lost_are_not_fused_offline_or_live():
 
     from v2vlc_core.runtime.ego import EgoProcessor
 
-    model, cfg = _tiny("cpu_v2vam_elcrn", min_intact_share=0.2)
+    model, cfg = tiny_model("cpu_v2vam_elcrn", min_intact_share=0.2)
     c, h, w = cfg.feature_shape
     clean = _clean(3, c, h, w, seed=7)
     clean[2] += 50.0  # CAV 2 looks all lost to the repair below
@@ -220,14 +206,14 @@ def test_init_from_copies_every_matching_tensor(tmp_path):
     from v2vlc_core.errors import ConfigError
     from v2vlc_core.train.trainer import init_weights_from
 
-    source, source_cfg = _tiny("cpu_v2vam_elcrn", uncertainty=False, null_key=False, min_intact_share=0.0)
+    source, source_cfg = tiny_model("cpu_v2vam_elcrn", uncertainty=False, null_key=False, min_intact_share=0.0)
     raw = source_cfg.to_dict()
     raw["lcrn"]["enabled"] = False  # a Scheme I V2VAM: no repair network
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(1)
         plain = CooperativeDetector(config_from_dict(raw, where="test"))
     save_checkpoint(tmp_path / "plain.pt", plain, plain.cfg, scheme="ideal", epoch=0, history={})
-    target, _ = _tiny("cpu_v2vam_elcrn")
+    target, _ = tiny_model("cpu_v2vam_elcrn")
     before = {k: v.clone() for k, v in target.state_dict().items()}
     loaded, kept = init_weights_from(target, tmp_path / "plain.pt")
     after = target.state_dict()

@@ -18,9 +18,10 @@ DISTRIBUTION = {"torch": "torch", "numpy": "numpy", "yaml": "pyyaml", "tqdm": "t
                 "visualization_msgs": "ros-jazzy-common-interfaces", "setuptools": "setuptools",
                 "pytest": "pytest", "shapely": "shapely"}
 # which code may use which group: the core needs only its dependencies (+ viz, imported lazily
-# through v2vlc_core.viz.pyplot), the nodes the ros extra, tests the dev extra
+# through v2vlc_core.viz.pyplot), the nodes the ros extra, the benches may use it (runtime,
+# radio), tests the dev extra
 ALLOWED = {"v2vlc_core": {"core", "viz"}, "ros2_ws/src": {"core", "ros", "build"},
-           "bench": {"core", "viz"}, "tests": {"core", "viz", "ros", "dev"}}
+           "bench": {"core", "viz", "ros"}, "tests": {"core", "viz", "ros", "dev"}}
 
 
 def _norm(name: str) -> str:

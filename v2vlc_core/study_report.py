@@ -115,13 +115,10 @@ RESULT_KEYS = ("machine", "sizes", "epochs", "runs", "evals", "train_seconds_tot
 
 def load_results(path: str | Path) -> dict:
     """A study's results.json, checked for the fields the report reads."""
+    from .eval.dump import read_json
+
     path = Path(path)
-    try:
-        results = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ResultsFormatError(f"{path}: no such results file (`v2vlc study run` writes <out>/results.json)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ResultsFormatError(f"{path}: not a readable JSON file ({exc})") from None
+    results = read_json(path, "results file", "`v2vlc study run` writes <out>/results.json")
     missing = [k for k in RESULT_KEYS if not isinstance(results, dict) or k not in results]
     if missing:
         raise ResultsFormatError(f"{path}: not a study results file, missing {', '.join(missing)}")

@@ -27,22 +27,16 @@ So one message is at most 65535 fragments and 4 GiB; a fragment is at most ``mtu
 from __future__ import annotations
 
 import math
-import struct
 import zlib
 from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from v2vlc_core.channel.spec import DEFAULT_MTU
+from v2vlc_core.channel.wire import CRC as _CRC
+from v2vlc_core.channel.wire import DEFAULT_MTU, HEADER_SIZE, MAGIC, MAX_FRAGMENTS, VERSION  # noqa: F401
+from v2vlc_core.channel.wire import HEAD as _HEAD
 from v2vlc_core.errors import V2VLCError
-
-MAGIC = b"VF"
-VERSION = 1
-_HEAD = struct.Struct("<2sBBIHHIIH")  # everything but the crc
-_CRC = struct.Struct("<I")
-HEADER_SIZE = _HEAD.size + _CRC.size  # 26
-MAX_FRAGMENTS = 0xFFFF
 
 
 class PacketError(V2VLCError):

@@ -27,6 +27,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from v2vlc_core.channel.wire import DEFAULT_MTU, HEADER_SIZE, MTU_MAX  # noqa: F401 - part of the schema
 from v2vlc_core.errors import ConfigError
 
 IDEAL, LOSSY, CH_LOSSY, PACKET = "ideal", "lossy", "ch_lossy", "packet"
@@ -37,9 +38,6 @@ LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 PARTIAL_OPTIONS = ("deliver", "drop")    # a packet-channel message with lost fragments
 AUTO = "auto"
 DRAW_P = None                            # p ~ U[0, 1] per CAV feature / per message
-DEFAULT_MTU = 1200  # bytes per fragment incl. header; below common 1500-byte Ethernet/802.11 MTUs
-# the fragment header's payload_len is 16 bits: a larger mtu could not be sent whole
-MTU_MAX = 65535
 # the link's ROS parameter name of a key where it differs (the node already has a "mode"-free
 # namespace and the supervisor has always called it "channel")
 _PARAM_NAMES = {"mode": "channel"}
@@ -146,8 +144,6 @@ class ChannelSpec:
             raise ChannelConfigError(f"{where}.loss_model must be one of {LOSS_MODELS}, got {self.loss_model!r}")
         if self.partial not in PARTIAL_OPTIONS:
             raise ChannelConfigError(f"{where}.partial must be one of {PARTIAL_OPTIONS}, got {self.partial!r}")
-        from v2vlc_core.channel.packet import HEADER_SIZE  # numpy: not at import (v2vlc --help)
-
         if not HEADER_SIZE < self.mtu <= MTU_MAX:
             raise ChannelConfigError(f"{where}.mtu must be in ({HEADER_SIZE}, {MTU_MAX}] bytes (fragment "
                                      f"header included), got {self.mtu}")

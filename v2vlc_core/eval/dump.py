@@ -13,17 +13,24 @@ from ..errors import ResultsFormatError
 FRAME_KEYS = ("scenario", "timestamp", "pred_boxes", "pred_scores")
 
 
+def read_json(path, what: str = "file", writer: str = "") -> object:
+    """The JSON document in ``path``; :class:`ResultsFormatError` naming the file when it is
+    missing ("no such <what> (<writer>)") or unreadable."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ResultsFormatError(f"{path}: no such {what}{f' ({writer})' if writer else ''}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ResultsFormatError(f"{path}: not a readable JSON file ({exc})") from None
+
+
 def read_detections(path) -> list[dict]:
     """The frames of a detection dump, each with ``scenario``, ``timestamp`` (6-digit string),
     ``pred_boxes (K, 7)``, ``pred_scores (K,)`` as arrays, ``ego_id`` when recorded.
     Raises :class:`ResultsFormatError` naming the file and what is wrong."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ResultsFormatError(f"{path}: no such detections file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ResultsFormatError(f"{path}: not a readable JSON file ({exc})") from None
+    data = read_json(path, "detections file", "v2vlc eval --dump-detections or v2vlc up --json writes one")
     frames = data.get("frames") if isinstance(data, dict) else data
     if not isinstance(frames, list):
         raise ResultsFormatError(f"{path}: expected a list of frames (v2vlc eval --dump-detections) "

@@ -9,10 +9,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ..channel.offline import channel_step
 from ..config import ExperimentConfig
 from ..data.dataset import Collate, CoopDataset
 from ..models.agents import ego_only_features
-from ..offline_channel import channel_step
 from .ap import evaluate as ap_evaluate
 from .ap import filter_to_range
 

@@ -24,8 +24,8 @@ from collections.abc import Iterable
 import numpy as np
 import torch
 
+from ..channel.offline import channel_step
 from ..channel.spec import DRAW_P, FEATURE_MODES, LOSSY
-from ..offline_channel import channel_step
 from .ap import EvalError
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import typing
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 
 #: Message types named in topic specs ("topic=pkg/msg/Type"). Written out here, not imported from
 #: ``scenes.bag`` (which has the last two too), so that ``v2vlc --help`` need not load numpy.
@@ -104,6 +104,58 @@ def ros_args(params) -> list[str]:
             if text is not None:
                 out += ["-p", f"{name}:={text}"]
     return out
+
+
+#: Placeholder of an empty list parameter per item type: ROS cannot type ``[]``, so a node
+#: declares ``[""]`` / ``[-1]`` and drops the placeholder when reading it back.
+EMPTY_ITEM = {str: "", int: -1, float: float("nan")}
+_ZERO = {str: "", int: 0, float: 0.0, bool: False}
+
+
+def _item_type(kind):
+    return typing.get_args(kind)[0] if typing.get_origin(kind) is tuple else None
+
+
+def declaration(cls) -> dict[str, object]:
+    """``{name: default}`` as a node declares the parameters of ``cls`` (a dataclass of this
+    module): lists for tuples (an empty one as ``[EMPTY_ITEM]``), ``""`` for a required string;
+    flattened mappings (the link's channel) are declared by their own schema and left out."""
+    hints = typing.get_type_hints(cls)
+    out = {}
+    for f in fields(cls):
+        if f.metadata.get(FLATTEN):
+            continue
+        kind = hints[f.name]
+        default = f.default if f.default is not MISSING else _ZERO[kind]
+        item = _item_type(kind)
+        out[f.name] = (list(default) or [EMPTY_ITEM[item]]) if item else default
+    return out
+
+
+def from_declared(cls, values: Mapping, **extra):
+    """An instance of ``cls`` from the values a node read back for :func:`declaration`'s names:
+    strings as ``str`` (ids may arrive as integers), list placeholders dropped; ``extra`` sets
+    the fields :func:`declaration` leaves out."""
+    hints = typing.get_type_hints(cls)
+    kw = dict(extra)
+    for name, raw in values.items():
+        kind = hints[name]
+        item = _item_type(kind)
+        if item is None:
+            kw[name] = "" if raw is None and kind is str else kind(raw)
+        else:
+            items = [] if raw is None else [raw] if isinstance(raw, (str, int, float)) else list(raw)
+            kept = [item(v) for v in items if not _is_placeholder(v, item)]
+            kw[name] = tuple(kept)
+    return cls(**kw)
+
+
+def _is_placeholder(value, item) -> bool:
+    if item is str:
+        return str(value) == ""
+    if item is int:
+        return int(value) < 0
+    return value != value   # NaN
 
 
 @dataclass(frozen=True)

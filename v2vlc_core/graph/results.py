@@ -15,15 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def percentiles(values, qs=(50, 99)) -> dict:
-    """{"p50": ..., "p99": ..., "mean": ..., "n": ...} of a list of numbers (empty -> n only)."""
-    v = [float(x) for x in values]
-    if not v:
-        return {"n": 0}
-    out = {f"p{q}": float(np.percentile(v, q)) for q in qs}
-    out.update(mean=float(np.mean(v)), n=len(v))
-    return out
+from ..runtime.status import percentiles
 
 
 class ResultsTail:

@@ -1,7 +1,7 @@
 """The V2V link's logic without ROS or Zenoh: its parameters, the key and attachment scheme, and
 the receive pipeline (validation, the channel, the delivery queue, per-stream counters).
 
-The node (``ros2_ws/.../zenoh_link.py``) declares the parameters of :class:`LinkParams`, bridges
+The node (``ros2_ws/.../zenoh_link.py``) declares the parameters of :class:`LinkConfig`, bridges
 Zenoh and its ROS domain, and hands every received sample to a :class:`ReceiveWorker`. The CDR
 <-> message step is the node's (:class:`MessageOps`), so this module never imports a message type.
 
@@ -22,13 +22,14 @@ import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from v2vlc_core.channel.link import LinkScheduler, PacketStream, corrupt_feature, stream_rng
 from v2vlc_core.channel.spec import FEATURE_MODES, IDEAL, PACKET, ChannelConfigError, ChannelSpec
+from v2vlc_core.graph.params import LinkParams, declaration
 
 FEATURE_TYPE = "v2vlc_msgs/msg/FeatureMap"
 DTYPE_SIZES = {"float32": 4, "float16": 2, "uint8": 1}
@@ -87,28 +88,26 @@ def feature_check(msg) -> str | None:
 
 
 @dataclass(frozen=True)
-class LinkParams:
-    """The link node's parameters (ROS parameter = field name; the channel's in ``channel``)."""
+class LinkConfig:
+    """The link node's checked configuration, parsed from its parameters (``graph.params.LinkParams``;
+    the channel's in ``channel``)."""
 
     vehicle_id: str
-    key_prefix: str = "v2v"
-    forward: tuple = ()          # (topic, type name or None: looked up in the ROS graph)
-    receive: tuple = ()          # (topic pattern, type name); '*' a whole name chunk
-    listen: tuple = ()
-    connect: tuple = ()
-    channel_types: frozenset = frozenset({FEATURE_TYPE})
-    channel: ChannelSpec = field(default_factory=ChannelSpec)
-    diag_period: float = 1.0
-    stats_out: str = ""
-    queue_size: int = 16
-
-    # what the node declares: lists as ROS string arrays ([""] = empty), the rest as typed here
-    DECLARED = {"key_prefix": "v2v", "forward": [""], "receive": [""], "listen": [""], "connect": [""],
-                "channel_types": [FEATURE_TYPE], "diag_period": 1.0, "stats_out": "", "queue_size": 16}
+    key_prefix: str
+    forward: tuple               # (topic, type name or None: looked up in the ROS graph)
+    receive: tuple               # (topic pattern, type name); '*' a whole name chunk
+    listen: tuple
+    connect: tuple
+    channel_types: frozenset
+    channel: ChannelSpec
+    diag_period: float
+    stats_out: str
+    queue_size: int
 
     @classmethod
-    def from_values(cls, vehicle_id, values: dict, channel: dict) -> LinkParams:
-        """Raw parameter values (:data:`DECLARED` keys; ``channel`` in ``spec.KEYS`` form) -> checked params."""
+    def from_values(cls, vehicle_id, values: dict, channel: dict) -> LinkConfig:
+        """Raw parameter values (names and defaults of ``graph.params.LinkParams``, the link's
+        declared parameters; ``channel`` in ``spec.KEYS`` form) -> the checked configuration."""
         vid = "" if vehicle_id is None else str(vehicle_id)
         if not vid or "/" in vid or "*" in vid:
             raise ChannelConfigError(f"parameter vehicle_id must be a non-empty id without / or *, got {vid!r}")
@@ -120,7 +119,7 @@ class LinkParams:
             if any("*" in c and c != "*" for c in topic.strip("/").split("/")):
                 raise ChannelConfigError(f"receive topic {topic!r}: '*' must be a whole name chunk")
             receive.append((topic, type_name))
-        v = {**cls.DECLARED, **values}
+        v = {**declaration(LinkParams), **values}
         return cls(vid, str(v["key_prefix"]).strip("/"),
                    tuple(parse_topic_spec(s) for s in v["forward"] if s), tuple(receive),
                    tuple(e for e in v["listen"] if e), tuple(e for e in v["connect"] if e),
@@ -164,7 +163,7 @@ class Delivery:
 class ReceivePipeline:
     """Validation, the channel and the counters of the link's receive side (thread-safe counters)."""
 
-    def __init__(self, params: LinkParams, ops: MessageOps, clock: Callable[[], float] = time.monotonic,
+    def __init__(self, params: LinkConfig, ops: MessageOps, clock: Callable[[], float] = time.monotonic,
                  wall_ns: Callable[[], int] = time.time_ns):
         self.cfg = params.channel
         self.prefix = params.key_prefix

@@ -7,7 +7,7 @@ The model is grouped by stage of the data flow (docs/ARCHITECTURE.md); this modu
    before pillarisation, so every map lies on the ego grid).
 2. The channel between the vehicles is not part of the model: ``forward`` / ``forward_features``
    take it as an argument (``channel``, a callable on the clean features; offline it is
-   ``v2vlc_core.offline_channel.channel_step``, which corrupts the non-ego agents only). The clean
+   ``v2vlc_core.channel.offline.channel_step``, which corrupts the non-ego agents only). The clean
    features are kept as the repair target.
 3. ``fuse``: the repair network (``models.repair``) repairs every non-ego feature when
    ``cfg.lcrn.enabled``; then the fusion module (``models.fusion.registry.build_fusion``) merges
@@ -159,7 +159,7 @@ class CooperativeDetector(nn.Module):
         """Run the detector on a batch (data.batch / data.dataset layout).
 
         Args:
-            channel: the channel between encode and fuse (``offline_channel.channel_step``); None:
+            channel: the channel between encode and fuse (``channel.offline.channel_step``); None:
                 every feature arrives as it was sent.
         Returns:
             dict with ``cls``, ``reg``, ``record_len``, ``clean`` (A, C, H, W) shared features
@@ -182,7 +182,7 @@ class CooperativeDetector(nn.Module):
         same output dict as :meth:`forward`. Lets an evaluation encode a frame once and run it
         under several channels."""
         if channel is not None and not callable(channel):
-            raise ConfigError(f"detector: channel must be a channel step (offline_channel.channel_step) or None, "
+            raise ConfigError(f"detector: channel must be a channel step (channel.offline.channel_step) or None, "
                               f"got {channel!r}")
         dev = self.anchors.device
         record_len = torch.as_tensor(record_len, dtype=torch.long).reshape(-1)

@@ -6,6 +6,8 @@ import json
 import os
 import time
 
+import numpy as np
+
 
 def str_list(value) -> list[str]:
     """A list parameter (strings or numbers, or one of them) -> its non-empty strings."""
@@ -42,3 +44,13 @@ class StatusFile:
         (the line the supervisor and the tests read)."""
         self.write(stats)
         print(f"{tag} " + json.dumps(stats, sort_keys=True), flush=True)
+
+
+def percentiles(values, qs=(50, 99)) -> dict:
+    """{"p50": ..., "p99": ..., "mean": ..., "n": ...} of a list of numbers (empty -> n only)."""
+    v = [float(x) for x in values]
+    if not v:
+        return {"n": 0}
+    out = {f"p{q}": float(np.percentile(v, q)) for q in qs}
+    out.update(mean=float(np.mean(v)), n=len(v))
+    return out

@@ -19,12 +19,12 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
+from ..channel.offline import channel_step
 from ..checkpoint import read_checkpoint, save_checkpoint, write_checkpoint
 from ..config import ExperimentConfig
 from ..errors import ConfigError
 from ..eval.evaluate import make_loader, run_inference, summarise
 from ..models.detector import CooperativeDetector, seeded_detector
-from ..offline_channel import channel_step
 
 SCHEMES = {"ideal": "Scheme I", "lossy": "Scheme II"}
 

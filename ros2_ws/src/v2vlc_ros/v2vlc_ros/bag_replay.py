@@ -41,11 +41,11 @@ from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from v2vlc_core.graph.params import ReplayParams
 from v2vlc_core.runtime import replay
-from v2vlc_core.runtime.status import str_list
 from v2vlc_core.scenes.bag import cdr_header_stamp_ns
 from v2vlc_ros.convert import get_message_class
-from v2vlc_ros.node_util import DYN, QOS
+from v2vlc_ros.node_util import QOS, declare_params
 
 
 class Replay:
@@ -54,25 +54,15 @@ class Replay:
         self.ctx0 = Context()
         rclpy.init(args=args, context=self.ctx0)
         self.ctrl = Node("bag_replay", context=self.ctx0)
-        dp = self.ctrl.declare_parameter
-        self.bag = str(dp("bag", "").value)
-        vehicles = str_list(dp("vehicles", [""], DYN).value)
-        domains = [int(d) for d in (dp("domains", [-1]).value or []) if int(d) >= 0]
-        self.rate = float(dp("rate", 1.0).value)
-        self.pace_topic = str(dp("pace_topic", "").value)
-        self.pace_type = str(dp("pace_type", "v2vlc_msgs/msg/Detection3DArray").value)
-        pace_domain = int(dp("pace_domain", -1).value)
-        self.pace_timeout = float(dp("pace_timeout", 5.0).value)
-        self.barrier_topics = [t for t in dp("barrier_topics", ["lidar/points"]).value if t]
-        self.expect = int(dp("expect_subscribers", 1).value)
-        self.barrier_timeout = float(dp("barrier_timeout", 30.0).value)
-        self.barrier_strict = bool(dp("barrier_strict", False).value)
-        self.max_frames = int(dp("frames", 0).value)
-        self.start_frame = int(dp("start_frame", 0).value)
-        self.linger = float(dp("linger", 1.0).value)
+        p = declare_params(self.ctrl, ReplayParams)
+        self.bag, vehicles, domains = p.bag, list(p.vehicles), list(p.domains)
+        self.rate, self.pace_topic, self.pace_type, pace_domain = p.rate, p.pace_topic, p.pace_type, p.pace_domain
+        self.pace_timeout, self.barrier_topics, self.expect = p.pace_timeout, list(p.barrier_topics), p.expect_subscribers
+        self.barrier_timeout, self.barrier_strict = p.barrier_timeout, p.barrier_strict
+        self.max_frames, self.start_frame, self.linger = p.frames, p.start_frame, p.linger
         # per-topic subscriber counts for the barrier: "topic=count" (overrides expect_subscribers)
-        self.barrier_counts = replay.parse_counts(dp("barrier_counts", [""]).value)
-        self.timings_out = str(dp("timings_out", "").value)
+        self.barrier_counts = replay.parse_counts(list(p.barrier_counts))
+        self.timings_out = p.timings_out
         try:
             self.frames, self.domain_of = replay.plan(self.bag, vehicles, domains,
                                                       int(os.environ.get("ROS_DOMAIN_ID", "0")))

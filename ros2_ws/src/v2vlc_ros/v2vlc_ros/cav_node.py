@@ -33,10 +33,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from v2vlc_msgs.msg import FeatureMap, VehicleMeta
 
-from v2vlc_core.runtime.status import StatusFile
+from v2vlc_core.graph.params import CavParams
+from v2vlc_core.runtime.status import StatusFile, percentiles
 from v2vlc_core.scenes.bag import decode_cloud
 from v2vlc_ros.convert import feature_msg, stamp_ns
-from v2vlc_ros.node_util import DYN, QOS, percentiles, run_node
+from v2vlc_ros.node_util import QOS, declare_params, run_node
 
 
 class CavNode(Node):
@@ -44,31 +45,28 @@ class CavNode(Node):
 
     def __init__(self) -> None:
         super().__init__("cav_node")
-        dp = self.declare_parameter
-        self.vid = str(dp("vehicle_id", "", DYN).value or "")
-        self.ego = str(dp("ego_id", "", DYN).value or "")
-        ckpt = str(dp("checkpoint", "").value)
-        codec = str(dp("codec", "raw").value)
-        if not self.vid or not self.ego or not ckpt:
+        p = declare_params(self, CavParams)
+        self.vid, self.ego = p.vehicle_id, p.ego_id
+        if not self.vid or not self.ego or not p.checkpoint:
             raise ValueError("cav_node: parameters vehicle_id, ego_id and checkpoint are required")
         if self.vid == self.ego:
             raise ValueError(f"cav_node: vehicle_id {self.vid!r} is the ego; run ego_node for it")
+        dp = self.declare_parameter   # topic names default from the vehicle ids
         points_topic = str(dp("points_topic", f"/cav_{self.vid}/lidar/points").value)
         pose_topic = str(dp("pose_topic", f"/cav_{self.vid}/pose").value)
         ego_pose_topic = str(dp("ego_pose_topic", f"/cav_{self.ego}/pose").value)
         feature_topic = str(dp("feature_topic", f"/cav_{self.vid}/feature").value)
-        self.max_pending = int(dp("max_pending", 16).value)
-        threads = int(dp("threads", 1).value)
-        self.status = StatusFile(str(dp("status_out", "").value))
+        self.max_pending = p.max_pending
+        self.status = StatusFile(p.status_out)
 
         import torch
 
         from v2vlc_core.checkpoint import load_model
         from v2vlc_core.runtime import CavProcessor
 
-        torch.set_num_threads(max(1, threads))
-        model, cfg, _ = load_model(ckpt)
-        self.proc = CavProcessor(model, cfg, codec=codec)
+        torch.set_num_threads(max(1, p.threads))
+        model, cfg, _ = load_model(p.checkpoint)
+        self.proc = CavProcessor(model, cfg, codec=p.codec)
         warm = self.proc.warm_up()   # before `ready`: the first real scan must not pay for it
         self.frame_id = f"cav_{self.ego}_lidar"
 
@@ -89,7 +87,7 @@ class CavNode(Node):
         self.topics = {"points": points_topic, "pose": pose_topic, "ego_pose": ego_pose_topic,
                        "feature": feature_topic}
         self.timer = self.create_timer(0.2, self._write_status)
-        self.get_logger().info(f"cav_node {self.vid} -> ego {self.ego}: {self.topics}, codec {codec}, "
+        self.get_logger().info(f"cav_node {self.vid} -> ego {self.ego}: {self.topics}, codec {p.codec}, "
                                f"feature {self.proc.shape}, warmed up in {warm:.2f} s")
 
     # -------------------------------------------------------------------- inputs

@@ -52,9 +52,10 @@ from sensor_msgs.msg import PointCloud2
 from v2vlc_msgs.msg import Detection3DArray, FeatureMap, VehicleMeta
 from visualization_msgs.msg import MarkerArray
 
-from v2vlc_core.runtime.status import StatusFile, str_list
+from v2vlc_core.graph.params import EgoParams
+from v2vlc_core.runtime.status import StatusFile, percentiles
 from v2vlc_ros.convert import detections_msg, diagnostics_msg, feature_fields, markers_msg, stamp_ns
-from v2vlc_ros.node_util import DYN, QOS, percentiles, run_node
+from v2vlc_ros.node_util import QOS, declare_params, run_node
 
 
 class EgoNode(Node):
@@ -62,28 +63,18 @@ class EgoNode(Node):
 
     def __init__(self) -> None:
         super().__init__("ego_node")
-        dp = self.declare_parameter
-        self.vid = str(dp("vehicle_id", "", DYN).value or "")
-        self.cav_ids = str_list(dp("cav_ids", [""], DYN).value)
-        ckpt = str(dp("checkpoint", "").value)
-        if not self.vid or not ckpt:
+        p = declare_params(self, EgoParams)
+        self.vid, self.cav_ids = p.vehicle_id, list(p.cav_ids)
+        if not self.vid or not p.checkpoint:
             raise ValueError("ego_node: parameters vehicle_id and checkpoint are required")
         if self.vid in self.cav_ids:
             raise ValueError(f"ego_node: cav_ids {self.cav_ids} contain the ego {self.vid!r}")
-        deadline = float(dp("deadline_s", 0.1).value)
-        strict = bool(dp("strict", False).value)
-        give_up = float(dp("give_up_s", 10.0).value)
-        max_age = float(dp("max_age_s", 2.0).value)
-        max_future = float(dp("max_future_s", 0.5).value)
-        threads = int(dp("threads", 1).value)
-        workers = int(dp("fusion_workers", 2).value)
+        dp = self.declare_parameter   # topic names default from the vehicle id
         points_topic = str(dp("points_topic", f"/cav_{self.vid}/lidar/points").value)
         pose_topic = str(dp("pose_topic", f"/cav_{self.vid}/pose").value)
         det_topic = str(dp("detections_topic", f"/cav_{self.vid}/detections").value)
         marker_topic = str(dp("markers_topic", f"/cav_{self.vid}/markers").value)
-        results_out = str(dp("results_out", "").value)
-        ego_only_control = bool(dp("ego_only_control", True).value)
-        self.status = StatusFile(str(dp("status_out", "").value))
+        self.status = StatusFile(p.status_out)
 
         import torch
 
@@ -91,17 +82,17 @@ class EgoNode(Node):
         from v2vlc_core.runtime import EgoProcessor, FeatureValidator, FrameGatherer
         from v2vlc_core.runtime.session import EgoSession
 
-        torch.set_num_threads(max(1, threads))
-        model, cfg, _ = load_model(ckpt)
-        gather = FrameGatherer(self.cav_ids, deadline_s=deadline, strict=strict,
-                               give_up_s=give_up if give_up > 0 else None)
-        ego = EgoProcessor(model, cfg, cav_order=gather.expected, workers=max(0, workers))
-        validator = FeatureValidator(cfg.feature_shape, self.cav_ids, self.vid, max_age_s=max_age,
-                                     max_future_s=max_future)
+        torch.set_num_threads(max(1, p.threads))
+        model, cfg, _ = load_model(p.checkpoint)
+        gather = FrameGatherer(self.cav_ids, deadline_s=p.deadline_s, strict=p.strict,
+                               give_up_s=p.give_up_s if p.give_up_s > 0 else None)
+        ego = EgoProcessor(model, cfg, cav_order=gather.expected, workers=max(0, p.fusion_workers))
+        validator = FeatureValidator(cfg.feature_shape, self.cav_ids, self.vid, max_age_s=p.max_age_s,
+                                     max_future_s=p.max_future_s)
         warm = ego.warm_up(len(self.cav_ids))   # before `ready`: not on the first real frame
         log = self.get_logger()
         self.session = EgoSession(ego, gather, validator, self.vid, cfg.data.comm_range, cfg.data.max_cav,
-                                  results_out=results_out, ego_only_control=ego_only_control,
+                                  results_out=p.results_out, ego_only_control=p.ego_only_control,
                                   on_error=log.error,
                                   on_reject=lambda text: log.warning(text, throttle_duration_sec=1.0))
         self.frame_id = f"cav_{self.vid}_lidar"
@@ -115,7 +106,7 @@ class EgoNode(Node):
                                                       self._on_feature, QOS) for c in self.cav_ids]
         self.timer = self.create_timer(0.005, self._poll)
         self.status_timer = self.create_timer(0.2, lambda: self.status.write(self.stats()))
-        log.info(f"ego_node {self.vid}: expects {gather.expected}, deadline {deadline} s, strict {strict}, "
+        log.info(f"ego_node {self.vid}: expects {gather.expected}, deadline {p.deadline_s} s, strict {p.strict}, "
                  f"feature {tuple(cfg.feature_shape)}, out {det_topic}, warmed up in {warm:.2f} s")
 
     # ------------------------------------------------------------------ inputs

@@ -21,7 +21,7 @@ from collections.abc import Callable
 import zenoh
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from v2vlc_core.link.pipeline import LinkParams, SendCounters, make_attachment, topic_to_key
+from v2vlc_core.link.pipeline import LinkConfig, SendCounters, make_attachment, topic_to_key
 
 QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -42,7 +42,7 @@ class ZenohBridge:
     ``on_sample(item)`` gets ``(key, payload, attachment, t_recv_ns)`` of every received sample;
     ``on_bad_sample()`` is called when a sample cannot even be read."""
 
-    def __init__(self, node, params: LinkParams, send: SendCounters, message_class: Callable[[str], type],
+    def __init__(self, node, params: LinkConfig, send: SendCounters, message_class: Callable[[str], type],
                  on_sample: Callable[[tuple], None], on_bad_sample: Callable[[], None]):
         self.node, self.params, self.send = node, params, send
         self.message_class = message_class

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
@@ -49,11 +48,17 @@ def run_node(name: str, make_node, args=None, on_exit=None, errors=(Exception,))
     return rc
 
 
-def percentiles(values, qs=(50, 99)) -> dict:
-    """{"p50": ..., "p99": ..., "mean": ..., "n": ...} of a list of numbers (empty -> n only)."""
-    v = [float(x) for x in values]
-    if not v:
-        return {"n": 0}
-    out = {f"p{q}": float(np.percentile(v, q)) for q in qs}
-    out.update(mean=float(np.mean(v)), n=len(v))
-    return out
+def declare_params(node, cls, **extra):
+    """Declare every parameter of ``cls`` (a ``v2vlc_core.graph.params`` dataclass: the one place
+    the defaults are written) on ``node`` and return them as an instance of ``cls``. String and
+    string-list parameters take any type (``vehicle_id:=3`` from a command line is the id "3")."""
+    import typing
+
+    from v2vlc_core.graph.params import declaration, from_declared
+
+    hints = typing.get_type_hints(cls)
+    values = {}
+    for name, default in declaration(cls).items():
+        dynamic = hints[name] is str or hints[name] == tuple[str, ...]
+        values[name] = node.declare_parameter(name, default, DYN if dynamic else ParameterDescriptor()).value
+    return from_declared(cls, values, **extra)

@@ -25,11 +25,12 @@ from collections import defaultdict
 
 from rclpy.node import Node
 
+from v2vlc_core.graph.params import RecorderParams
 from v2vlc_core.link.pipeline import parse_topic_spec
-from v2vlc_core.runtime.status import StatusFile, str_list
+from v2vlc_core.runtime.status import StatusFile
 from v2vlc_core.scenes.bag import cdr_header_stamp_ns, rosbag2_metadata
 from v2vlc_ros.convert import get_message_class
-from v2vlc_ros.node_util import QOS, run_node
+from v2vlc_ros.node_util import QOS, declare_params, run_node
 
 
 class Recorder(Node):
@@ -39,10 +40,9 @@ class Recorder(Node):
 
         from v2vlc_core.scenes.bag import QOS_YAML, msg_definition, type_hash
 
-        dp = self.declare_parameter
-        self.out = str(dp("out", "").value)
-        specs = str_list(dp("topics", [""]).value)
-        self.status = StatusFile(str(dp("status_out", "").value))
+        p = declare_params(self, RecorderParams)
+        self.out, specs = p.out, list(p.topics)
+        self.status = StatusFile(p.status_out)
         if not self.out or not specs:
             raise ValueError("recorder: parameters out and topics are required")
         self.file = open(self.out, "wb")

@@ -1,6 +1,6 @@
 """v2v_link: one vehicle's V2V radio - a bridge between its own ROS 2 domain and Zenoh.
 
-Three parts: the parameters (``v2vlc_core.link.pipeline.LinkParams``, the channel's from
+Three parts: the parameters (``v2vlc_core.link.pipeline.LinkConfig``, the channel's from
 ``v2vlc_core.channel.spec``), the Zenoh bridge (``link_bridge``: session, forwarding,
 subscribers, republishing) and the receive pipeline (``v2vlc_core.link.pipeline``: validation of
 key, attachment, type, CDR and FeatureMap sender/size - anything bad is *rejected and counted*,
@@ -32,14 +32,16 @@ from __future__ import annotations
 import json
 import sys
 import time
+from dataclasses import fields
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 
 from v2vlc_core.channel.spec import DEFAULTS, FEATURE_MODES, ChannelConfigError, param_name
+from v2vlc_core.graph.params import LinkParams
 from v2vlc_core.link.pipeline import (
-    LinkParams,
+    LinkConfig,
     MessageOps,
     ReceivePipeline,
     ReceiveWorker,
@@ -50,7 +52,7 @@ from v2vlc_core.link.pipeline import (
 from v2vlc_core.runtime.status import StatusFile
 from v2vlc_ros.convert import decode_feature, encode_feature, get_message_class
 from v2vlc_ros.link_bridge import ZenohBridge
-from v2vlc_ros.node_util import DYN, run_node
+from v2vlc_ros.node_util import declare_params, run_node
 
 
 def data_offset(msg) -> int:
@@ -70,14 +72,13 @@ def data_offset(msg) -> int:
     return next(i for i in range(len(sa)) if sa[i] != sb[i])
 
 
-def declare_params(node: Node) -> LinkParams:
-    """Declare the link's parameters (defaults and types from the core schema) and check them."""
-    dp = node.declare_parameter
-    # ids may come as integers from the command line (vehicle_id:=1): accept any type
-    vid = dp("vehicle_id", "", DYN).value
-    values = {k: dp(k, v).value for k, v in LinkParams.DECLARED.items()}
-    channel = {k: dp(param_name(k), v).value for k, v in DEFAULTS.items()}
-    return LinkParams.from_values(vid, values, channel)
+def declare_link_params(node: Node) -> LinkConfig:
+    """Declare the link's parameters (``graph.params.LinkParams``; the channel's from the channel
+    schema) and check them."""
+    p = declare_params(node, LinkParams)
+    channel = {k: node.declare_parameter(param_name(k), v).value for k, v in DEFAULTS.items()}
+    values = {f.name: getattr(p, f.name) for f in fields(p) if f.name not in ("vehicle_id", "channel")}
+    return LinkConfig.from_values(p.vehicle_id, values, channel)
 
 
 class V2VLink(Node):
@@ -85,7 +86,7 @@ class V2VLink(Node):
 
     def __init__(self) -> None:
         super().__init__("v2v_link")
-        self.params = p = declare_params(self)
+        self.params = p = declare_link_params(self)
         if p.channel.mode in FEATURE_MODES:
             # torch (the core's corruption) before the first message, not on it (~1.6 s here), and
             # one thread: its default pool spins on the cores the vehicles' nodes need (measured:

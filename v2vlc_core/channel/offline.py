@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import torch
 
-from .channel.corruption import corrupt_shared
-from .config import ExperimentConfig
+from ..config import ExperimentConfig
+from .corruption import corrupt_shared
 
 
 def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = None,

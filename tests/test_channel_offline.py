@@ -4,12 +4,13 @@ untouched; a detector without a step sees its clean features; the seeded detecto
 
 import pytest
 import torch
+from model_util import tiny_config
 
 from v2vlc_core.channel.corruption import corrupt_shared
+from v2vlc_core.channel.offline import channel_step
 from v2vlc_core.config import config_from_dict, load_config
 from v2vlc_core.errors import ConfigError
 from v2vlc_core.models.detector import CooperativeDetector, seeded_detector
-from v2vlc_core.offline_channel import channel_step
 
 
 def _features(a=3, c=4, h=5, w=6, seed=0):
@@ -48,18 +49,8 @@ def test_ideal_step_and_bad_mode():
         channel_step(cfg, "lossless", generator=torch.Generator())(feats, rl)
 
 
-def _tiny_cfg(name="cpu_v2vam_lcrn"):
-    raw = load_config(name).to_dict()
-    raw["train"]["init_from"] = ""
-    for key in ("num_filters", "num_upsample_filters"):
-        raw["backbone"][key] = [8, 8, 8]
-    raw["backbone"].update(vfe_filters=8, shrink_channels=8)
-    raw["lcrn"]["base_channels"] = 4
-    return config_from_dict(raw, where="test")
-
-
 def test_detector_without_a_step_equals_the_ideal_step_and_rejects_a_mode_name():
-    cfg = _tiny_cfg()
+    cfg = tiny_config()
     model = seeded_detector(cfg, 0).eval()
     c, h, w = cfg.feature_shape
     clean, rl = _features(3, c, h, w, seed=1), torch.tensor([3])
@@ -75,7 +66,7 @@ def test_detector_without_a_step_equals_the_ideal_step_and_rejects_a_mode_name()
 
 
 def test_seeded_detector_is_the_seeded_init_and_keeps_the_global_rng():
-    cfg = _tiny_cfg("cpu_avefuse")
+    cfg = tiny_config("cpu_avefuse")
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(5)
         ref = CooperativeDetector(cfg).state_dict()
