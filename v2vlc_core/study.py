@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from .channel.spec import MODEL_MODES
+from .channel.spec import DRAW_P, MODEL_MODES
 
 # (config, scheme) pairs of Tables I, II and IV. No Fusion never receives a shared feature, so
 # one model serves both schemes.
@@ -84,7 +84,7 @@ def train_runs(out: Path, data_dir: Path, epochs: int, max_frames: int, runs=RUN
 def _eval_step(rid: str, run: dict, evals_dir: Path, data_dir: Path, split: str, channel: str, p, seed: int,
                max_frames: int):
     """(tag, JSON path, `v2vlc eval` arguments) of one evaluation of the study."""
-    tag = f"{rid}__{split}__{channel}__{'U' if p is None else p}"
+    tag = f"{rid}__{split}__{channel}__{'U' if p is DRAW_P else p}"
     path = evals_dir / f"{tag}.json"
     args = ["eval", run["checkpoint"], "--data", str(data_dir / split), "--channel", channel,
             "--seed", str(seed), "--json", str(path)]
@@ -135,7 +135,7 @@ def eval_runs(out: Path, data_dir: Path, runs_info: dict, seed: int, max_frames:
         for (split, channel, p), (_tag, path, args) in steps:
             res = json.loads(path.read_text())
             results.append({"run": rid, "config": run["config"], "scheme": run["scheme"], "split": split,
-                            "channel": channel, "p": None if p is None else p, "sweep": p is not None,
+                            "channel": channel, "p": p, "sweep": p is not DRAW_P,
                             "ap_30": res["ap_30"], "ap_50": res["ap_50"], "ap_70": res["ap_70"],
                             "frames": res["frames"], "command": f"v2vlc {_cmd_str(args)}"})
     return results

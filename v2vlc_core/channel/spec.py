@@ -38,6 +38,7 @@ LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 PARTIAL_OPTIONS = ("deliver", "drop")    # a packet-channel message with lost fragments
 AUTO = "auto"
 DRAW_P = None                            # p ~ U[0, 1] per CAV feature / per message
+DRAW_P_LABEL = "U[0,1]"                  # how results records write DRAW_P
 # the link's ROS parameter name of a key where it differs (the node already has a "mode"-free
 # namespace and the supervisor has always called it "channel")
 _PARAM_NAMES = {"mode": "channel"}
@@ -45,6 +46,11 @@ _PARAM_NAMES = {"mode": "channel"}
 
 class ChannelConfigError(ConfigError, ValueError):
     """A channel parameter is out of range or unknown (the message names it)."""
+
+
+def p_label(p):
+    """A results record's ``p``: :data:`DRAW_P_LABEL` for DRAW_P (or that label read back), else the float."""
+    return DRAW_P_LABEL if p is DRAW_P or p == DRAW_P_LABEL else float(p)
 
 
 def p_from_number(p: float) -> float | None:

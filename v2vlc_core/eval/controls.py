@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from ..channel.spec import p_label
 from .bootstrap import bootstrap_ap, bootstrap_ap_difference, scene_groups
 from .evaluate import make_loader, result_record, run_inference_jobs
 from .repair_stats import collect_repair_stats
@@ -91,7 +92,8 @@ def cooperation_frames(ckpt: str | Path, data_dir: str | Path, channel: str = "i
 
 
 def _p_text(p) -> str:
-    return "U[0,1]" if p is None or p == "U[0,1]" else f"{float(p):g}"
+    label = p_label(p)
+    return label if isinstance(label, str) else f"{label:g}"
 
 
 def cooperation_lines(result: dict) -> list[str]:

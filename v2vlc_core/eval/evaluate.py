@@ -10,6 +10,7 @@ import torch
 from tqdm import tqdm
 
 from ..channel.offline import channel_step
+from ..channel.spec import IDEAL, p_label
 from ..config import ExperimentConfig
 from ..data.dataset import Collate, CoopDataset
 from ..models.agents import ego_only_features
@@ -116,7 +117,7 @@ def result_record(frames: list[dict], cfg: ExperimentConfig, state: dict, channe
     if ego_only:
         channel, p_field = "none", None
     else:
-        p_field = "U[0,1]" if (p is None and channel != "ideal") else (0.0 if channel == "ideal" else p)
+        p_field = 0.0 if channel == IDEAL else p_label(p)
     result.update({
         "method": cfg.name, "scheme": state.get("scheme", "unknown"), "channel": channel,
         "p": p_field,

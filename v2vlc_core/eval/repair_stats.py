@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from ..channel.offline import channel_step
-from ..channel.spec import DRAW_P, FEATURE_MODES, LOSSY
+from ..channel.spec import FEATURE_MODES, LOSSY, p_label
 from .ap import EvalError
 
 
@@ -153,5 +153,5 @@ def collect_repair_stats(model, loader, channel: str = LOSSY, ps=(0.1, 0.3, 0.5,
         clean = model.encode_batch(batch)
         for step, acc in zip(steps, accs):
             acc.add(model.forward_features(clean, batch["record_len"], step))
-    return [{"p": "U[0,1]" if p is DRAW_P else float(p), "channel": channel} | acc.result()
+    return [{"p": p_label(p), "channel": channel} | acc.result()
             for p, acc in zip(ps, accs)]

@@ -20,6 +20,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from ..channel.offline import channel_step
+from ..channel.spec import DRAW_P
 from ..checkpoint import read_checkpoint, save_checkpoint, write_checkpoint
 from ..config import ExperimentConfig
 from ..errors import ConfigError
@@ -91,7 +92,7 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
 
     channel_mode = "ideal" if scheme == "ideal" else cfg.channel.train_mode
     # the ideal channel of Scheme I draws nothing, so train_ideal_share only acts in Scheme II
-    channel = channel_step(cfg, channel_mode, p=None, generator=run.channel_gen,
+    channel = channel_step(cfg, channel_mode, p=DRAW_P, generator=run.channel_gen,
                            ideal_share=cfg.channel.train_ideal_share)
     t_start = time.perf_counter()
     for epoch in range(run.start_epoch, n_epochs):
@@ -101,7 +102,7 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
                      **_train_epoch(run, train_model, loader, channel, device, cfg.train.grad_clip,
                                     desc=f"epoch {epoch + 1}/{n_epochs}", progress=progress and is_main)}
         if val_loader is not None and ((epoch + 1) % cfg.train.val_every_epochs == 0 or epoch + 1 == n_epochs):
-            frames = run_inference(run.model, val_loader, channel=channel_mode, p=None, seed=cfg.train.seed,
+            frames = run_inference(run.model, val_loader, channel=channel_mode, p=DRAW_P, seed=cfg.train.seed,
                                    progress=False)
             val = summarise(frames)
             epoch_log.update({"val_ap_30": val["ap_30"], "val_ap_50": val["ap_50"], "val_ap_70": val["ap_70"]})
