@@ -14,7 +14,6 @@ from v2vlc_core.errors import ConfigError
 def test_mode_lists_nest():
     assert spec.MODEL_MODES == (spec.IDEAL, *spec.FEATURE_MODES) == ("ideal", "lossy", "ch_lossy")
     assert spec.LINK_MODES == (*spec.MODEL_MODES, "packet")
-    assert config.CHANNEL_MODES == spec.MODEL_MODES
     with pytest.raises(ConfigError, match="mode"):
         corruption.corrupt_shared(torch.zeros(2, 1, 2, 2), torch.tensor([2]), "packet",
                                   generator=torch.Generator())

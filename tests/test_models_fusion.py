@@ -250,3 +250,10 @@ def test_v2vam_backward_reaches_all_parts():
     assert u.grad is not None and float(u.grad[[0, 1, 4]].abs().max()) == 0.0  # ego rows unused
     for name, p in mod.named_parameters():
         assert p.grad is not None, name
+
+
+def test_registry_builds_exactly_the_configs_fusion_methods():
+    from v2vlc_core.config import FUSION_METHODS
+    from v2vlc_core.models.fusion.registry import fusion_names
+
+    assert tuple(fusion_names()) == FUSION_METHODS

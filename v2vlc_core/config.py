@@ -16,13 +16,14 @@ from pathlib import Path
 
 import yaml
 
-from .channel.spec import FEATURE_MODES, LOSSY, MODEL_MODES, ChannelConfigError, check_value_range
+from .channel.spec import FEATURE_MODES, LOSSY, ChannelConfigError, check_value_range
 from .errors import ConfigError
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 
+# the names models.fusion.registry builds (checked by tests/test_models_fusion.py); config
+# validation must not import torch
 FUSION_METHODS = ("none", "avefuse", "fcooper", "attfuse", "v2vnet", "v2vam")
-CHANNEL_MODES = MODEL_MODES  # the channels a model runs under (the schema: channel.spec)
 LCRN_DESIGNS = ("kernel", "element")
 
 
