@@ -15,7 +15,7 @@ from v2vlc_core.channel import corruption
 from v2vlc_core.channel.link import message_rng
 from v2vlc_core.channel.spec import DRAW_P, ChannelConfigError
 from v2vlc_core.link.pipeline import (
-    FEATURE_TYPE,
+    FEATURE_MAP,
     LinkConfig,
     MessageOps,
     ReceivePipeline,
@@ -97,11 +97,11 @@ def feature(seed=0, **kw) -> Feature:
     return Feature(data=arr.tobytes(), **kw)
 
 
-def params(vehicle="0", receive=(f"{TOPIC}={FEATURE_TYPE}",), **channel) -> LinkConfig:
+def params(vehicle="0", receive=(f"{TOPIC}={FEATURE_MAP}",), **channel) -> LinkConfig:
     return LinkConfig.from_values(vehicle, {"receive": list(receive)}, channel)
 
 
-def att(seq=0, type_name=FEATURE_TYPE, t=0):
+def att(seq=0, type_name=FEATURE_MAP, t=0):
     return make_attachment(type_name, seq, t, "1")
 
 
@@ -121,15 +121,15 @@ def test_key_topic_and_attachment_scheme():
     assert parse_topic_spec("/t") == ("/t", None)
     assert parse_attachment(make_attachment("a/msg/B", 3, 77, "1"), "a/msg/B") == (3, 77)
     for raw in (b"", b"{not json", json.dumps({"type": "x/msg/Y", "seq": 1}).encode(),
-                json.dumps({"type": FEATURE_TYPE, "seq": "1"}).encode()):
+                json.dumps({"type": FEATURE_MAP, "seq": "1"}).encode()):
         with pytest.raises(ValueError):
-            parse_attachment(raw, FEATURE_TYPE)
+            parse_attachment(raw, FEATURE_MAP)
 
 
 def test_params_checked():
     p = params()
-    assert p.receive == ((TOPIC, FEATURE_TYPE),) and p.channel.mode == "ideal" and p.key_prefix == "v2v"
-    assert p.forward == () and p.listen == () and p.channel_types == {FEATURE_TYPE}
+    assert p.receive == ((TOPIC, FEATURE_MAP),) and p.channel.mode == "ideal" and p.key_prefix == "v2v"
+    assert p.forward == () and p.listen == () and p.channel_types == {FEATURE_MAP}
     assert params(mode="lossy", p=-1.0).channel.p is DRAW_P   # the link's number form of the sentinel
     fwd = LinkConfig.from_values(1, {"forward": ["/a", "/b=x/msg/Y", ""], "key_prefix": "/v/"}, {})
     assert fwd.vehicle_id == "1" and fwd.forward == (("/a", None), ("/b", "x/msg/Y")) and fwd.key_prefix == "v"
@@ -183,7 +183,7 @@ def test_lossy_corruption_is_the_message_rngs_and_order_free():
     p = float(rng.random())
     gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
     want = corruption.lossy(torch.from_numpy(decode(m1).copy()), p, (0.0, 3.0), gen).numpy()
-    got = deserialize(out_a[0], FEATURE_TYPE)
+    got = deserialize(out_a[0], FEATURE_MAP)
     np.testing.assert_array_equal(decode(got), want)
     assert not np.array_equal(decode(got), decode(m1))
 
@@ -195,7 +195,7 @@ def test_packet_full_loss_and_channel_types():
     rx = pipe.rx_stats()["rx"]["1/cav_1/feature"]
     assert rx["lost"] == 1 and rx["fragments"] == rx["fragments_lost"] == -(-len(payload) // (100 - 26))
     # a type outside channel_types crosses intact
-    other = LinkConfig.from_values("0", {"receive": [f"{TOPIC}={FEATURE_TYPE}"], "channel_types": [""]},
+    other = LinkConfig.from_values("0", {"receive": [f"{TOPIC}={FEATURE_MAP}"], "channel_types": [""]},
                                    {"mode": "packet", "per": 1.0})
     assert ReceivePipeline(other, OPS).process(KEY, payload, att()).data == payload
 
@@ -216,11 +216,11 @@ def test_packet_partial_marks_missing_ranges_or_drops():
     rx = pipe.rx_stats()["rx"]["1/cav_1/feature"]
     assert rx["partial"] > 0 and rx["lost_header"] > 0
     assert rx["lost"] == sum(d is None for _, d in out) and rx["partial"] == sum(
-        bool(d) and bool(deserialize(d, FEATURE_TYPE).missing_ranges) for _, d in out)
+        bool(d) and bool(deserialize(d, FEATURE_MAP).missing_ranges) for _, d in out)
     for sent, data in out:
         if data is None:
             continue
-        got = deserialize(data, FEATURE_TYPE)
+        got = deserialize(data, FEATURE_MAP)
         keep = np.ones(len(sent.data), bool)
         for s, e in zip(got.missing_ranges[::2], got.missing_ranges[1::2]):
             keep[s:e] = False
@@ -228,7 +228,7 @@ def test_packet_partial_marks_missing_ranges_or_drops():
         assert np.array_equal(g[keep], w[keep]) and not g[~keep].any()
     pipe, out = _partial_run("drop")
     rx = pipe.rx_stats()["rx"]["1/cav_1/feature"]
-    assert "partial" not in rx and all(d is None or deserialize(d, FEATURE_TYPE).missing_ranges == [] for _, d in out)
+    assert "partial" not in rx and all(d is None or deserialize(d, FEATURE_MAP).missing_ranges == [] for _, d in out)
 
 
 def test_backlog_drop_counted():

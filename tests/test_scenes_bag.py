@@ -10,10 +10,8 @@ import pytest
 from v2vlc_core.cli.main import main as cli_main
 from v2vlc_core.errors import BagFormatError
 from v2vlc_core.geometry.poses import pose_to_matrix
+from v2vlc_core.msg_types import DETECTIONS, POINTCLOUD2, VEHICLE_META
 from v2vlc_core.scenes.bag import (
-    DETECTIONS,
-    POINTCLOUD2,
-    VEHICLE_META,
     msg_definition,
     read_scene_bag,
     ros_pose_from_carla,
@@ -21,6 +19,7 @@ from v2vlc_core.scenes.bag import (
 )
 from v2vlc_core.scenes.cooperative import labels_to_boxes
 from v2vlc_core.scenes.opv2v import Scenario, write_cav_frame, write_data_protocol
+from v2vlc_core.topics import vehicle_of
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -203,7 +202,7 @@ def test_replay_plan_of_a_scene_bag(scene):
         assert kinds == ["pose"] * 3 + ["ground_truth"] * 3 + ["lidar/points"] * 3
         assert all(cdr_header_stamp_ns(data) == log_time for _, _, data in items)
     assert cdr_header_stamp_ns(b"\x00\x00\x00") is None and cdr_header_stamp_ns(b"\x00\x00" + b"\x00" * 12) is None
-    assert replay.vehicles_in(frames) == ["-1", "7", "9"] and replay.vehicle_of("/tf") is None
+    assert replay.vehicles_in(frames) == ["-1", "7", "9"] and vehicle_of("/tf") is None and vehicle_of("/cav_7/pose") == "7"
     assert replay.plan_domains([], [], ["7", "9"], 5) == {"7": 5, "9": 5}
     assert replay.plan_domains(["9"], [41], ["7", "9"], 5) == {"9": 41}
     with pytest.raises(ValueError, match=r"vehicles \['3'\] not in"):

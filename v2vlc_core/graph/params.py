@@ -21,13 +21,8 @@ import typing
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, field, fields
 
-#: Message types named in topic specs ("topic=pkg/msg/Type"). Written out here, not imported from
-#: ``scenes.bag`` (which has the last two too), so that ``v2vlc --help`` need not load numpy.
-FEATURE_MAP = "v2vlc_msgs/msg/FeatureMap"
-VEHICLE_META = "v2vlc_msgs/msg/VehicleMeta"
-DETECTIONS = "v2vlc_msgs/msg/Detection3DArray"
-MARKERS = "visualization_msgs/msg/MarkerArray"
-DIAGNOSTICS = "diagnostic_msgs/msg/DiagnosticArray"
+from ..msg_types import DETECTIONS, FEATURE_MAP
+
 #: Field metadata of a mapping whose items are rendered as parameters of their own.
 FLATTEN = "flatten"
 

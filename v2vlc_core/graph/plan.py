@@ -22,13 +22,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from .. import topics
 from ..errors import V2VLCError
+from ..msg_types import DETECTIONS, DIAGNOSTICS, FEATURE_MAP, MARKERS, VEHICLE_META
+from ..topics import FEATURE, POINTS, POSE, vehicle_topic
 from .params import (
-    DETECTIONS,
-    DIAGNOSTICS,
-    FEATURE_MAP,
-    MARKERS,
-    VEHICLE_META,
     CavParams,
     EgoParams,
     LinkParams,
@@ -164,11 +162,11 @@ class GraphPlan:
         endpoint = (f"tcp/127.0.0.1:{self.port}",)
         common = dict(vehicle_id=v, diag_period=0.25, stats_out=str(self.link_stats()[v]))
         if v == self.ego:
-            return LinkParams(forward=(f"/cav_{v}/pose={VEHICLE_META}",),
-                              receive=tuple(f"/cav_{c}/feature={FEATURE_MAP}" for c in self.cavs),
+            return LinkParams(forward=(f"{vehicle_topic(v, POSE)}={VEHICLE_META}",),
+                              receive=tuple(f"{vehicle_topic(c, FEATURE)}={FEATURE_MAP}" for c in self.cavs),
                               listen=endpoint, channel=channel_parameters(self.sc["channel"]), **common)
-        return LinkParams(forward=(f"/cav_{v}/feature={FEATURE_MAP}",),
-                          receive=(f"/cav_{self.ego}/pose={VEHICLE_META}",), connect=endpoint, **common)
+        return LinkParams(forward=(f"{vehicle_topic(v, FEATURE)}={FEATURE_MAP}",),
+                          receive=(f"{vehicle_topic(self.ego, POSE)}={VEHICLE_META}",), connect=endpoint, **common)
 
     def nodes(self) -> list[ProcessSpec]:
         """The processes started together: every link, the CAV nodes, the ego node, the recorder."""
@@ -182,10 +180,10 @@ class GraphPlan:
             vehicle_id=ego, cav_ids=tuple(self.cavs), checkpoint=sc["checkpoint"],
             deadline_s=sc["deadline_s"], strict=bool(sc["strict"]), give_up_s=sc["give_up_s"],
             results_out=str(self.results), status_out=str(status["ego_node"]), threads=threads)))
-        topics = (f"/cav_{ego}/detections={DETECTIONS}", f"/cav_{ego}/markers={MARKERS}",
-                  f"/diagnostics={DIAGNOSTICS}")
+        recorded = (f"{vehicle_topic(ego, topics.DETECTIONS)}={DETECTIONS}",
+                    f"{vehicle_topic(ego, topics.MARKERS)}={MARKERS}", f"/diagnostics={DIAGNOSTICS}")
         specs.append(ProcessSpec("recorder", self.domains[ego], RecorderParams(
-            out=sc["record"], status_out=str(status["recorder"]), topics=topics)))
+            out=sc["record"], status_out=str(status["recorder"]), topics=recorded)))
         return specs
 
     def replay(self) -> ProcessSpec:
@@ -204,8 +202,8 @@ class GraphPlan:
         return ProcessSpec("bag_replay", self.domains[ego], ReplayParams(
             bag=sc["bag"], vehicles=tuple(self.vehicles),
             domains=tuple(self.domains[v] for v in self.vehicles),
-            rate=float(sc["rate"]), frames=self.n_frames, barrier_topics=("lidar/points", "pose"),
-            barrier_counts=(f"/cav_{ego}/pose=2",), barrier_strict=True, barrier_timeout=30.0,
+            rate=float(sc["rate"]), frames=self.n_frames, barrier_topics=(POINTS, POSE),
+            barrier_counts=(f"{vehicle_topic(ego, POSE)}=2",), barrier_strict=True, barrier_timeout=30.0,
             timings_out=str(self.replay_timings), linger=0.5, **pace))
 
     def ready_checks(self) -> list[ReadyCheck]:

@@ -30,8 +30,8 @@ import numpy as np
 from v2vlc_core.channel.link import LinkScheduler, PacketStream, corrupt_feature, stream_rng
 from v2vlc_core.channel.spec import FEATURE_MODES, IDEAL, PACKET, ChannelConfigError, ChannelSpec
 from v2vlc_core.graph.params import LinkParams, declaration
+from v2vlc_core.msg_types import FEATURE_MAP
 
-FEATURE_TYPE = "v2vlc_msgs/msg/FeatureMap"
 DTYPE_SIZES = {"float32": 4, "float16": 2, "uint8": 1}
 LATENCY_WINDOW = 200   # per-stream latencies kept for the percentiles
 
@@ -248,7 +248,7 @@ class ReceivePipeline:
         except Exception:  # noqa: BLE001 - any deserialisation failure is a malformed message
             self.reject("malformed", stream)
             return None
-        if type_name == FEATURE_TYPE:
+        if type_name == FEATURE_MAP:
             reason = "sender_mismatch" if msg.sender_id != sender else feature_check(msg)
             if reason:
                 self.reject(reason, stream)
@@ -276,7 +276,7 @@ class ReceivePipeline:
     def _partial(self, msg, tx, type_name: str, stream: Stream) -> bytes | None:
         """A message with lost fragments: deliver what the receiver reassembled, its missing
         ranges marked in ``missing_ranges`` (relative to ``data``), or None (dropped)."""
-        if self.cfg.partial == "drop" or type_name != FEATURE_TYPE or tx.payload is None:
+        if self.cfg.partial == "drop" or type_name != FEATURE_MAP or tx.payload is None:
             return None
         off = self.ops.data_offset(msg)
         end = off + len(msg.data)

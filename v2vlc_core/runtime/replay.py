@@ -9,13 +9,9 @@ from __future__ import annotations
 import os
 from collections import defaultdict
 
+from ..topics import vehicle_of
+
 ORDER = {"pose": 0, "ground_truth": 1}   # inside a frame; anything else in between; lidar/points last
-
-
-def vehicle_of(topic: str) -> str | None:
-    """``/cav_<id>/...`` -> ``"<id>"``; None for a topic outside the vehicles' namespaces."""
-    first = topic.strip("/").split("/")[0]
-    return first[4:] if first.startswith("cav_") else None
 
 
 def _rank(item) -> tuple:

@@ -26,16 +26,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .. import topics as names
 from ..errors import BagFormatError
 from ..geometry.poses import pose_to_matrix
+from ..msg_types import DETECTIONS, POINTCLOUD2, VEHICLE_META
 from .cooperative import labels_to_boxes
 
 T0_NS = 1_600_000_000 * 10**9  # fixed epoch of the scene timeline (2020-09-13T12:26:40Z)
 PERIOD_NS = 100_000_000  # 10 Hz
 SEPARATOR = "=" * 80
-POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
-VEHICLE_META = "v2vlc_msgs/msg/VehicleMeta"
-DETECTIONS = "v2vlc_msgs/msg/Detection3DArray"
 _PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
                "int32", "uint32", "int64", "uint64", "string", "wstring"}
 _FLOAT32 = 7  # sensor_msgs/PointField FLOAT32
@@ -210,7 +209,7 @@ def _gt_msg(vehicles: dict, lidar_pose, stamp_ns: int, cav_id: int) -> dict:
              "size": {"x": float(b[3]), "y": float(b[4]), "z": float(b[5])},
              "yaw": float(b[6]), "score": 1.0, "class_name": "vehicle", "object_id": int(i)}
             for b, i in zip(boxes, ids)]
-    return {"header": {"stamp": _stamp(stamp_ns), "frame_id": f"cav_{cav_id}_lidar"},
+    return {"header": {"stamp": _stamp(stamp_ns), "frame_id": names.lidar_frame(cav_id)},
             "detections": dets, "ego_id": str(cav_id), "fused_vehicle_ids": [],
             "missing_vehicle_ids": []}
 
@@ -240,9 +239,9 @@ def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd")
         schema_ids = {t: w.register_schema(t, "ros2msg", defs[t].encode()) for t in types}
         channels = {}
         for cav in sc.cav_ids:
-            for suffix, t in (("lidar/points", POINTCLOUD2), ("pose", VEHICLE_META),
-                              ("ground_truth", DETECTIONS)):
-                topic = f"/cav_{cav}/{suffix}"
+            for suffix, t in ((names.POINTS, POINTCLOUD2), (names.POSE, VEHICLE_META),
+                              (names.GROUND_TRUTH, DETECTIONS)):
+                topic = names.vehicle_topic(cav, suffix)
                 meta = {"offered_qos_profiles": QOS_YAML}
                 if hashes[t]:
                     meta["topic_type_hash"] = hashes[t]
@@ -253,17 +252,16 @@ def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd")
             stamp = T0_NS + i * PERIOD_NS
             for cav in sc.cav_ids:
                 fr = sc.read(cav, ts)
-                msgs = (("lidar/points", POINTCLOUD2, _cloud_msg(fr.points, stamp,
-                                                                 f"cav_{cav}_lidar")),
-                        ("pose", VEHICLE_META,
+                msgs = ((names.POINTS, POINTCLOUD2, _cloud_msg(fr.points, stamp, names.lidar_frame(cav))),
+                        (names.POSE, VEHICLE_META,
                          {"header": {"stamp": _stamp(stamp), "frame_id": "world"},
                           "vehicle_id": str(cav), "is_ego": cav == ego,
                           "lidar_pose": [float(v) for v in fr.lidar_pose],
                           "pose": ros_pose_from_carla(fr.lidar_pose)}),
-                        ("ground_truth", DETECTIONS, _gt_msg(fr.vehicles, fr.lidar_pose, stamp,
-                                                             cav)))
+                        (names.GROUND_TRUTH, DETECTIONS, _gt_msg(fr.vehicles, fr.lidar_pose, stamp,
+                                                                  cav)))
                 for suffix, t, msg in msgs:
-                    topic = f"/cav_{cav}/{suffix}"
+                    topic = names.vehicle_topic(cav, suffix)
                     w.add_message(channels[(cav, suffix)], log_time=stamp, publish_time=stamp,
                                   sequence=i, data=encoders[t](msg))
                     counts[topic] += 1

@@ -36,6 +36,7 @@ from v2vlc_msgs.msg import FeatureMap, VehicleMeta
 from v2vlc_core.graph.params import CavParams
 from v2vlc_core.runtime.status import StatusFile, percentiles
 from v2vlc_core.scenes.bag import decode_cloud
+from v2vlc_core.topics import FEATURE, POINTS, POSE, lidar_frame, vehicle_topic
 from v2vlc_ros.convert import feature_msg, stamp_ns
 from v2vlc_ros.node_util import QOS, declare_params, run_node
 
@@ -52,10 +53,10 @@ class CavNode(Node):
         if self.vid == self.ego:
             raise ValueError(f"cav_node: vehicle_id {self.vid!r} is the ego; run ego_node for it")
         dp = self.declare_parameter   # topic names default from the vehicle ids
-        points_topic = str(dp("points_topic", f"/cav_{self.vid}/lidar/points").value)
-        pose_topic = str(dp("pose_topic", f"/cav_{self.vid}/pose").value)
-        ego_pose_topic = str(dp("ego_pose_topic", f"/cav_{self.ego}/pose").value)
-        feature_topic = str(dp("feature_topic", f"/cav_{self.vid}/feature").value)
+        points_topic = str(dp("points_topic", vehicle_topic(self.vid, POINTS)).value)
+        pose_topic = str(dp("pose_topic", vehicle_topic(self.vid, POSE)).value)
+        ego_pose_topic = str(dp("ego_pose_topic", vehicle_topic(self.ego, POSE)).value)
+        feature_topic = str(dp("feature_topic", vehicle_topic(self.vid, FEATURE)).value)
         self.max_pending = p.max_pending
         self.status = StatusFile(p.status_out)
 
@@ -68,7 +69,7 @@ class CavNode(Node):
         model, cfg, _ = load_model(p.checkpoint)
         self.proc = CavProcessor(model, cfg, codec=p.codec)
         warm = self.proc.warm_up()   # before `ready`: the first real scan must not pay for it
-        self.frame_id = f"cav_{self.ego}_lidar"
+        self.frame_id = lidar_frame(self.ego)
 
         self.scans: OrderedDict[int, object] = OrderedDict()
         self.own_pose: OrderedDict[int, object] = OrderedDict()

@@ -54,6 +54,7 @@ from visualization_msgs.msg import MarkerArray
 
 from v2vlc_core.graph.params import EgoParams
 from v2vlc_core.runtime.status import StatusFile, percentiles
+from v2vlc_core.topics import DETECTIONS, FEATURE, MARKERS, POINTS, POSE, lidar_frame, vehicle_topic
 from v2vlc_ros.convert import detections_msg, diagnostics_msg, feature_fields, markers_msg, stamp_ns
 from v2vlc_ros.node_util import QOS, declare_params, run_node
 
@@ -70,10 +71,10 @@ class EgoNode(Node):
         if self.vid in self.cav_ids:
             raise ValueError(f"ego_node: cav_ids {self.cav_ids} contain the ego {self.vid!r}")
         dp = self.declare_parameter   # topic names default from the vehicle id
-        points_topic = str(dp("points_topic", f"/cav_{self.vid}/lidar/points").value)
-        pose_topic = str(dp("pose_topic", f"/cav_{self.vid}/pose").value)
-        det_topic = str(dp("detections_topic", f"/cav_{self.vid}/detections").value)
-        marker_topic = str(dp("markers_topic", f"/cav_{self.vid}/markers").value)
+        points_topic = str(dp("points_topic", vehicle_topic(self.vid, POINTS)).value)
+        pose_topic = str(dp("pose_topic", vehicle_topic(self.vid, POSE)).value)
+        det_topic = str(dp("detections_topic", vehicle_topic(self.vid, DETECTIONS)).value)
+        marker_topic = str(dp("markers_topic", vehicle_topic(self.vid, MARKERS)).value)
         self.status = StatusFile(p.status_out)
 
         import torch
@@ -95,14 +96,14 @@ class EgoNode(Node):
                                   results_out=p.results_out, ego_only_control=p.ego_only_control,
                                   on_error=log.error,
                                   on_reject=lambda text: log.warning(text, throttle_duration_sec=1.0))
-        self.frame_id = f"cav_{self.vid}_lidar"
+        self.frame_id = lidar_frame(self.vid)
 
         self.det_pub = self.create_publisher(Detection3DArray, det_topic, QOS)
         self.marker_pub = self.create_publisher(MarkerArray, marker_topic, QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.subs = [self.create_subscription(PointCloud2, points_topic, self._on_scan, QOS),
                      self.create_subscription(VehicleMeta, pose_topic, self._on_pose, QOS)]
-        self.feature_subs = [self.create_subscription(FeatureMap, f"/cav_{c}/feature",
+        self.feature_subs = [self.create_subscription(FeatureMap, vehicle_topic(c, FEATURE),
                                                       self._on_feature, QOS) for c in self.cav_ids]
         self.timer = self.create_timer(0.005, self._poll)
         self.status_timer = self.create_timer(0.2, lambda: self.status.write(self.stats()))

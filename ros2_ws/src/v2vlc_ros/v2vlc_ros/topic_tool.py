@@ -22,10 +22,9 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from v2vlc_core.msg_types import FEATURE_MAP
 from v2vlc_core.runtime.topic_text import feature_summary, rate_report, to_lines
 from v2vlc_ros.convert import get_message_class
-
-FEATURE_TYPE = "v2vlc_msgs/msg/FeatureMap"
 
 
 class Inspector(Node):
@@ -75,7 +74,7 @@ def cmd_echo(node: Inspector, a) -> int:
     got = [0]
 
     def on_msg(msg):
-        lines = feature_summary(msg) if type_name == FEATURE_TYPE and not a.full else to_lines(msg)
+        lines = feature_summary(msg) if type_name == FEATURE_MAP and not a.full else to_lines(msg)
         print("\n".join(lines) + "\n---", flush=True)
         got[0] += 1
 
