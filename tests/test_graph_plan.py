@@ -88,16 +88,16 @@ def test_processes_and_parameters(tmp_path):
 
 def test_replay_paced_on_the_egos_last_output(tmp_path):
     plan = make_plan(_sc(tmp_path, strict=True, give_up_s=7.0, domains=[4, 5]), ["1", "2"], "1", 4)
-    rep = plan.replay()
+    rep = plan.replays()[0]
     assert rep.name == "bag_replay" and rep.domain == 4 and isinstance(rep.params, ReplayParams)
     p = rep.params
     assert (p.vehicles, p.domains, p.frames, p.rate) == (("1", "2"), (4, 5), 4, 0.0)
     assert (p.pace_topic, p.pace_type, p.pace_domain) == ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", 4)
     assert p.pace_timeout == 37.0   # strict: the give-up + one frame's compute
     assert p.barrier_counts == ("/cav_1/pose=2",) and p.barrier_strict and p.linger == 0.5
-    loose = make_plan(_sc(tmp_path, deadline_s=0.2, domains=[4, 5]), ["1", "2"], "1", 4).replay().params
+    loose = make_plan(_sc(tmp_path, deadline_s=0.2, domains=[4, 5]), ["1", "2"], "1", 4).replays()[0].params
     assert loose.pace_timeout == pytest.approx(30.2)
-    timed = make_plan(_sc(tmp_path, rate=1.0, domains=[4, 5]), ["1", "2"], "1", 4).replay().params
+    timed = make_plan(_sc(tmp_path, rate=1.0, domains=[4, 5]), ["1", "2"], "1", 4).replays()[0].params
     assert timed.rate == 1.0 and timed.pace_topic == "" and timed.pace_domain == -1
 
 
@@ -126,3 +126,35 @@ def test_describe_and_limits(tmp_path):
     assert plan.describe() == ("scenario t: ego 1, CAVs ['2'], domains {'1': 4, '2': 5}, channel {'mode': 'ideal'}"
                                ", 3 frame(s), zenoh port 7447")
     assert plan.run_limit_s() == (10.0 + 30.0) * 3 + 60.0
+
+
+def test_vehicles_as_hosts(tmp_path):
+    """On hosts: every process in its vehicle's namespace, the ego link on the ego's radio
+    address, one replay per vehicle at a common start, and the link simulates only what the
+    kernel does not (the packet loss and the rate are the radio's)."""
+    from dataclasses import replace
+
+    from v2vlc_core.graph.plan import Hosts
+
+    channel = {"mode": "packet", "per": 0.1, "mtu": 1200, "bandwidth_mbps": 12.0}
+    plan = make_plan(_sc(tmp_path, domains=[4, 5, 6], channel=channel), ["1", "2", "3"], "1", 4)
+    hosts = Hosts({v: ("ip", "netns", "exec", f"ns{v}") for v in "123"}, {v: f"10.77.0.{v}" for v in "123"})
+    on = replace(plan, hosts=hosts)
+    for spec in on.nodes():
+        v = spec.name.rsplit("_", 1)[-1] if spec.name != "recorder" else "1"
+        assert spec.command("PY")[:4] == ["ip", "netns", "exec", f"ns{v}"], spec.name
+        assert spec.command("PY")[4:6] == ["PY", "-m"]
+    links = {s.name: s.params for s in on.nodes() if isinstance(s.params, LinkParams)}
+    assert links["v2v_link_1"].listen == ("tcp/10.77.0.1:7447",)
+    assert links["v2v_link_2"].connect == ("tcp/10.77.0.1:7447",)
+    assert links["v2v_link_1"].channel == {"channel": "packet", "mtu": 1200}   # per / rate: the kernel's
+    assert {s.name: s.params for s in plan.nodes()}["v2v_link_1"].channel["per"] == 0.1   # one host: the link's
+    reps = on.replays(start_at_ns=123)
+    assert [r.name for r in reps] == ["bag_replay_1", "bag_replay_2", "bag_replay_3"]
+    assert [r.params.vehicles for r in reps] == [("1",), ("2",), ("3",)]
+    assert [r.params.domains for r in reps] == [(4,), (5,), (6,)]
+    assert {r.params.start_at_ns for r in reps} == {123} and {r.params.rate for r in reps} == {1.0}
+    assert reps[0].params.timings_out and not reps[1].params.timings_out
+    assert reps[0].params.barrier_counts == ("/cav_1/pose=2",) and reps[1].params.barrier_counts == ()
+    assert all(r.params.pace_topic == "" for r in reps)   # no pacing across hosts
+    assert reps[2].command("PY")[:4] == ["ip", "netns", "exec", "ns3"]

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -182,3 +183,60 @@ def test_scenario_that_does_not_fit_the_bag(tmp_path, extra, msg):
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 1 and stderr.startswith(msg), stderr
     assert not (out / "pids.json").exists()
+
+
+def _netns_ready() -> bool:
+    import shutil
+
+    return os.geteuid() == 0 and all(shutil.which(t) for t in ("ip", "tc", "nft"))
+
+
+@pytest.mark.skipif(not _netns_ready(), reason="vehicles as hosts need root, iproute2 and nftables")
+def test_vehicles_as_hosts_run_in_their_namespaces_and_sigterm_removes_them(tmp_path):
+    from v2vlc_core.radio.medium import namespaces
+
+    p, out = _start(tmp_path, {"FAKE_FRAMES": "3", "FAKE_PERIOD": "2"}, netns=True)
+    res = out / "ego_results.jsonl"
+    deadline = time.monotonic() + 60
+    while not (res.exists() and res.read_text().strip()) and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.05)
+    ours = namespaces(f"v2vlc-{p.pid}-")
+    assert len(ours) == 4, ours   # three vehicles and the medium
+    pids = json.loads((out / "pids.json").read_text())
+    ego = next(n for n in pids if n.startswith("ego_node_"))
+    vid = ego.rsplit("_", 1)[1]
+    inside = subprocess.run(["ip", "netns", "pids", f"v2vlc-{p.pid}-{vid}"], capture_output=True, text=True).stdout
+    assert str(pids[ego]) in inside.split() and str(pids[f"bag_replay_{vid}"]) in inside.split()
+    p.send_signal(signal.SIGTERM)
+    stdout, stderr = p.communicate(timeout=30)
+    assert p.returncode == 130 and "network namespaces removed" in stdout, stdout + stderr
+    assert namespaces(f"v2vlc-{p.pid}-") == [] and not _left(out)
+
+
+def test_front_end_passes_stop_signals_on_once(tmp_path):
+    """`v2vlc up`'s front end runs the supervisor in its own session and passes SIGINT, SIGTERM
+    and SIGHUP (as SIGTERM) on to it; a signal to the front end alone stops everything."""
+    child = tmp_path / "child.py"
+    child.write_text(textwrap.dedent("""
+        import signal, sys, time
+        got = []
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, lambda n, f: got.append(signal.Signals(n).name))
+        print("up", flush=True)
+        while not got:
+            time.sleep(0.01)
+        time.sleep(0.3)   # a second forwarded signal would show here
+        print(",".join(got), flush=True)
+    """))
+    front = textwrap.dedent(f"""
+        import subprocess, sys
+        from v2vlc_core.cli.up import wait_forwarding_signals
+        proc = subprocess.Popen([sys.executable, {str(child)!r}], start_new_session=True)
+        sys.exit(wait_forwarding_signals(proc))
+    """)
+    for sig, want in ((signal.SIGINT, "SIGINT"), (signal.SIGTERM, "SIGTERM"), (signal.SIGHUP, "SIGTERM")):
+        p = subprocess.Popen([sys.executable, "-c", front], stdout=subprocess.PIPE, text=True, cwd=str(ROOT))
+        assert p.stdout.readline().strip() == "up"
+        p.send_signal(sig)
+        out, _ = p.communicate(timeout=20)
+        assert p.returncode == 0 and out.strip() == want, (sig, out)

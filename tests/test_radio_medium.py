@@ -112,3 +112,16 @@ def test_sigterm_and_sigkill_leave_nothing_behind(tmp_path):
             assert len(left) == 3
             assert set(left) <= set(remove_stale())
         assert namespaces(f"v2vlc-{p.pid}-") == []
+
+
+def test_split_channel_gives_the_kernel_rate_and_bernoulli_loss_only():
+    from v2vlc_core.radio.medium import split_channel
+
+    radio, link = split_channel({"mode": "packet", "per": 0.2, "bandwidth_mbps": 12.0, "mtu": 1200})
+    assert radio == RadioLink(rate_mbit=12.0, loss=0.2) and link == {"mode": "packet", "mtu": 1200}
+    radio, link = split_channel({"mode": "packet", "loss_model": "gilbert_elliott", "per": 0.2, "ge_p": 0.1})
+    assert radio == RadioLink() and link["per"] == 0.2 and link["ge_p"] == 0.1   # bursts: the link's
+    radio, link = split_channel({"mode": "lossy", "p": 0.5})
+    assert radio == RadioLink() and link == {"mode": "lossy", "p": 0.5}
+    with pytest.raises(NetnsError, match="loss"):
+        split_channel({"mode": "packet", "per": 1.0})

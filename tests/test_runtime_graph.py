@@ -39,7 +39,7 @@ def world(tmp_path_factory):
             "bag": tmp / "scene.mcap", "model": model, "cfg": cfg}
 
 
-def _up(world, name, channel, strict=True, deadline=0.1, frames=None, kill=None, timeout=120):
+def _up(world, name, channel, strict=True, deadline=0.1, frames=None, kill=None, timeout=120, **extra):
     """Run the supervisor on the scene (its own unique domains/port); returns the result JSON."""
     from v2vlc_core.cli.up import load_scenario
 
@@ -48,7 +48,7 @@ def _up(world, name, channel, strict=True, deadline=0.1, frames=None, kill=None,
     yml = tmp / f"{name}.yaml"
     yml.write_text(json.dumps({"scene": str(world["scene"]), "checkpoint": str(world["ckpt"]),
                                "channel": channel, "strict": strict, "deadline_s": deadline,
-                               "give_up_s": 20.0, "domains": doms, "zenoh_port": free_port()}))
+                               "give_up_s": 20.0, "domains": doms, "zenoh_port": free_port(), **extra}))
     sc = load_scenario(yml, frames=frames)
     out = tmp / name
     out.mkdir(exist_ok=True)
@@ -87,9 +87,8 @@ def _offline(world):
     return res, {f["timestamp"]: f for f in frames_to_json(frames)}, frames
 
 
-def test_ideal_strict_graph_equals_offline_eval(world):
-    rc, res, log, out = _up(world, "ideal", {"mode": "ideal"})
-    assert rc == 0, log
+def _assert_equals_offline(world, res):
+    """Every frame's boxes, scores and ground truth and the AP are the offline eval's."""
     off_res, off, _ = _offline(world)
     assert res["frames_out"] == 3 and len(res["frames"]) == 3
     for fr in res["frames"]:
@@ -104,6 +103,12 @@ def test_ideal_strict_graph_equals_offline_eval(world):
                                    np.asarray(o["gt_boxes"]).reshape(-1, 7), atol=1e-5)
     for k in ("ap_30", "ap_50", "ap_70"):
         assert res["ap"][k] == pytest.approx(off_res[k], abs=1e-9)
+
+
+def test_ideal_strict_graph_equals_offline_eval(world):
+    rc, res, log, out = _up(world, "ideal", {"mode": "ideal"})
+    assert rc == 0, log
+    _assert_equals_offline(world, res)
     # the cooperation control through the graph: the ego node's ego-only output is the offline one
     from v2vlc_core.eval.evaluate import evaluate_checkpoint
 
@@ -191,3 +196,38 @@ def test_malformed_features_rejected_and_counted_by_running_ego(world, tmp_path)
     finally:
         procs.stop()
     assert "EGO_NODE_STATS" in procs.log("ego")
+
+
+def _netns_ready() -> bool:
+    import shutil
+
+    return os.geteuid() == 0 and all(shutil.which(t) for t in ("ip", "tc", "nft"))
+
+
+@pytest.mark.skipif(not _netns_ready(), reason="vehicles as hosts need root, iproute2 and nftables")
+def test_vehicles_as_hosts_without_loss_equal_offline_eval(world):
+    """Each vehicle in its own network namespace (the V2V link over the emulated radio, one replay
+    per vehicle in step): with no loss the boxes are exactly the offline ones, and nothing is left."""
+    from v2vlc_core.radio.medium import namespaces
+
+    before = set(namespaces())
+    rc, res, log, out = _up(world, "netns", {"mode": "ideal"}, netns=True, rate=0.5)
+    assert rc == 0, log
+    assert "vehicles as hosts: {" in log and "network namespaces removed" in log
+    _assert_equals_offline(world, res)
+    pids = read_json(out / "pids.json")
+    assert len([n for n in pids if n.startswith("bag_replay_")]) == 3, pids   # each vehicle replays its own
+    assert set(namespaces()) <= before                                         # every namespace removed
+    assert not [n for n, pid in pids.items() if _alive(pid)]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False

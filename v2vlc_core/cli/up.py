@@ -19,6 +19,10 @@ Scenario file keys (see scenarios/demo_3cav.yaml):
 ``frames``      play at most this many frames (0 = all)
 ``domains``     one ROS domain per vehicle (list) or ``auto``; ``zenoh_port``: base port or ``auto``
 ``startup_timeout_s``  how long the graph may take to connect
+``netns``       true: vehicles as hosts - each vehicle's processes in its own network namespace,
+                joined by an emulated radio whose rate (channel.bandwidth_mbps) and Bernoulli
+                datagram loss (channel.per of the packet mode) the kernel applies (root, iproute2,
+                nftables; docs/NETWORK.md); ``--netns`` sets it
 
 Relative paths resolve against the current directory, then against the scenario file's folder.
 """
@@ -36,13 +40,13 @@ CHANNEL_KEYS = spec.KEYS  # the channel schema: v2vlc_core.channel.spec
 KEYS = {"name": str, "bag": str, "scene": str, "ego": (str, int), "vehicles": (list, str),
         "checkpoint": str, "codec": str, "channel": dict, "deadline_s": float, "strict": bool,
         "give_up_s": float, "rate": float, "frames": int, "domains": (list, str), "zenoh_port": (int, str),
-        "startup_timeout_s": float, "threads": int}
+        "startup_timeout_s": float, "threads": int, "netns": bool}
 # the node parameters' defaults are the nodes' (graph.params); a scenario paces its replay on the
 # ego's output by default (rate 0), where bag_replay alone plays at the recorded rate
 DEFAULTS = {"codec": CavParams.codec, "deadline_s": EgoParams.deadline_s, "strict": EgoParams.strict,
             "give_up_s": EgoParams.give_up_s, "rate": 0.0, "frames": ReplayParams.frames,
             "domains": "auto", "zenoh_port": "auto", "startup_timeout_s": 90.0, "vehicles": "auto",
-            "threads": EgoParams.threads}
+            "threads": EgoParams.threads, "netns": False}
 
 
 def _typed(value, want, where: str):
@@ -85,7 +89,7 @@ def _channel(given: dict | None, override: str | None, path) -> dict:
     return ch
 
 
-def load_scenario(path, channel: str | None = None, frames: int | None = None) -> dict:
+def load_scenario(path, channel: str | None = None, frames: int | None = None, netns: bool = False) -> dict:
     """Validate a scenario file (plus command-line overrides) -> the resolved scenario dict.
 
     Raises :class:`ConfigError` naming the file and the key."""
@@ -121,6 +125,12 @@ def load_scenario(path, channel: str | None = None, frames: int | None = None) -
     sc["channel"] = _channel(sc.get("channel"), channel, path)
     if frames is not None:
         sc["frames"] = int(frames)
+    sc["netns"] = bool(sc["netns"] or netns)
+    if sc["netns"]:
+        from ..radio.medium import check_tools, split_channel
+
+        check_tools()                 # before anything starts: root and the tools
+        split_channel(sc["channel"])  # the radio's share of the channel is valid
     for k in ("deadline_s", "give_up_s", "rate", "startup_timeout_s"):
         if sc[k] < 0:
             raise ConfigError(f"{path}: {k} must be >= 0, got {sc[k]}")
@@ -161,16 +171,17 @@ def register(sub):
     p.add_argument("--record", default=None, help="MCAP of the ego outputs (default: next to --json)")
     p.add_argument("--out-dir", default=None, help="logs and intermediate files (default: <json>.d/)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--netns", action="store_true",
+                   help="vehicles as hosts: one network namespace per vehicle over an emulated radio (root)")
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
-    import signal
     import subprocess
 
     from .. import rosenv
 
-    sc = load_scenario(args.scenario, channel=args.channel, frames=args.frames)
+    sc = load_scenario(args.scenario, channel=args.channel, frames=args.frames, netns=args.netns)
     out_json = Path(args.json).resolve()
     out_dir = Path(args.out_dir).resolve() if args.out_dir else out_json.with_suffix(".d")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -182,11 +193,27 @@ def _run(args) -> int:
     resolved.write_text(json.dumps(sc, indent=2))
     env = rosenv.ros_env()
     cmd = rosenv.ros_python_cmd("v2vlc_core.graph.supervisor", ["--resolved", str(resolved)])
-    proc = subprocess.Popen(cmd, env=env)
-    # Ctrl-C reaches the supervisor too (same process group); it shuts the graph down itself
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # its own session: a terminal's Ctrl-C reaches this front end only, which passes each stop
+    # signal on exactly once (a second SIGINT must not cut the supervisor's clean-up short)
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True)
+    return wait_forwarding_signals(proc)
+
+
+#: stop signals the front end passes on to the supervisor (SIGHUP: the terminal went away)
+FORWARDED = {"SIGINT": "SIGINT", "SIGTERM": "SIGTERM", "SIGHUP": "SIGTERM"}
+
+
+def wait_forwarding_signals(proc) -> int:
+    """Wait for ``proc``; SIGINT / SIGTERM / SIGHUP received meanwhile are passed on to it (it
+    stops the graph and exits). Returns its exit code."""
+    import signal
+
+    def forward(signum, _frame):
+        proc.send_signal(getattr(signal, FORWARDED[signal.Signals(signum).name]))
+
+    old = {name: signal.signal(getattr(signal, name), forward) for name in FORWARDED}
     try:
-        rc = proc.wait()
+        return proc.wait()
     finally:
-        signal.signal(signal.SIGINT, old)
-    return rc
+        for name, handler in old.items():
+            signal.signal(getattr(signal, name), handler)

@@ -245,4 +245,5 @@ class ReplayParams:
     frames: int = 0                    # 0 = all
     start_frame: int = 0
     linger: float = 1.0
+    start_at_ns: int = 0               # > 0: play frame 0 at this wall-clock time (replays in step)
     timings_out: str = ""

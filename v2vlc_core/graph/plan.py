@@ -10,6 +10,11 @@ Graph (vehicle ids from the bag; ego E, CAVs k):
               v2v_link k: forwards /cav_k/feature, receives /cav_E/pose
   Zenoh:      the ego link listens on tcp/127.0.0.1:<port>; every CAV link connects to it (star);
               keys ``v2v/<sender>/<topic>``.
+
+With :class:`Hosts` (``v2vlc up --netns``) every vehicle's processes run in its own network
+namespace (``v2vlc_core.radio.medium``): the ego link listens on the ego's radio address, and each
+vehicle replays its own sensors (one bag_replay per vehicle, in step by a common wall-clock start:
+pacing on the ego's output cannot cross hosts).
 """
 
 from __future__ import annotations
@@ -52,6 +57,7 @@ class ProcessSpec:
     name: str
     domain: int
     params: object   # one of the dataclasses of :mod:`v2vlc_core.graph.params`
+    prefix: tuple[str, ...] = ()   # runs the process elsewhere, e.g. in a vehicle's network namespace
 
     @property
     def module(self) -> str:
@@ -60,7 +66,8 @@ class ProcessSpec:
 
     def command(self, python: str = sys.executable) -> list[str]:
         """``python -m <module> --ros-args -r __node:=<name> -p ...``."""
-        return [python, "-m", self.module, "--ros-args", "-r", f"__node:={self.name}", *ros_args(self.params)]
+        return [*self.prefix, python, "-m", self.module, "--ros-args", "-r", f"__node:={self.name}",
+                *ros_args(self.params)]
 
 
 @dataclass(frozen=True)
@@ -120,6 +127,25 @@ def choose_domains(sc: Mapping, vehicles: list[str], pid: int) -> dict[str, int]
 
 
 @dataclass(frozen=True)
+class Hosts:
+    """Vehicles as hosts: per vehicle the command prefix that runs a process on it (its network
+    namespace) and its address on the radio."""
+
+    prefix: Mapping[str, tuple[str, ...]]
+    address: Mapping[str, str]
+
+    @classmethod
+    def of(cls, medium) -> Hosts:
+        """The hosts of a ``radio.medium.RadioMedium``."""
+        return cls({v: tuple(medium.exec_prefix(v)) for v in medium.vehicles},
+                   {v: medium.address(v) for v in medium.vehicles})
+
+
+#: seconds from starting the replays to their common first frame (start-up and the barrier)
+REPLAY_START_S = 4.0
+
+
+@dataclass(frozen=True)
 class GraphPlan:
     """Everything the supervisor starts for one resolved scenario ``sc`` (see the module doc)."""
 
@@ -129,6 +155,7 @@ class GraphPlan:
     domains: dict[str, int]
     port: int
     n_frames: int
+    hosts: Hosts | None = None   # None: every process on this host's loopback
 
     @property
     def ego(self) -> str:
@@ -158,13 +185,21 @@ class GraphPlan:
         return self.out / "replay_timings.json"
 
     # ------------------------------------------------------------------ processes
+    def _on(self, v: str) -> dict:
+        """ProcessSpec keywords that put a process on vehicle ``v``'s host."""
+        if self.hosts is None:
+            return {}
+        # DDS stays on each host's loopback (rosenv's LOCALHOST discovery range): only Zenoh uses the radio
+        return {"prefix": tuple(self.hosts.prefix[v])}
+
     def _link(self, v: str) -> LinkParams:
-        endpoint = (f"tcp/127.0.0.1:{self.port}",)
+        address = "127.0.0.1" if self.hosts is None else self.hosts.address[self.ego]
+        endpoint = (f"tcp/{address}:{self.port}",)
         common = dict(vehicle_id=v, diag_period=0.25, stats_out=str(self.link_stats()[v]))
         if v == self.ego:
             return LinkParams(forward=(f"{vehicle_topic(v, POSE)}={VEHICLE_META}",),
                               receive=tuple(f"{vehicle_topic(c, FEATURE)}={FEATURE_MAP}" for c in self.cavs),
-                              listen=endpoint, channel=channel_parameters(self.sc["channel"]), **common)
+                              listen=endpoint, channel=channel_parameters(self.link_channel()), **common)
         return LinkParams(forward=(f"{vehicle_topic(v, FEATURE)}={FEATURE_MAP}",),
                           receive=(f"{vehicle_topic(self.ego, POSE)}={VEHICLE_META}",), connect=endpoint, **common)
 
@@ -172,39 +207,63 @@ class GraphPlan:
         """The processes started together: every link, the CAV nodes, the ego node, the recorder."""
         sc, ego, status = self.sc, self.ego, self.node_status()
         threads = sc.get("threads", EgoParams.threads)
-        specs = [ProcessSpec(f"v2v_link_{v}", self.domains[v], self._link(v)) for v in self.vehicles]
+        specs = [ProcessSpec(f"v2v_link_{v}", self.domains[v], self._link(v), **self._on(v)) for v in self.vehicles]
         specs += [ProcessSpec(f"cav_node_{v}", self.domains[v], CavParams(
             vehicle_id=v, ego_id=ego, checkpoint=sc["checkpoint"], codec=sc["codec"],
-            status_out=str(status[f"cav_node_{v}"]), threads=threads)) for v in self.cavs]
+            status_out=str(status[f"cav_node_{v}"]), threads=threads), **self._on(v)) for v in self.cavs]
         specs.append(ProcessSpec(f"ego_node_{ego}", self.domains[ego], EgoParams(
             vehicle_id=ego, cav_ids=tuple(self.cavs), checkpoint=sc["checkpoint"],
             deadline_s=sc["deadline_s"], strict=bool(sc["strict"]), give_up_s=sc["give_up_s"],
-            results_out=str(self.results), status_out=str(status["ego_node"]), threads=threads)))
+            results_out=str(self.results), status_out=str(status["ego_node"]), threads=threads),
+            **self._on(ego)))
         recorded = (f"{vehicle_topic(ego, topics.DETECTIONS)}={DETECTIONS}",
                     f"{vehicle_topic(ego, topics.MARKERS)}={MARKERS}", f"/diagnostics={DIAGNOSTICS}")
         specs.append(ProcessSpec("recorder", self.domains[ego], RecorderParams(
-            out=sc["record"], status_out=str(status["recorder"]), topics=recorded)))
+            out=sc["record"], status_out=str(status["recorder"]), topics=recorded), **self._on(ego)))
         return specs
 
-    def replay(self) -> ProcessSpec:
-        """bag_replay, started once the graph is ready. With rate 0 it is paced on the ego's LAST
-        output of a frame (its DiagnosticArray, stamped with the scan stamp), not on the
+    def replay_rate(self) -> float:
+        """The replay rate: the scenario's; on hosts a rate of 0 (paced on the ego's output, which
+        cannot cross hosts) becomes the recorded rate."""
+        rate = float(self.sc["rate"])
+        return 1.0 if self.hosts is not None and rate == 0.0 else rate
+
+    def replays(self, start_at_ns: int = 0) -> list[ProcessSpec]:
+        """The bag replays, started once the graph is ready; the ego's first (the supervisor
+        follows it). On one host: one bag_replay for every vehicle. With rate 0 it is paced on the
+        ego's LAST output of a frame (its DiagnosticArray, stamped with the scan stamp), not on the
         detections: pacing on those sent the next scan while the ego was still publishing markers
         and diagnostics, and the scan waited for it (measured ~25 ms of the e2e latency). The
-        links' own diagnostics carry wall-clock stamps and never match."""
+        links' own diagnostics carry wall-clock stamps and never match. On hosts: one replay per
+        vehicle, in its namespace, all starting at ``start_at_ns``."""
         sc, ego = self.sc, self.ego
-        pace = {}
-        if float(sc["rate"]) == 0.0:
-            # the slowest legitimate wait for one frame: strict give-up (or deadline) plus compute
-            wait = float(sc["give_up_s"]) if sc["strict"] else float(sc["deadline_s"])
-            pace = dict(pace_topic="/diagnostics", pace_type=DIAGNOSTICS, pace_domain=self.domains[ego],
-                        pace_timeout=wait + FRAME_SLACK_S)
-        return ProcessSpec("bag_replay", self.domains[ego], ReplayParams(
-            bag=sc["bag"], vehicles=tuple(self.vehicles),
-            domains=tuple(self.domains[v] for v in self.vehicles),
-            rate=float(sc["rate"]), frames=self.n_frames, barrier_topics=(POINTS, POSE),
-            barrier_counts=(f"{vehicle_topic(ego, POSE)}=2",), barrier_strict=True, barrier_timeout=30.0,
-            timings_out=str(self.replay_timings), linger=0.5, **pace))
+        common = dict(bag=sc["bag"], rate=self.replay_rate(), frames=self.n_frames, barrier_topics=(POINTS, POSE),
+                      barrier_strict=True, barrier_timeout=30.0, linger=0.5)
+        ego_barrier = (f"{vehicle_topic(ego, POSE)}=2",)   # the ego node and the ego's link
+        if self.hosts is None:
+            pace = {}
+            if common["rate"] == 0.0:
+                # the slowest legitimate wait for one frame: strict give-up (or deadline) plus compute
+                wait = float(sc["give_up_s"]) if sc["strict"] else float(sc["deadline_s"])
+                pace = dict(pace_topic="/diagnostics", pace_type=DIAGNOSTICS, pace_domain=self.domains[ego],
+                            pace_timeout=wait + FRAME_SLACK_S)
+            return [ProcessSpec("bag_replay", self.domains[ego], ReplayParams(
+                vehicles=tuple(self.vehicles), domains=tuple(self.domains[v] for v in self.vehicles),
+                barrier_counts=ego_barrier, timings_out=str(self.replay_timings), **common, **pace))]
+        return [ProcessSpec(f"bag_replay_{v}", self.domains[v], ReplayParams(
+            vehicles=(v,), domains=(self.domains[v],), start_at_ns=start_at_ns,
+            barrier_counts=ego_barrier if v == ego else (),
+            timings_out=str(self.replay_timings) if v == ego else "", **common), **self._on(v))
+            for v in self.vehicles]
+
+    def link_channel(self) -> dict:
+        """The channel the ego's link simulates: all of the scenario's on one host; on hosts what
+        the kernel does not already do on the radio (:func:`v2vlc_core.radio.medium.split_channel`)."""
+        if self.hosts is None:
+            return dict(self.sc["channel"])
+        from ..radio.medium import split_channel
+
+        return split_channel(self.sc["channel"])[1]
 
     def ready_checks(self) -> list[ReadyCheck]:
         """Ready = every link has its Zenoh peer(s) (the ego's: every CAV) and every node says so."""
@@ -219,8 +278,9 @@ class GraphPlan:
 
     def describe(self) -> str:
         """The first progress line of a run."""
+        where = "" if self.hosts is None else f", vehicles as hosts {dict(self.hosts.address)}"
         return (f"scenario {self.sc['name']}: ego {self.ego}, CAVs {self.cavs}, domains {self.domains}, "
-                f"channel {self.sc['channel']}, {self.n_frames} frame(s), zenoh port {self.port}")
+                f"channel {self.sc['channel']}, {self.n_frames} frame(s), zenoh port {self.port}{where}")
 
 
 def make_plan(sc: Mapping, in_bag: list[str], bag_ego: str, n_timestamps: int, *,

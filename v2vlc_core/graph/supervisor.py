@@ -15,19 +15,28 @@ This module imports no ROS package: the nodes it starts need the ROS environment
 inherit. Run through ``v2vlc up`` (which validates the scenario file), or directly:
 ``python -m v2vlc_core.graph.supervisor --resolved <scenario.resolved.json>`` under
 ``v2vlc_core.rosenv``.
+
+With ``netns: true`` (``v2vlc up --netns``) the vehicles are hosts: a
+:class:`~v2vlc_core.radio.medium.RadioMedium` gives each its own network namespace before any
+process starts (the kernel applies the radio's rate and datagram loss,
+``radio.medium.split_channel``), every process of a vehicle runs in it, and it is removed after
+the processes are stopped, on every way out.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
-from .plan import GraphPlan, PlanError, make_plan
+from ..errors import V2VLCError
+from .plan import REPLAY_START_S, GraphPlan, Hosts, PlanError, make_plan
 from .processes import Proc, ProcessGroup, wait_ready
 from .results import ResultsTail, progress_line, summarise_run, summary_lines, write_summary
 
@@ -59,6 +68,7 @@ class Supervisor:
         self.progress = bool(sc.get("progress", True))
         self.plan: GraphPlan | None = None
         self.bag = None
+        self.medium = None   # the radio.medium.RadioMedium of a run with vehicles as hosts
 
     def say(self, text: str) -> None:
         """A progress line (unless the run is quiet)."""
@@ -71,6 +81,18 @@ class Supervisor:
         self.plan = make_plan(self.sc, [str(c) for c in self.bag.cav_ids], str(self.bag.ego_id),
                               len(self.bag.timestamps))
         return self.plan
+
+    def make_hosts(self) -> None:
+        """Vehicles as hosts: the namespaces, and the plan's processes put on them."""
+        from ..radio.medium import RadioMedium, remove_stale, split_channel
+
+        gone = remove_stale()
+        if gone:
+            self.say(f"removed {len(gone)} namespace(s) of runs that were killed: {gone}")
+        radio, _ = split_channel(self.sc["channel"])
+        self.medium = RadioMedium(self.plan.vehicles, radio).up()
+        self.plan = replace(self.plan, hosts=Hosts.of(self.medium))
+        self.say(f"vehicles as hosts: {dict(self.plan.hosts.address)}, radio {radio}")
 
     def _follow(self, rep: Proc, tail: ResultsTail) -> None:
         """Until every frame is out (progress line per frame), the time limit passes, or the
@@ -100,7 +122,8 @@ class Supervisor:
         t_ready = time.monotonic()
         self.say(f"graph connected in {t_ready - t0:.1f} s; replay starts")
         time.sleep(DECLARE_S)
-        rep = self.group.start(plan.replay())
+        start_at = time.time_ns() + int(REPLAY_START_S * 1e9) if plan.hosts is not None else 0
+        rep, *_ = [self.group.start(spec) for spec in plan.replays(start_at)]
         self._follow(rep, tail)
         t_run = time.monotonic() - t_ready
         try:
@@ -123,26 +146,44 @@ class Supervisor:
         tail = ResultsTail(plan.results)
         rc, t_run = 0, 0.0
         try:
+            if self.sc.get("netns"):
+                self.make_hosts()
             t_run = self._run_graph(t0, tail)
         except KeyboardInterrupt:
             self.say("interrupted: shutting down")
             rc = 130
-        except (RuntimeError, SystemExit) as exc:
+        except (RuntimeError, SystemExit, V2VLCError) as exc:
             print(f"v2vlc up: error: {exc}", file=sys.stderr)
             rc = 1
         finally:
             codes = self.group.stop_all()
             self.say(f"stopped: {codes}")
+            if self.medium is not None:
+                self.medium.down()
+                self.say("network namespaces removed")
         if rc in (0, 130):
-            summary = summarise_run(self.sc, plan, self.bag, tail.read(), codes, t_run)
+            summary = summarise_run(self.sc, self.plan, self.bag, tail.read(), codes, t_run)
             write_summary(summary, self.sc["json"])
             for line in summary_lines(summary, self.sc["json"]):
                 self.say(line)
-            if rc == 0 and summary["frames_out"] < plan.n_frames:
-                print(f"v2vlc up: error: {summary['frames_out']} of {plan.n_frames} frames produced",
+            if rc == 0 and summary["frames_out"] < self.plan.n_frames:
+                print(f"v2vlc up: error: {summary['frames_out']} of {self.plan.n_frames} frames produced",
                       file=sys.stderr)
                 rc = 1
         return rc
+
+
+def stop_with_parent() -> None:
+    """Linux: have the kernel send this process SIGTERM when its parent dies, so a front end
+    killed with SIGKILL still gets its graph stopped (and the namespaces removed). Elsewhere a
+    no-op."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
 
 
 def main(argv=None) -> int:
@@ -160,6 +201,10 @@ def main(argv=None) -> int:
     # explicitly: a process started in the background by a non-interactive shell (`v2vlc up ... &`
     # in a script, CI) inherits SIGINT as ignored, and Ctrl-C / kill -INT would not stop the graph
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    parent = os.getppid()
+    stop_with_parent()
+    if os.getppid() != parent:   # the parent died before the kernel was told
+        return 130
     return sup.run()
 
 

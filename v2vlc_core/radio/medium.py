@@ -66,6 +66,21 @@ class RadioLink:
             raise NetnsError(f"radio: delay_ms must be >= 0, got {self.delay_ms}")
 
 
+def split_channel(channel: dict) -> tuple[RadioLink, dict]:
+    """A scenario's channel section (``channel.spec`` keys) split between the kernel and the link
+    when vehicles are hosts: the radio takes the rate (``bandwidth_mbps``) and the packet mode's
+    Bernoulli datagram loss (``per``), which the link then no longer simulates, so nothing is
+    applied twice; the feature-level channels (lossy, ch_lossy), delays and the packet mode's
+    fragmenting and partial delivery stay with the link. Gilbert-Elliott bursts would need netem
+    on the radio: they stay simulated by the link."""
+    link = dict(channel)
+    rate = float(link.pop("bandwidth_mbps", 0.0) or 0.0)
+    loss = 0.0
+    if link.get("mode") == "packet" and link.get("loss_model", "bernoulli") == "bernoulli":
+        loss = float(link.pop("per", 0.0) or 0.0)
+    return RadioLink(rate_mbit=rate or None, loss=loss), link
+
+
 def check_tools() -> None:
     """Raise :class:`NetnsError` saying what is missing: root (CAP_NET_ADMIN) and the tools."""
     missing = sorted({pkg for tool, pkg in TOOLS.items() if shutil.which(tool) is None})

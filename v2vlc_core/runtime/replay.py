@@ -80,6 +80,19 @@ def rate_wait(t_wall0: float, t_log0: int, log_time: int, rate: float, now: floa
     return max(0.0, t_wall0 + (log_time - t_log0) / 1e9 / rate - now)
 
 
+def wait_until_wall(start_at_ns: int, now_ns: int, sleep) -> float:
+    """Sleep until wall-clock ``start_at_ns`` (0: no wait); returns how late ``now_ns`` already was
+    (seconds, 0 when on time). Replays in different processes share the host's clock, so a common
+    start time keeps them in step without a message between them."""
+    if start_at_ns <= 0:
+        return 0.0
+    wait_s = (start_at_ns - now_ns) / 1e9
+    if wait_s > 0:
+        sleep(wait_s)
+        return 0.0
+    return -wait_s
+
+
 def topics_of(frames, domain_of: dict) -> dict[str, tuple[str, str]]:
     """``{topic: (type_name, vehicle)}`` of the topics in ``frames`` of the vehicles in ``domain_of``."""
     out = {}
