@@ -149,12 +149,27 @@ def test_vehicles_as_hosts(tmp_path):
     assert links["v2v_link_2"].connect == ("tcp/10.77.0.1:7447",)
     assert links["v2v_link_1"].channel == {"channel": "packet", "mtu": 1200}   # per / rate: the kernel's
     assert {s.name: s.params for s in plan.nodes()}["v2v_link_1"].channel["per"] == 0.1   # one host: the link's
-    reps = on.replays(start_at_ns=123)
+    reps = on.replays()
     assert [r.name for r in reps] == ["bag_replay_1", "bag_replay_2", "bag_replay_3"]
     assert [r.params.vehicles for r in reps] == [("1",), ("2",), ("3",)]
     assert [r.params.domains for r in reps] == [(4,), (5,), (6,)]
-    assert {r.params.start_at_ns for r in reps} == {123} and {r.params.rate for r in reps} == {1.0}
+    assert {r.params.sync_dir for r in reps} == {str(tmp_path / "replay_sync")} and {r.params.sync_count for r in reps} == {3}
+    assert {r.params.rate for r in reps} == {1.0}
     assert reps[0].params.timings_out and not reps[1].params.timings_out
     assert reps[0].params.barrier_counts == ("/cav_1/pose=2",) and reps[1].params.barrier_counts == ()
     assert all(r.params.pace_topic == "" for r in reps)   # no pacing across hosts
     assert reps[2].command("PY")[:4] == ["ip", "netns", "exec", "ns3"]
+
+
+def test_features_travel_as_datagrams_between_hosts(tmp_path):
+    from dataclasses import replace
+
+    from v2vlc_core.graph.plan import Hosts
+
+    plan = make_plan(_sc(tmp_path, domains=[4, 5]), ["1", "2"], "1", 4)
+    links = {s.name: s.params for s in plan.nodes() if isinstance(s.params, LinkParams)}
+    assert links["v2v_link_1"].udp_listen == "" and links["v2v_link_2"].udp_send == ()   # one host: Zenoh
+    hosts = Hosts({v: () for v in "12"}, {"1": "10.77.0.1", "2": "10.77.0.2"})
+    links = {s.name: s.params for s in replace(plan, hosts=hosts).nodes() if isinstance(s.params, LinkParams)}
+    assert links["v2v_link_1"].udp_listen == "10.77.0.1:7448"
+    assert links["v2v_link_2"].udp_send == ("10.77.0.1:7448",)

@@ -231,3 +231,20 @@ def _alive(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] != "Z"
     except OSError:
         return False
+
+
+@pytest.mark.skipif(not _netns_ready(), reason="vehicles as hosts need root, iproute2 and nftables")
+def test_vehicles_as_hosts_over_a_lossy_radio(world):
+    """12 Mbit/s and 10 % datagram loss applied by the kernel: the features cross as best-effort
+    datagrams, arrive with lost fragments (missing ranges marked, not retransmitted), are still
+    fused, and every scan is answered."""
+    rc, res, log, out = _up(world, "netns_loss", {"mode": "packet", "per": 0.1, "bandwidth_mbps": 12.0},
+                            netns=True, rate=0.5, strict=False, deadline=0.4)
+    assert rc == 0, log
+    assert "RadioLink(rate_mbit=12.0, loss=0.1" in log
+    assert res["frames_out"] == 3
+    ego_link = res["links"][res["ego_id"]]
+    rx = [d for name, d in ego_link["rx"].items() if name.endswith("/feature")]
+    assert len(rx) == 2 and ego_link["udp"]["datagrams_in"] > 0
+    assert sum(d.get("fragments_lost", 0) for d in rx) > 0 and sum(d.get("partial", 0) for d in rx) > 0
+    assert any(len(fr["fused_ids"]) > 1 for fr in res["frames"])   # partial features are fused

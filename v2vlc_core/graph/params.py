@@ -168,6 +168,9 @@ class LinkParams:
     diag_period: float = 1.0
     stats_out: str = ""
     queue_size: int = 16
+    udp_listen: str = ""               # "ADDRESS:PORT": channel topics arrive as datagrams (radio path)
+    udp_send: tuple[str, ...] = ()     # "ADDRESS:PORT"s the forwarded channel topics go to as datagrams
+    udp_deadline_s: float = 0.25       # a datagram message goes out this long after its first fragment
     #: the channel model on the receiving side, the link's parameter names (``channel`` = mode);
     #: empty: the link's own defaults (ideal). See :func:`channel_parameters`.
     channel: Mapping = field(default_factory=dict, metadata={FLATTEN: True})
@@ -245,5 +248,6 @@ class ReplayParams:
     frames: int = 0                    # 0 = all
     start_frame: int = 0
     linger: float = 1.0
-    start_at_ns: int = 0               # > 0: play frame 0 at this wall-clock time (replays in step)
+    sync_dir: str = ""                 # replays in step: each says ready here, all start together
+    sync_count: int = 0                # how many replays share sync_dir
     timings_out: str = ""

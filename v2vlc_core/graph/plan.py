@@ -11,6 +11,10 @@ Graph (vehicle ids from the bag; ego E, CAVs k):
   Zenoh:      the ego link listens on tcp/127.0.0.1:<port>; every CAV link connects to it (star);
               keys ``v2v/<sender>/<topic>``.
 
+With :class:`Hosts` the features leave Zenoh: each CAV link sends them as best-effort UDP
+datagrams (one fragment each, ``link.udp``) to the ego's radio address, port <port> + 1, where the
+ego link reassembles them with their missing ranges; poses and the connection stay on Zenoh.
+
 With :class:`Hosts` (``v2vlc up --netns``) every vehicle's processes run in its own network
 namespace (``v2vlc_core.radio.medium``): the ego link listens on the ego's radio address, and each
 vehicle replays its own sensors (one bag_replay per vehicle, in step by a common wall-clock start:
@@ -141,8 +145,6 @@ class Hosts:
                    {v: medium.address(v) for v in medium.vehicles})
 
 
-#: seconds from starting the replays to their common first frame (start-up and the barrier)
-REPLAY_START_S = 4.0
 
 
 @dataclass(frozen=True)
@@ -196,6 +198,10 @@ class GraphPlan:
         address = "127.0.0.1" if self.hosts is None else self.hosts.address[self.ego]
         endpoint = (f"tcp/{address}:{self.port}",)
         common = dict(vehicle_id=v, diag_period=0.25, stats_out=str(self.link_stats()[v]))
+        if self.hosts is not None:
+            # on the radio, features travel as best-effort datagrams (link.udp), the rest over Zenoh
+            radio = f"{address}:{self.port + 1}"
+            common.update({"udp_listen": radio} if v == self.ego else {"udp_send": (radio,)})
         if v == self.ego:
             return LinkParams(forward=(f"{vehicle_topic(v, POSE)}={VEHICLE_META}",),
                               receive=tuple(f"{vehicle_topic(c, FEATURE)}={FEATURE_MAP}" for c in self.cavs),
@@ -228,14 +234,14 @@ class GraphPlan:
         rate = float(self.sc["rate"])
         return 1.0 if self.hosts is not None and rate == 0.0 else rate
 
-    def replays(self, start_at_ns: int = 0) -> list[ProcessSpec]:
+    def replays(self) -> list[ProcessSpec]:
         """The bag replays, started once the graph is ready; the ego's first (the supervisor
         follows it). On one host: one bag_replay for every vehicle. With rate 0 it is paced on the
         ego's LAST output of a frame (its DiagnosticArray, stamped with the scan stamp), not on the
         detections: pacing on those sent the next scan while the ego was still publishing markers
         and diagnostics, and the scan waited for it (measured ~25 ms of the e2e latency). The
         links' own diagnostics carry wall-clock stamps and never match. On hosts: one replay per
-        vehicle, in its namespace, all starting at ``start_at_ns``."""
+        vehicle, in its namespace, all starting together after their barriers (``sync_dir``)."""
         sc, ego = self.sc, self.ego
         common = dict(bag=sc["bag"], rate=self.replay_rate(), frames=self.n_frames, barrier_topics=(POINTS, POSE),
                       barrier_strict=True, barrier_timeout=30.0, linger=0.5)
@@ -251,7 +257,8 @@ class GraphPlan:
                 vehicles=tuple(self.vehicles), domains=tuple(self.domains[v] for v in self.vehicles),
                 barrier_counts=ego_barrier, timings_out=str(self.replay_timings), **common, **pace))]
         return [ProcessSpec(f"bag_replay_{v}", self.domains[v], ReplayParams(
-            vehicles=(v,), domains=(self.domains[v],), start_at_ns=start_at_ns,
+            vehicles=(v,), domains=(self.domains[v],), sync_dir=str(self.out / "replay_sync"),
+            sync_count=len(self.vehicles),
             barrier_counts=ego_barrier if v == ego else (),
             timings_out=str(self.replay_timings) if v == ego else "", **common), **self._on(v))
             for v in self.vehicles]

@@ -36,7 +36,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..errors import V2VLCError
-from .plan import REPLAY_START_S, GraphPlan, Hosts, PlanError, make_plan
+from .plan import GraphPlan, Hosts, PlanError, make_plan
 from .processes import Proc, ProcessGroup, wait_ready
 from .results import ResultsTail, progress_line, summarise_run, summary_lines, write_summary
 
@@ -122,8 +122,7 @@ class Supervisor:
         t_ready = time.monotonic()
         self.say(f"graph connected in {t_ready - t0:.1f} s; replay starts")
         time.sleep(DECLARE_S)
-        start_at = time.time_ns() + int(REPLAY_START_S * 1e9) if plan.hosts is not None else 0
-        rep, *_ = [self.group.start(spec) for spec in plan.replays(start_at)]
+        rep, *_ = [self.group.start(spec) for spec in plan.replays()]
         self._follow(rep, tail)
         t_run = time.monotonic() - t_ready
         try:

@@ -27,9 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from v2vlc_core.channel.link import LinkScheduler, PacketStream, corrupt_feature, stream_rng
+from v2vlc_core.channel.link import LinkScheduler, PacketStream, Transmission, corrupt_feature, stream_rng
 from v2vlc_core.channel.spec import FEATURE_MODES, IDEAL, PACKET, ChannelConfigError, ChannelSpec
 from v2vlc_core.graph.params import LinkParams, declaration
+from v2vlc_core.link.udp import parse_endpoint
 from v2vlc_core.msg_types import FEATURE_MAP
 
 DTYPE_SIZES = {"float32": 4, "float16": 2, "uint8": 1}
@@ -103,6 +104,9 @@ class LinkConfig:
     diag_period: float
     stats_out: str
     queue_size: int
+    udp_listen: str             # "ADDRESS:PORT": receive channel topics as datagrams here ("" = no)
+    udp_send: tuple             # "ADDRESS:PORT"s: send forwarded channel topics as datagrams there
+    udp_deadline_s: float       # a datagram message goes out this long after its first fragment
 
     @classmethod
     def from_values(cls, vehicle_id, values: dict, channel: dict) -> LinkConfig:
@@ -120,11 +124,20 @@ class LinkConfig:
                 raise ChannelConfigError(f"receive topic {topic!r}: '*' must be a whole name chunk")
             receive.append((topic, type_name))
         v = {**declaration(LinkParams), **values}
+        udp_send = tuple(e for e in v["udp_send"] if e)
+        for e in (*udp_send, *([v["udp_listen"]] if v["udp_listen"] else [])):
+            try:
+                parse_endpoint(e)
+            except ValueError as exc:
+                raise ChannelConfigError(f"udp_listen / udp_send: {exc}") from None
+        if not float(v["udp_deadline_s"]) > 0:
+            raise ChannelConfigError(f"udp_deadline_s must be > 0, got {v['udp_deadline_s']}")
         return cls(vid, str(v["key_prefix"]).strip("/"),
                    tuple(parse_topic_spec(s) for s in v["forward"] if s), tuple(receive),
                    tuple(e for e in v["listen"] if e), tuple(e for e in v["connect"] if e),
                    frozenset(t for t in v["channel_types"] if t), ChannelSpec.from_values(channel),
-                   float(v["diag_period"]), str(v["stats_out"]), int(v["queue_size"]))
+                   float(v["diag_period"]), str(v["stats_out"]), int(v["queue_size"]),
+                   str(v["udp_listen"]), udp_send, float(v["udp_deadline_s"]))
 
 
 @dataclass
@@ -209,8 +222,26 @@ class ReceivePipeline:
                 self.streams[key] = Stream(self.cfg, stream_rng(self.cfg.seed, sender, topic))
             return self.streams[key]
 
-    def process(self, key: str, payload: bytes, att_raw: bytes, t_recv_ns: int = 0) -> Delivery | None:
-        """One received sample -> a :class:`Delivery`, or None (rejected or lost; counted)."""
+    def received_item(self, r, t_recv_ns: int) -> tuple | None:
+        """The :meth:`process` arguments of a message that came over the best-effort datagram
+        path (``link.udp.Received``: what arrived, with its missing ranges), or None when its
+        topic is not received here (counted)."""
+        try:
+            sender, topic = key_to_sender_topic(self.prefix, r.key)
+        except ValueError:
+            self.reject("bad_key")
+            return None
+        type_name = self.match(topic)
+        if type_name is None:
+            self.reject("unknown_topic")
+            return None
+        return (r.key, r.tx.payload, make_attachment(type_name, r.seq, r.t_send_ns, sender), t_recv_ns, r.tx)
+
+    def process(self, key: str, payload: bytes, att_raw: bytes, t_recv_ns: int = 0,
+                tx: Transmission | None = None) -> Delivery | None:
+        """One received sample -> a :class:`Delivery`, or None (rejected or lost; counted).
+        ``tx``: what a real best-effort transport delivered (fragments, missing ranges); then the
+        simulated packet channel is not applied on top."""
         try:
             sender, topic = key_to_sender_topic(self.prefix, key)
         except ValueError:
@@ -222,11 +253,14 @@ class ReceivePipeline:
             return None
         stream = self._stream(sender, topic)
         self._count(stream, received=1, bytes_in=len(payload))
-        checked = self._validate(stream, sender, type_name, payload, att_raw)
+        if tx is not None:
+            self._count(stream, fragments=tx.n_fragments, fragments_lost=tx.n_lost)
+        checked = self._validate(stream, sender, type_name, payload, att_raw,
+                                 partial=tx is not None and not tx.complete)
         if checked is None:
             return None
         msg, seq, t_send = checked
-        data, wire = self._channel(stream, msg, type_name, payload, seq)
+        data, wire = self._channel(stream, msg, type_name, payload, seq, tx)
         if data is None:
             self._count(stream, lost=1)
             return None
@@ -236,8 +270,10 @@ class ReceivePipeline:
             return None
         return Delivery(deliver_at, topic, data, stream, t_send)
 
-    def _validate(self, stream: Stream, sender: str, type_name: str, payload: bytes, att_raw: bytes):
-        """(message, seq, send time) of a well-formed sample; None when rejected."""
+    def _validate(self, stream: Stream, sender: str, type_name: str, payload: bytes, att_raw: bytes,
+                  partial: bool = False):
+        """(message, seq, send time) of a well-formed sample; None when rejected (or, for a
+        ``partial`` message whose lost bytes make it unreadable, lost)."""
         try:
             seq, t_send = parse_attachment(att_raw, type_name)
         except ValueError:
@@ -246,7 +282,10 @@ class ReceivePipeline:
         try:
             msg = self.ops.deserialize(payload, type_name)
         except Exception:  # noqa: BLE001 - any deserialisation failure is a malformed message
-            self.reject("malformed", stream)
+            if partial:   # the lost bytes hit the message's header: nothing to deliver
+                self._count(stream, lost=1, lost_header=1)
+            else:
+                self.reject("malformed", stream)
             return None
         if type_name == FEATURE_MAP:
             reason = "sender_mismatch" if msg.sender_id != sender else feature_check(msg)
@@ -258,8 +297,14 @@ class ReceivePipeline:
         stream.last_seq = seq
         return msg, seq, t_send
 
-    def _channel(self, stream: Stream, msg, type_name: str, payload: bytes, seq: int):
-        """(bytes the receiver gets or None: lost, air time in bytes) under the channel."""
+    def _channel(self, stream: Stream, msg, type_name: str, payload: bytes, seq: int,
+                 tx: Transmission | None = None):
+        """(bytes the receiver gets or None: lost, air time in bytes) under the channel; ``tx``:
+        a real transport's delivery, whose losses stand for the packet channel's."""
+        if tx is not None:
+            if tx.complete:
+                return payload, tx.wire_bytes
+            return self._partial(msg, tx, type_name, stream), tx.wire_bytes
         if type_name not in self.channel_types or self.cfg.mode == IDEAL:
             return payload, len(payload)
         if self.cfg.mode in FEATURE_MODES:
@@ -395,11 +440,15 @@ class SendCounters:
 
 
 def link_stats(vehicle_id: str, mode: str, peers: int, uptime_s: float, send: SendCounters,
-               pipeline: ReceivePipeline) -> dict:
-    """All counters as a JSON-able dict (the status file, ``V2V_LINK_STATS`` and diagnostics)."""
+               pipeline: ReceivePipeline, udp: dict | None = None) -> dict:
+    """All counters as a JSON-able dict (the status file, ``V2V_LINK_STATS`` and diagnostics);
+    ``udp``: the datagram path's counters when the link has one."""
     rx = pipeline.rx_stats()
-    return {"vehicle_id": vehicle_id, "channel": mode, "peers": peers, "uptime_s": round(uptime_s, 3),
-            **send.snapshot(), "rx": rx["rx"], "rejected": rx["rejected"], "queue_overflow": rx["queue_overflow"]}
+    out = {"vehicle_id": vehicle_id, "channel": mode, "peers": peers, "uptime_s": round(uptime_s, 3),
+           **send.snapshot(), "rx": rx["rx"], "rejected": rx["rejected"], "queue_overflow": rx["queue_overflow"]}
+    if udp is not None:
+        out["udp"] = udp
+    return out
 
 
 def diagnostic_summary(stats: dict) -> tuple[bool, str, list[tuple[str, str]]]:

@@ -1,13 +1,16 @@
 """The bag replay's plan without ROS: a scene MCAP's frames, vehicles and domains, pacing.
 
 The ``bag_replay`` node publishes what :func:`load_frames` returns, one context per domain of
-:func:`plan_domains`, waiting :func:`rate_wait` between frames; this module reads no clock.
+:func:`plan_domains`, waiting :func:`rate_wait` between frames; replays on separate hosts
+start together through :func:`sync_start`.
 """
 
 from __future__ import annotations
 
 import os
+import time
 from collections import defaultdict
+from pathlib import Path
 
 from ..topics import vehicle_of
 
@@ -80,10 +83,33 @@ def rate_wait(t_wall0: float, t_log0: int, log_time: int, rate: float, now: floa
     return max(0.0, t_wall0 + (log_time - t_log0) / 1e9 / rate - now)
 
 
+#: after the last replay is ready: the margin to the common first frame (the others poll)
+SYNC_MARGIN_NS = 300_000_000
+
+
+def sync_start(sync_dir, name: str, count: int, timeout_s: float, clock_ns=time.time_ns, sleep=time.sleep) -> int:
+    """Replays in step without a message between them (vehicles on separate hosts share this
+    machine's clock and file system): write ``<sync_dir>/<name>.ready`` with the wall-clock time
+    now, wait until ``count`` replays did, and return the common start time - the latest ready
+    time plus :data:`SYNC_MARGIN_NS`, the same for every replay. TimeoutError after ``timeout_s``."""
+    d = Path(sync_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    tmp = d / f".{name}.tmp"
+    tmp.write_text(str(clock_ns()))
+    os.replace(tmp, d / f"{name}.ready")
+    end = time.monotonic() + timeout_s
+    while True:
+        files = list(d.glob("*.ready"))
+        if len(files) >= count:
+            return max(int(f.read_text()) for f in files) + SYNC_MARGIN_NS
+        if time.monotonic() > end:
+            raise TimeoutError(f"{len(files)} of {count} replays ready in {sync_dir} after {timeout_s} s")
+        sleep(0.02)
+
+
 def wait_until_wall(start_at_ns: int, now_ns: int, sleep) -> float:
     """Sleep until wall-clock ``start_at_ns`` (0: no wait); returns how late ``now_ns`` already was
-    (seconds, 0 when on time). Replays in different processes share the host's clock, so a common
-    start time keeps them in step without a message between them."""
+    (seconds, 0 when on time)."""
     if start_at_ns <= 0:
         return 0.0
     wait_s = (start_at_ns - now_ns) / 1e9

@@ -21,8 +21,8 @@ per vehicle; default ``ROS_DOMAIN_ID`` for all), ``rate`` (1.0), ``pace_topic`` 
 ``barrier_topics`` (["lidar/points"]), ``expect_subscribers`` (1), ``barrier_timeout`` (30.0),
 ``barrier_strict`` (false), ``barrier_counts`` (``"topic=n"`` entries: that topic needs n subscribers),
 ``timings_out`` (JSON file: per frame the scan stamp and the wall time it was published, for end-to-end
-latency), ``frames`` (0 = all), ``start_frame`` (0), ``start_at_ns`` (> 0: frame 0 at that wall-clock
-time, so the replays of vehicles in separate network namespaces play in step), ``linger`` (1.0 s before exit, so reliable readers
+latency), ``frames`` (0 = all), ``start_frame`` (0), ``sync_dir`` / ``sync_count`` (replays of vehicles in
+separate network namespaces: each says ready there after its barrier, all play frame 0 together), ``linger`` (1.0 s before exit, so reliable readers
 get the last samples). Prints ``BAG_REPLAY_DONE <json>`` at the end. Start::
 
     .venv/bin/python -m v2vlc_core.rosenv run bag_replay --ros-args -p bag:=scene.mcap \\
@@ -61,7 +61,7 @@ class Replay:
         self.pace_timeout, self.barrier_topics, self.expect = p.pace_timeout, list(p.barrier_topics), p.expect_subscribers
         self.barrier_timeout, self.barrier_strict = p.barrier_timeout, p.barrier_strict
         self.max_frames, self.start_frame, self.linger = p.frames, p.start_frame, p.linger
-        self.start_at_ns = p.start_at_ns
+        self.sync_dir, self.sync_count = p.sync_dir, p.sync_count
         # per-topic subscriber counts for the barrier: "topic=count" (overrides expect_subscribers)
         self.barrier_counts = replay.parse_counts(list(p.barrier_counts))
         self.timings_out = p.timings_out
@@ -143,9 +143,10 @@ class Replay:
     def play(self) -> dict:
         frames = replay.select_frames(self.frames, self.start_frame, self.max_frames)
         counts, paced_ok = defaultdict(int), 0
-        late_s = replay.wait_until_wall(self.start_at_ns, time.time_ns(), time.sleep)
-        if late_s > 0:
-            self.log.warning(f"started {late_s:.2f} s after start_at_ns: out of step with the other replays")
+        if self.sync_dir:   # in step with the other vehicles' replays
+            start = replay.sync_start(self.sync_dir, self.ctrl.get_name(), self.sync_count, self.barrier_timeout)
+            if (late_s := replay.wait_until_wall(start, time.time_ns(), time.sleep)) > 0:
+                self.log.warning(f"started {late_s:.2f} s after the common start: out of step")
         t_wall0 = time.monotonic()
         t_log0 = frames[0][0] if frames else 0
         sent = []   # per frame: scan stamp (ns) and the wall time its first message went out

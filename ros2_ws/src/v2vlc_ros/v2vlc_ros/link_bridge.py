@@ -43,8 +43,10 @@ class ZenohBridge:
     ``on_bad_sample()`` is called when a sample cannot even be read."""
 
     def __init__(self, node, params: LinkConfig, send: SendCounters, message_class: Callable[[str], type],
-                 on_sample: Callable[[tuple], None], on_bad_sample: Callable[[], None]):
+                 on_sample: Callable[[tuple], None], on_bad_sample: Callable[[], None], datagrams=None):
         self.node, self.params, self.send = node, params, send
+        # the radio path (link.udp.UdpSender): channel topics go out as best-effort datagrams
+        self.datagrams = datagrams
         self.message_class = message_class
         self.on_sample, self.on_bad_sample = on_sample, on_bad_sample
         self.session = open_session(params.listen, params.connect)
@@ -88,8 +90,12 @@ class ZenohBridge:
             self.discover_timer.cancel()
 
     def _forward(self, topic: str, type_name: str, data: bytes) -> None:
-        att = make_attachment(type_name, self.send.next_seq(topic), time.time_ns(), self.params.vehicle_id)
-        self.z_pubs[topic].put(data, attachment=att)
+        seq, t_ns = self.send.next_seq(topic), time.time_ns()
+        if self.datagrams is not None and type_name in self.params.channel_types:
+            key = topic_to_key(self.params.key_prefix, self.params.vehicle_id, topic)
+            self.datagrams.send(key, seq, t_ns, data)
+        else:
+            self.z_pubs[topic].put(data, attachment=make_attachment(type_name, seq, t_ns, self.params.vehicle_id))
         self.send.count(topic, len(data))
 
     # ------------------------------------------------------------------ receive side

@@ -49,6 +49,7 @@ from v2vlc_core.link.pipeline import (
     diagnostic_summary,
     link_stats,
 )
+from v2vlc_core.link.udp import UdpReceiver, UdpSender
 from v2vlc_core.runtime.status import StatusFile
 from v2vlc_ros.convert import decode_feature, encode_feature, get_message_class
 from v2vlc_ros.link_bridge import ZenohBridge
@@ -103,15 +104,24 @@ class V2VLink(Node):
         self.pipeline = ReceivePipeline(p, ops)
         self.send = SendCounters()
         self.worker = ReceiveWorker(self.pipeline, self._deliver, self._on_error, p.queue_size)
+        self.udp_out = UdpSender(p.udp_send, p.channel.mtu) if p.udp_send else None
         self.bridge = ZenohBridge(self, p, self.send, get_message_class, self.worker.offer,
-                                  lambda: self.pipeline.reject("callback_error"))
+                                  lambda: self.pipeline.reject("callback_error"), self.udp_out)
+        self.udp_in = UdpReceiver(p.udp_listen, self._on_datagram_message, p.udp_deadline_s) if p.udp_listen else None
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.diag_timer = self.create_timer(p.diag_period, self._publish_diagnostics)
         self.worker.start()
+        if self.udp_in is not None:
+            self.udp_in.start()
         self.get_logger().info(
             f"v2v_link {p.vehicle_id}: zenoh {self.bridge.session.zid()} listen={list(p.listen)} "
             f"connect={list(p.connect)} forward={self.bridge.forwarded} "
             f"receive={[t for t, _ in p.receive]} channel={p.channel.mode}")
+
+    def _on_datagram_message(self, received, t_recv_ns: int) -> None:
+        item = self.pipeline.received_item(received, t_recv_ns)
+        if item is not None:
+            self.worker.offer(item)
 
     def _deliver(self, topic: str, data: bytes) -> None:
         self.bridge.publish(topic, data, self.pipeline.match(topic))
@@ -121,9 +131,14 @@ class V2VLink(Node):
 
     def stats(self) -> dict:
         """All counters as a JSON-able dict."""
+        udp = None
+        if self.udp_in is not None or self.udp_out is not None:
+            udp = {"datagrams_in": self.udp_in.datagrams if self.udp_in else 0,
+                   "rejected": dict(self.udp_in.collector.rejected) if self.udp_in else {},
+                   "send_errors": self.udp_out.send_errors if self.udp_out else 0}
         return link_stats(self.params.vehicle_id, self.params.channel.mode,
                           0 if self.closed else self.bridge.peers(), time.monotonic() - self.started,
-                          self.send, self.pipeline)
+                          self.send, self.pipeline, udp)
 
     def _publish_diagnostics(self) -> None:
         s = self.stats()
@@ -144,7 +159,11 @@ class V2VLink(Node):
             return
         self.closed = True
         self.worker.close()
+        if self.udp_in is not None:
+            self.udp_in.close()
         self.bridge.close()
+        if self.udp_out is not None:
+            self.udp_out.close()
         self.stats_file.final("V2V_LINK_STATS", self.stats())
 
 
