@@ -76,3 +76,19 @@ def test_seeded_detector_is_the_seeded_init_and_keeps_the_global_rng():
     assert list(got) == list(ref) and all(torch.equal(got[k], ref[k]) for k in ref)
     other = seeded_detector(cfg, 6).state_dict()
     assert not all(torch.equal(other[k], ref[k]) for k in ref)
+
+
+def test_codec_round_trip_touches_the_cavs_only():
+    from v2vlc_core.channel.offline import codec_round_trip
+
+    g = torch.Generator().manual_seed(0)
+    feats = torch.rand((5, 4, 6, 7), generator=g) * 3
+    rl = torch.tensor([2, 3])
+    assert codec_round_trip(feats, rl, "raw") is feats
+    for codec, tol in (("fp16", 3 * 2.0 ** -11), ("int8", 3 / 255 / 2 + 1e-6)):
+        out = codec_round_trip(feats, rl, codec)
+        assert torch.equal(out[[0, 2]], feats[[0, 2]])                     # the egos bit-identical
+        err = (out[[1, 3, 4]] - feats[[1, 3, 4]]).abs().max().item()
+        assert 0 < err <= tol, (codec, err)
+    with pytest.raises(Exception, match="codec"):
+        codec_round_trip(feats, rl, "nope")

@@ -9,14 +9,34 @@ bit-identical) to it. Through the ROS graph the V2V link applies the channel ins
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from ..config import ExperimentConfig
-from .corruption import corrupt_shared
+from .corruption import corrupt_shared, ego_indices
+
+
+def codec_round_trip(features: torch.Tensor, record_len: torch.Tensor, codec: str) -> torch.Tensor:
+    """The CAV rows of ``features`` encoded with ``codec`` (``channel.codec``, as the CAV node
+    sends them) and decoded (as the ego reads them); the ego rows untouched. ``raw`` is exact."""
+    if codec == "raw":
+        return features
+    from .codec import decode_tensor, encode_tensor
+
+    out = features.clone()
+    egos = set(ego_indices(record_len, features.shape[0]).tolist())
+    for i in range(features.shape[0]):
+        if i in egos:
+            continue
+        arr = features[i].detach().cpu().numpy()
+        payload, params = encode_tensor(arr, codec)
+        dec, _ = decode_tensor(payload, "float32", arr.shape, codec, params)
+        out[i] = torch.from_numpy(np.asarray(dec, dtype=np.float32)).to(features.device)
+    return out
 
 
 def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = None,
-                 generator: torch.Generator | None = None, ideal_share: float = 0.0):
+                 generator: torch.Generator | None = None, ideal_share: float = 0.0, codec: str = "raw"):
     """The ``channel`` argument of ``CooperativeDetector.forward`` / ``forward_features``.
 
     Args:
@@ -26,6 +46,7 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
         generator: the channel's torch.Generator (required unless ideal); each call draws from it
             in the order of the calls, so a seeded run repeats.
         ideal_share: with ``p=None``, the share of CAVs that arrive intact (training curriculum).
+        codec: the feature codec the CAVs send with (:func:`codec_round_trip` before the channel).
     Returns:
         ``step(clean (A, C, H, W), record_len (B,)) -> {"received", "p_used", "lost_mask"}``
         (``corrupt_shared``'s three results under those names).
@@ -34,7 +55,8 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
     value_range = vr if vr == "auto" else tuple(vr)
 
     def step(clean: torch.Tensor, record_len: torch.Tensor) -> dict:
-        received, p_used, lost = corrupt_shared(clean, record_len, mode, p=p, value_range=value_range,
+        sent = codec_round_trip(clean, record_len, codec)
+        received, p_used, lost = corrupt_shared(sent, record_len, mode, p=p, value_range=value_range,
                                                 generator=generator, ideal_share=ideal_share)
         return {"received": received, "p_used": p_used, "lost_mask": lost}
 

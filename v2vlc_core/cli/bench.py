@@ -15,6 +15,7 @@ BENCHES = {
     "pillarize": ("bench_pillarize.py", "pillarisation time of one 32-beam scan, and forward timings"),
     "runtime": ("bench_runtime.py", "the ROS 2 graph: per-stage and end-to-end latency, bytes, overhead"),
     "cooperation": ("bench_cooperation.py", "cooperation gain vs the same model ego-only, per p, repair quality"),
+    "codecs": ("bench_codecs.py", "the shared feature's codecs: bytes per CAV per frame and AP against raw"),
     "radio": ("bench_radio.py", "best-effort V2V transport across namespaces: plain UDP vs Zenoh over UDP"),
 }
 

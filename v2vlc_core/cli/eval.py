@@ -4,6 +4,7 @@ cooperation controls (ego-only run, cooperation gain with bootstrap intervals, r
 from __future__ import annotations
 
 from ..channel import spec
+from ..errors import ConfigError
 
 
 def register(sub):
@@ -19,6 +20,9 @@ def register(sub):
     p.add_argument("--p", type=float, default=None,
                    help="fixed loss probability; default: p ~ U[0,1] per CAV per frame (the paper's test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the channel's random generator")
+    p.add_argument("--codec", default="raw",
+                   help="the CAVs' feature codec (raw, fp16, int8, zlib+...: channel.codec), encoded and decoded "
+                   "before the channel, as through the graph")
     p.add_argument("--max-frames", type=int, default=0, help="evaluate at most this many frames")
     p.add_argument("--opencood-order", action="store_true",
                    help="OpenCOOD's per-frame TP/FP ordering instead of the global sort by score")
@@ -105,6 +109,12 @@ def _run(args):
     import sys
 
     channel, ps = _check(args)
+    from ..channel.codec import CODECS
+
+    if args.codec not in CODECS:
+        raise ConfigError(f"--codec must be one of {', '.join(CODECS)}, got {args.codec!r}")
+    if args.codec != "raw" and (args.cooperation or args.repair_stats):
+        raise ConfigError("--codec goes with a plain or --ego-only eval")
     if args.cooperation:
         from ..eval.controls import cooperation_checkpoint, cooperation_lines
 
@@ -124,7 +134,8 @@ def _run(args):
 
         result, frames = evaluate_checkpoint(args.checkpoint, args.data, channel=channel, p=args.p,
                                              seed=args.seed, opencood_order=args.opencood_order,
-                                             max_frames=args.max_frames, ego_only=args.ego_only)
+                                             max_frames=args.max_frames, ego_only=args.ego_only,
+                                             codec=args.codec)
         lines = []
     # NaN is not JSON: undefined statistics are None already
     text = json.dumps(result, indent=2)
