@@ -92,3 +92,40 @@ def test_codec_round_trip_touches_the_cavs_only():
         assert 0 < err <= tol, (codec, err)
     with pytest.raises(Exception, match="codec"):
         codec_round_trip(feats, rl, "nope")
+
+
+def test_packet_loss_offline_is_the_links_packet_channel():
+    """The packet channel offline: nothing lost at per 0 (raw: bit-exact), every CAV lost at per 1,
+    and in between the lost elements are the lost fragments' - zero, marked, the egos untouched;
+    the same numpy seed gives the same losses."""
+    import numpy as np
+
+    from v2vlc_core.channel.offline import FEATURE_HEADER_BYTES, packet_loss
+    from v2vlc_core.channel.packet import HEADER_SIZE
+    from v2vlc_core.channel.spec import ChannelSpec
+
+    g = torch.Generator().manual_seed(0)
+    feats = torch.rand((3, 8, 16, 16), generator=g) + 0.5     # no exact zeros: a zero is a lost element
+    rl = torch.tensor([3])
+    out, share, lost = packet_loss(feats, rl, ChannelSpec(mode="packet", per=0.0), np.random.default_rng(0))
+    assert torch.equal(out, feats) and not lost.any() and not share.any()
+    out, share, lost = packet_loss(feats, rl, ChannelSpec(mode="packet", per=1.0), np.random.default_rng(0))
+    assert torch.equal(out[0], feats[0]) and lost[1:].all() and not lost[0].any() and (out[1:] == 0).all()
+    spec = ChannelSpec(mode="packet", per=0.05, mtu=300)
+    runs = [packet_loss(feats, rl, spec, np.random.default_rng(s)) for s in (3, 3)]
+    assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][2], runs[1][2])
+    out, share, lost = runs[0]
+    assert torch.equal(out[0], feats[0]) and not lost[0].any()
+    for i in (1, 2):
+        if lost[i].all():   # its header or trailer was among the lost fragments
+            continue
+        assert torch.equal(lost[i], out[i] == 0) and torch.equal(out[i][~lost[i]], feats[i][~lost[i]])
+        flat = lost[i].reshape(-1).numpy()
+        per_frag = (300 - HEADER_SIZE) // 4
+        # lost elements come in runs of whole fragments (the first one after the header partly)
+        runs_ = np.diff(np.r_[0, flat.astype(int), 0])
+        lengths = np.nonzero(runs_ == -1)[0] - np.nonzero(runs_ == 1)[0]
+        assert flat.any() == (share[i] > 0) and all(n <= 3 * per_frag for n in lengths)
+    assert FEATURE_HEADER_BYTES > 0
+    with pytest.raises(ValueError, match="zlib"):
+        packet_loss(feats, rl, spec, np.random.default_rng(0), codec="zlib+raw")

@@ -38,3 +38,25 @@ def test_generate_refuses_a_non_empty_split(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "already holds 1 entries" in err and "--append" in err
     assert sorted(p.name for p in (tmp_path / "test").iterdir()) == ["old_scene"]
+
+
+def test_eval_takes_the_up_channel_syntax(tmp_path, capsys):
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    ckpt = str(root / "v2vlc_core" / "checkpoints" / "cpu_rt_v2vam_lcrn__lossy.pt")
+    data = str(root / "tests" / "fixtures" / "twin_small" / "test")
+    out = tmp_path / "e.json"
+    assert cli_main(["eval", ckpt, "--data", data, "--channel", "packet:per=0.2,mtu=1200", "--json", str(out)]) == 0
+    rec = json.loads(out.read_text())
+    assert rec["channel"] == "packet" and rec["packet"]["per"] == 0.2 and rec["p"] is None
+    assert cli_main(["eval", ckpt, "--data", data, "--channel", "lossy:p=0.3", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["p"] == 0.3
+    capsys.readouterr()
+    for bad, msg in ((["--channel", "lossy:per=0.1"], "belong to the packet channel"),
+                     (["--channel", "packet:per=0.1", "--cooperation"], "plain eval"),
+                     (["--channel", "lossy:p=0.3", "--p", "0.2"], "not both"),
+                     (["--channel", "radio"], "mode must be one of")):
+        assert cli_main(["eval", ckpt, "--data", data, *bad]) == 2
+        assert msg in capsys.readouterr().err

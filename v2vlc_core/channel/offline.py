@@ -14,6 +14,7 @@ import torch
 
 from ..config import ExperimentConfig
 from .corruption import corrupt_shared, ego_indices
+from .spec import PACKET
 
 
 def codec_round_trip(features: torch.Tensor, record_len: torch.Tensor, codec: str) -> torch.Tensor:
@@ -35,8 +36,51 @@ def codec_round_trip(features: torch.Tensor, record_len: torch.Tensor, codec: st
     return out
 
 
+#: bytes of a FeatureMap around its data on the wire (CDR; measured on the runtime's feature: 188
+#: in all): the header, ids, shape and codec fields before, missing_ranges and the sender pose
+#: after. The offline packet channel frames the tensor with them: a lost fragment there loses the
+#: message, as the graph's link finds (it cannot parse it).
+FEATURE_HEADER_BYTES, FEATURE_TRAILER_BYTES = 128, 60
+
+
+def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.random.Generator,
+                codec: str = "raw"):
+    """The link's packet channel offline, with its own code (``channel.link.PacketStream``:
+    fragmentation, Bernoulli / Gilbert-Elliott fragment loss, reassembly): each CAV feature is
+    encoded with ``codec``, sent as one message behind :data:`FEATURE_HEADER_BYTES` of header, and
+    decoded from what arrived; a message whose header bytes were lost is lost whole (the ego
+    cannot read it; the same for the trailer). Returns ``(received (A,C,H,W), share lost (A,), lost mask (A,C,H,W))``; the
+    ego rows are untouched. ``codec`` must keep elements at fixed offsets (raw, fp16, int8)."""
+    from .codec import decode_tensor, encode_tensor
+    from .link import PacketStream
+
+    if codec.startswith("zlib"):
+        raise ValueError(f"packet channel offline: codec {codec!r} cannot be read after a lost fragment")
+    out, share = features.clone(), torch.zeros(features.shape[0])
+    lost = torch.zeros(features.shape, dtype=torch.bool)
+    egos = set(ego_indices(record_len, features.shape[0]).tolist())
+    for i in range(features.shape[0]):
+        if i in egos:
+            continue
+        arr = features[i].detach().cpu().numpy()
+        payload, params = encode_tensor(arr, codec)
+        tx = PacketStream(spec, rng).transmit(bytes(FEATURE_HEADER_BYTES) + payload + bytes(FEATURE_TRAILER_BYTES), i)
+        h, end = FEATURE_HEADER_BYTES, FEATURE_HEADER_BYTES + len(payload)
+        if tx.payload is None or any(s < h or e > end for s, e in tx.missing):
+            out[i], lost[i] = 0.0, True
+        else:
+            dec, valid = decode_tensor(tx.payload[h:end], "float32", arr.shape, codec, params,
+                                       missing_ranges=[(s - h, e - h) for s, e in tx.missing])
+            out[i] = torch.from_numpy(np.asarray(dec, dtype=np.float32))
+            if valid is not None:
+                lost[i] = torch.from_numpy(~np.asarray(valid, dtype=bool))
+        share[i] = lost[i].float().mean()   # 0 when every fragment arrived (only the codec acted)
+    return out.to(features.device), share.to(features.device), lost.to(features.device)
+
+
 def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = None,
-                 generator: torch.Generator | None = None, ideal_share: float = 0.0, codec: str = "raw"):
+                 generator: torch.Generator | None = None, ideal_share: float = 0.0, codec: str = "raw",
+                 packet=None):
     """The ``channel`` argument of ``CooperativeDetector.forward`` / ``forward_features``.
 
     Args:
@@ -47,6 +91,9 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
             in the order of the calls, so a seeded run repeats.
         ideal_share: with ``p=None``, the share of CAVs that arrive intact (training curriculum).
         codec: the feature codec the CAVs send with (:func:`codec_round_trip` before the channel).
+        packet: for mode ``"packet"``, its ``channel.spec.ChannelSpec`` (per / Gilbert-Elliott, mtu):
+            :func:`packet_loss`, its fragment losses drawn from a numpy generator seeded from
+            ``generator`` on each call.
     Returns:
         ``step(clean (A, C, H, W), record_len (B,)) -> {"received", "p_used", "lost_mask"}``
         (``corrupt_shared``'s three results under those names).
@@ -55,6 +102,10 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
     value_range = vr if vr == "auto" else tuple(vr)
 
     def step(clean: torch.Tensor, record_len: torch.Tensor) -> dict:
+        if mode == PACKET:
+            seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+            received, share, lost = packet_loss(clean, record_len, packet, np.random.default_rng(seed), codec)
+            return {"received": received, "p_used": share, "lost_mask": lost}
         sent = codec_round_trip(clean, record_len, codec)
         received, p_used, lost = corrupt_shared(sent, record_len, mode, p=p, value_range=value_range,
                                                 generator=generator, ideal_share=ideal_share)

@@ -15,8 +15,10 @@ def register(sub):
                        "--ego-only, --cooperation and --repair-stats are the cooperation controls.")
     p.add_argument("checkpoint", help="checkpoint file (carries its config)")
     p.add_argument("--data", required=True, help="split folder (OPV2V layout)")
-    p.add_argument("--channel", default=None, choices=spec.MODEL_MODES,
-                   help="default: ideal; lossy with --p-sweep or --repair-stats")
+    p.add_argument("--channel", default=None, metavar="MODE[:key=value,...]",
+                   help=f"{' | '.join(spec.LINK_MODES)}, with keys as for `v2vlc up --channel`, e.g. "
+                   "'packet:per=0.1,mtu=1200' (the link's packet channel offline); default: ideal; lossy "
+                   "with --p-sweep or --repair-stats")
     p.add_argument("--p", type=float, default=None,
                    help="fixed loss probability; default: p ~ U[0,1] per CAV per frame (the paper's test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the channel's random generator")
@@ -67,10 +69,33 @@ def parse_p_sweep(text: str) -> list[float]:
     return out
 
 
-def _check(args):
-    """Validate the flag combination; returns (channel, list of p to run)."""
-    from ..errors import ConfigError
+def _channel_arg(args):
+    """``--channel`` -> (mode, the packet channel's ChannelSpec or None); the p of a
+    ``lossy:p=...`` text becomes ``--p``."""
+    if args.channel is None:
+        return None, None
+    values = spec.parse_override(args.channel)
+    mode = values["mode"]
+    if mode not in spec.LINK_MODES:
+        raise ConfigError(f"--channel: mode must be one of {spec.LINK_MODES}, got {mode!r}")
+    if "p" in values:
+        if args.p is not None:
+            raise ConfigError("give p either in --channel or as --p, not both")
+        args.p = spec.p_from_number(values["p"])
+    if mode != spec.PACKET:
+        extra = sorted(set(values) - {"mode", "p"})
+        if extra:
+            raise ConfigError(f"--channel {mode}: keys {extra} belong to the packet channel")
+        return mode, None
+    if args.cooperation or args.repair_stats:
+        raise ConfigError("--channel packet goes with a plain eval (its cooperation control is not built yet)")
+    return mode, spec.ChannelSpec.from_values(values, "--channel")
 
+
+def _check(args):
+    """Validate the flag combination; returns (channel, list of p to run, packet spec or None)."""
+    mode, packet = _channel_arg(args)
+    args.channel = mode
     if args.p is not spec.DRAW_P:
         spec.check_p(args.p, "--p")
     sweep = parse_p_sweep(args.p_sweep) if args.p_sweep is not None else None
@@ -94,7 +119,7 @@ def _check(args):
                           "the ideal channel leaves nothing to repair")
     if sweep is not None and channel == spec.IDEAL:
         raise ConfigError(f"--p-sweep needs --channel {lossy} (the ideal channel has no p)")
-    return channel, sweep if sweep is not None else [args.p]
+    return channel, sweep if sweep is not None else [args.p], packet
 
 
 def _write(path, text: str) -> None:
@@ -108,7 +133,7 @@ def _run(args):
     import json
     import sys
 
-    channel, ps = _check(args)
+    channel, ps, packet = _check(args)
     from ..channel.codec import CODECS
 
     if args.codec not in CODECS:
@@ -135,7 +160,7 @@ def _run(args):
         result, frames = evaluate_checkpoint(args.checkpoint, args.data, channel=channel, p=args.p,
                                              seed=args.seed, opencood_order=args.opencood_order,
                                              max_frames=args.max_frames, ego_only=args.ego_only,
-                                             codec=args.codec)
+                                             codec=args.codec, packet=packet)
         lines = []
     # NaN is not JSON: undefined statistics are None already
     text = json.dumps(result, indent=2)

@@ -10,7 +10,7 @@ import torch
 from tqdm import tqdm
 
 from ..channel.offline import channel_step
-from ..channel.spec import IDEAL, p_label
+from ..channel.spec import IDEAL, PACKET, p_label
 from ..config import ExperimentConfig
 from ..data.dataset import Collate, CoopDataset
 from ..models.agents import ego_only_features
@@ -51,7 +51,7 @@ def _job(job) -> tuple[str, float | None, bool]:
 
 @torch.no_grad()
 def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, progress: bool = True,
-                       desc: str = "eval", codec: str = "raw") -> list[list[dict]]:
+                       desc: str = "eval", codec: str = "raw", packet=None) -> list[list[dict]]:
     """``run_inference`` for several jobs in one pass over the loader: every frame is encoded once
     and then run under each job. A job is ``(channel, p)`` or ``(channel, p, ego_only)``;
     ``ego_only=True`` runs the same model on each sample's ego feature alone
@@ -59,12 +59,14 @@ def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, prog
     cooperative ground truth. Each job has its own generator seeded by `seed`, so job j gives
     exactly what ``run_inference(..., channel=c_j, p=p_j, seed=seed)`` gives.
     ``infer_ms`` of a frame is its encode time plus the job's own time (a full single-job frame).
-    ``codec``: the CAVs' feature codec (encoded and decoded before the channel)."""
+    ``codec``: the CAVs' feature codec (encoded and decoded before the channel); ``packet``: the
+    ``ChannelSpec`` of jobs whose channel is ``"packet"``."""
     model.eval()
     jobs = [_job(j) for j in jobs]
     # ego-only: no CAV left to corrupt, so the channel is ideal whatever the job names
     steps = [channel_step(model.cfg, "ideal" if ego_only else channel, None if ego_only else p,
-                          torch.Generator().manual_seed(seed), codec=codec) for channel, p, ego_only in jobs]
+                          torch.Generator().manual_seed(seed), codec=codec, packet=packet)
+             for channel, p, ego_only in jobs]
     frames: list[list[dict]] = [[] for _ in jobs]
     bar = tqdm(loader, desc=desc, unit="batch", disable=not progress, leave=False)
     for batch in bar:
@@ -118,7 +120,7 @@ def result_record(frames: list[dict], cfg: ExperimentConfig, state: dict, channe
     if ego_only:
         channel, p_field = "none", None
     else:
-        p_field = 0.0 if channel == IDEAL else p_label(p)
+        p_field = 0.0 if channel == IDEAL else None if channel == PACKET else p_label(p)
     result.update({
         "method": cfg.name, "scheme": state.get("scheme", "unknown"), "channel": channel,
         "p": p_field,
@@ -133,19 +135,24 @@ def result_record(frames: list[dict], cfg: ExperimentConfig, state: dict, channe
 
 def evaluate_checkpoint(ckpt: str | Path, data_dir: str | Path, channel: str = "ideal", p: float | None = None,
                         seed: int = 0, opencood_order: bool = False, max_frames: int = 0,
-                        batch_size: int = 1, progress: bool = True, ego_only: bool = False, codec: str = "raw"):
+                        batch_size: int = 1, progress: bool = True, ego_only: bool = False, codec: str = "raw",
+                        packet=None):
     """Load a checkpoint, evaluate it on a split; returns (result dict, frames). ``ego_only``: the
     same model with every CAV removed (:func:`ego_only_features`; channel and p unused);
-    ``codec``: the CAVs' feature codec (the record says which)."""
+    ``codec``: the CAVs' feature codec (the record says which); ``packet``: the packet channel's
+    ``ChannelSpec`` when ``channel`` is ``"packet"`` (the record holds its keys)."""
     from ..checkpoint import load_model
 
     model, cfg, state = load_model(ckpt)
     loader = make_loader(data_dir, cfg, train=False, batch_size=batch_size, max_frames=max_frames)
     t0 = time.perf_counter()
     frames = run_inference_jobs(model, loader, [(channel, p, ego_only)], seed=seed, progress=progress,
-                                codec=codec)[0]
+                                codec=codec, packet=packet)[0]
     record = result_record(frames, cfg, state, channel, p, seed, ckpt, data_dir, t0, opencood_order,
                            ego_only=ego_only)
     if codec != "raw":
         record["codec"] = codec
+    if packet is not None and channel == "packet":
+        record["packet"] = {k: v for k, v in packet.to_values().items()
+                            if k in ("loss_model", "per", "ge_p", "ge_r", "ge_k", "ge_h", "mtu")}
     return record, frames
