@@ -129,3 +129,26 @@ def test_packet_loss_offline_is_the_links_packet_channel():
     assert FEATURE_HEADER_BYTES > 0
     with pytest.raises(ValueError, match="zlib"):
         packet_loss(feats, rl, spec, np.random.default_rng(0), codec="zlib+raw")
+
+
+def test_packet_training_step_draws_per_cav_and_repeats_with_the_seed():
+    """Scheme II on the packet channel: per ~ U[0, train_per_max] per CAV from the step's generator
+    (the same seed, the same losses), egos untouched; the config checks its keys."""
+    from v2vlc_core.config import config_from_dict
+    from v2vlc_core.errors import ConfigError
+
+    cfg = tiny_config()
+    raw = cfg.to_dict()
+    raw["channel"].update(train_mode="packet", train_per_max=0.5, mtu=300)
+    cfg = config_from_dict(raw, where="test")
+    feats = torch.rand((3, 8, 16, 16), generator=torch.Generator().manual_seed(1)) + 0.5
+    rl = torch.tensor([3])
+    outs = [channel_step(cfg, "packet", generator=torch.Generator().manual_seed(7))(feats, rl) for _ in range(2)]
+    assert torch.equal(outs[0]["received"], outs[1]["received"]) and torch.equal(outs[0]["lost_mask"], outs[1]["lost_mask"])
+    assert torch.equal(outs[0]["received"][0], feats[0]) and outs[0]["p_used"][0] == 0
+    assert outs[0]["lost_mask"][1:].any()
+    for bad in ({"train_mode": "radio"}, {"train_per_max": 0.0}, {"mtu": 10}):
+        r = cfg.to_dict()
+        r["channel"].update(bad)
+        with pytest.raises(ConfigError):
+            config_from_dict(r, where="test")

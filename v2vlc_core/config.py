@@ -16,7 +16,16 @@ from pathlib import Path
 
 import yaml
 
-from .channel.spec import FEATURE_MODES, LOSSY, ChannelConfigError, check_value_range
+from .channel.spec import (
+    DEFAULT_MTU,
+    FEATURE_MODES,
+    HEADER_SIZE,
+    LOSSY,
+    MTU_MAX,
+    PACKET,
+    ChannelConfigError,
+    check_value_range,
+)
 from .errors import ConfigError
 
 CONFIG_DIR = Path(__file__).parent / "configs"
@@ -202,14 +211,21 @@ class LossConfig:
 class ChannelConfig:
     """The lossy channel used in Scheme II training (and by default in lossy evaluation)."""
 
-    train_mode: str = LOSSY  # the corruption Scheme II trains with: one of spec.FEATURE_MODES
+    train_mode: str = LOSSY  # the channel Scheme II trains with: spec.FEATURE_MODES or "packet"
     value_range: typing.Any = "auto"  # "auto" (each transmitted feature's own min/max) or [lo, hi]
     # Scheme II curriculum: the share of training CAV features that arrive intact (p = 0); the
     # rest draw p ~ U[0,1] (0: the paper's U[0,1]). Evaluation never uses it.
     train_ideal_share: float = 0.0
+    # train_mode "packet": the link's packet channel, fragment loss per ~ U[0, train_per_max] per
+    # CAV feature, fragments of `mtu` bytes
+    train_per_max: float = 0.6
+    mtu: int = DEFAULT_MTU
 
     def validate(self, where):
-        _check(self.train_mode in FEATURE_MODES, where, "train_mode", f"must be one of {FEATURE_MODES}")
+        modes = (*FEATURE_MODES, PACKET)
+        _check(self.train_mode in modes, where, "train_mode", f"must be one of {modes}")
+        _check(0.0 < self.train_per_max <= 1.0, where, "train_per_max", "must be in (0, 1]")
+        _check(HEADER_SIZE < self.mtu <= MTU_MAX, where, "mtu", f"must be in ({HEADER_SIZE}, {MTU_MAX}]")
         _check(0.0 <= self.train_ideal_share < 1.0, where, "train_ideal_share", "must be in [0, 1)")
         # YAML gives the pair as a list; the range rule itself is the schema's
         try:

@@ -14,7 +14,7 @@ import torch
 
 from ..config import ExperimentConfig
 from .corruption import corrupt_shared, ego_indices
-from .spec import PACKET
+from .spec import PACKET, ChannelSpec
 
 
 def codec_round_trip(features: torch.Tensor, record_len: torch.Tensor, codec: str) -> torch.Tensor:
@@ -44,13 +44,16 @@ FEATURE_HEADER_BYTES, FEATURE_TRAILER_BYTES = 128, 60
 
 
 def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.random.Generator,
-                codec: str = "raw"):
+                codec: str = "raw", pers=None):
     """The link's packet channel offline, with its own code (``channel.link.PacketStream``:
     fragmentation, Bernoulli / Gilbert-Elliott fragment loss, reassembly): each CAV feature is
     encoded with ``codec``, sent as one message behind :data:`FEATURE_HEADER_BYTES` of header, and
     decoded from what arrived; a message whose header bytes were lost is lost whole (the ego
     cannot read it; the same for the trailer). Returns ``(received (A,C,H,W), share lost (A,), lost mask (A,C,H,W))``; the
-    ego rows are untouched. ``codec`` must keep elements at fixed offsets (raw, fp16, int8)."""
+    ego rows are untouched. ``codec`` must keep elements at fixed offsets (raw, fp16, int8).
+    ``pers``: per agent a Bernoulli fragment loss probability instead of ``spec.per`` (training)."""
+    import dataclasses
+
     from .codec import decode_tensor, encode_tensor
     from .link import PacketStream
 
@@ -64,7 +67,8 @@ def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.
             continue
         arr = features[i].detach().cpu().numpy()
         payload, params = encode_tensor(arr, codec)
-        tx = PacketStream(spec, rng).transmit(bytes(FEATURE_HEADER_BYTES) + payload + bytes(FEATURE_TRAILER_BYTES), i)
+        sp = spec if pers is None else dataclasses.replace(spec, per=float(pers[i]))
+        tx = PacketStream(sp, rng).transmit(bytes(FEATURE_HEADER_BYTES) + payload + bytes(FEATURE_TRAILER_BYTES), i)
         h, end = FEATURE_HEADER_BYTES, FEATURE_HEADER_BYTES + len(payload)
         if tx.payload is None or any(s < h or e > end for s, e in tx.missing):
             out[i], lost[i] = 0.0, True
@@ -93,7 +97,8 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
         codec: the feature codec the CAVs send with (:func:`codec_round_trip` before the channel).
         packet: for mode ``"packet"``, its ``channel.spec.ChannelSpec`` (per / Gilbert-Elliott, mtu):
             :func:`packet_loss`, its fragment losses drawn from a numpy generator seeded from
-            ``generator`` on each call.
+            ``generator`` on each call. None (training, validation): per ~ U[0, channel.train_per_max]
+            per CAV feature, ``ideal_share`` of them intact, fragments of ``channel.mtu`` bytes.
     Returns:
         ``step(clean (A, C, H, W), record_len (B,)) -> {"received", "p_used", "lost_mask"}``
         (``corrupt_shared``'s three results under those names).
@@ -104,7 +109,14 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
     def step(clean: torch.Tensor, record_len: torch.Tensor) -> dict:
         if mode == PACKET:
             seed = int(torch.randint(0, 2**62, (1,), generator=generator))
-            received, share, lost = packet_loss(clean, record_len, packet, np.random.default_rng(seed), codec)
+            pers, spec = None, packet
+            if packet is None:   # training: per ~ U[0, train_per_max] per CAV, a share of them intact
+                spec = ChannelSpec(mode=PACKET, mtu=cfg.channel.mtu)
+                pers = torch.rand(clean.shape[0], generator=generator) * cfg.channel.train_per_max
+                if ideal_share > 0:
+                    pers = pers.masked_fill(torch.rand(clean.shape[0], generator=generator) < ideal_share, 0.0)
+            received, share, lost = packet_loss(clean, record_len, spec, np.random.default_rng(seed), codec,
+                                                None if pers is None else pers.tolist())
             return {"received": received, "p_used": share, "lost_mask": lost}
         sent = codec_round_trip(clean, record_len, codec)
         received, p_used, lost = corrupt_shared(sent, record_len, mode, p=p, value_range=value_range,
