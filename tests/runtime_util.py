@@ -120,3 +120,16 @@ def fuse_frame(ego, ego_feature, cavs):
     for cav_id, feature, mask in cavs:
         ego.add_cav(frame, cav_id, feature, mask)
     return ego.finish(frame)
+
+
+def process_alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, exited but not reaped, does not count)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from runtime_util import process_alive
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "tests" / "fixtures" / "twin_small" / "test" / "2021_08_16_10_21_13"
@@ -74,17 +75,6 @@ def _fake_ros(tmp: Path) -> Path:
     return pkg.parent
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return False
-
 
 def _start(tmp: Path, env_extra: dict, ignore_sigint: bool = False, **sc_extra):
     from v2vlc_core.cli.up import load_scenario
@@ -110,7 +100,7 @@ def _start(tmp: Path, env_extra: dict, ignore_sigint: bool = False, **sc_extra):
 
 
 def _left(out: Path) -> list[str]:
-    return [n for n, pid in json.loads((out / "pids.json").read_text()).items() if _alive(pid)]
+    return [n for n, pid in json.loads((out / "pids.json").read_text()).items() if process_alive(pid)]
 
 
 def test_normal_run(tmp_path):

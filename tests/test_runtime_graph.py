@@ -11,7 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from runtime_util import ROOT, Procs, free_port, read_json, ros_env_or_skip, unique_domains, wait_for
+from runtime_util import (
+    ROOT,
+    Procs,
+    free_port,
+    process_alive,
+    read_json,
+    ros_env_or_skip,
+    unique_domains,
+    wait_for,
+)
 
 pytestmark = pytest.mark.ros
 
@@ -218,19 +227,8 @@ def test_vehicles_as_hosts_without_loss_equal_offline_eval(world):
     pids = read_json(out / "pids.json")
     assert len([n for n in pids if n.startswith("bag_replay_")]) == 3, pids   # each vehicle replays its own
     assert set(namespaces()) <= before                                         # every namespace removed
-    assert not [n for n, pid in pids.items() if _alive(pid)]
+    assert not [n for n, pid in pids.items() if process_alive(pid)]
 
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 @pytest.mark.skipif(not _netns_ready(), reason="vehicles as hosts need root, iproute2 and nftables")

@@ -17,6 +17,14 @@ from .corruption import corrupt_shared, ego_indices
 from .spec import PACKET, ChannelSpec
 
 
+def _cav_rows(features: torch.Tensor, record_len: torch.Tensor):
+    """(index, numpy array) of every CAV (non-ego) row of the stacked agents."""
+    egos = set(ego_indices(record_len, features.shape[0]).tolist())
+    for i in range(features.shape[0]):
+        if i not in egos:
+            yield i, features[i].detach().cpu().numpy()
+
+
 def codec_round_trip(features: torch.Tensor, record_len: torch.Tensor, codec: str) -> torch.Tensor:
     """The CAV rows of ``features`` encoded with ``codec`` (``channel.codec``, as the CAV node
     sends them) and decoded (as the ego reads them); the ego rows untouched. ``raw`` is exact."""
@@ -25,11 +33,7 @@ def codec_round_trip(features: torch.Tensor, record_len: torch.Tensor, codec: st
     from .codec import decode_tensor, encode_tensor
 
     out = features.clone()
-    egos = set(ego_indices(record_len, features.shape[0]).tolist())
-    for i in range(features.shape[0]):
-        if i in egos:
-            continue
-        arr = features[i].detach().cpu().numpy()
+    for i, arr in _cav_rows(features, record_len):
         payload, params = encode_tensor(arr, codec)
         dec, _ = decode_tensor(payload, "float32", arr.shape, codec, params)
         out[i] = torch.from_numpy(np.asarray(dec, dtype=np.float32)).to(features.device)
@@ -61,11 +65,7 @@ def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.
         raise ValueError(f"packet channel offline: codec {codec!r} cannot be read after a lost fragment")
     out, share = features.clone(), torch.zeros(features.shape[0])
     lost = torch.zeros(features.shape, dtype=torch.bool)
-    egos = set(ego_indices(record_len, features.shape[0]).tolist())
-    for i in range(features.shape[0]):
-        if i in egos:
-            continue
-        arr = features[i].detach().cpu().numpy()
+    for i, arr in _cav_rows(features, record_len):
         payload, params = encode_tensor(arr, codec)
         sp = spec if pers is None else dataclasses.replace(spec, per=float(pers[i]))
         tx = PacketStream(sp, rng).transmit(bytes(FEATURE_HEADER_BYTES) + payload + bytes(FEATURE_TRAILER_BYTES), i)

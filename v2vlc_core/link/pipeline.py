@@ -226,22 +226,14 @@ class ReceivePipeline:
         """The :meth:`process` arguments of a message that came over the best-effort datagram
         path (``link.udp.Received``: what arrived, with its missing ranges), or None when its
         topic is not received here (counted)."""
-        try:
-            sender, topic = key_to_sender_topic(self.prefix, r.key)
-        except ValueError:
-            self.reject("bad_key")
+        route = self._route(r.key)
+        if route is None:
             return None
-        type_name = self.match(topic)
-        if type_name is None:
-            self.reject("unknown_topic")
-            return None
+        sender, _, type_name = route
         return (r.key, r.tx.payload, make_attachment(type_name, r.seq, r.t_send_ns, sender), t_recv_ns, r.tx)
 
-    def process(self, key: str, payload: bytes, att_raw: bytes, t_recv_ns: int = 0,
-                tx: Transmission | None = None) -> Delivery | None:
-        """One received sample -> a :class:`Delivery`, or None (rejected or lost; counted).
-        ``tx``: what a real best-effort transport delivered (fragments, missing ranges); then the
-        simulated packet channel is not applied on top."""
+    def _route(self, key: str) -> tuple[str, str, str] | None:
+        """(sender, topic, type name) of a sample's key; None when it is not one received here (counted)."""
         try:
             sender, topic = key_to_sender_topic(self.prefix, key)
         except ValueError:
@@ -251,6 +243,17 @@ class ReceivePipeline:
         if type_name is None:
             self.reject("unknown_topic")
             return None
+        return sender, topic, type_name
+
+    def process(self, key: str, payload: bytes, att_raw: bytes, t_recv_ns: int = 0,
+                tx: Transmission | None = None) -> Delivery | None:
+        """One received sample -> a :class:`Delivery`, or None (rejected or lost; counted).
+        ``tx``: what a real best-effort transport delivered (fragments, missing ranges); then the
+        simulated packet channel is not applied on top."""
+        route = self._route(key)
+        if route is None:
+            return None
+        sender, topic, type_name = route
         stream = self._stream(sender, topic)
         self._count(stream, received=1, bytes_in=len(payload))
         if tx is not None:
