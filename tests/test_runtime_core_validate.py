@@ -59,14 +59,34 @@ def test_each_reason(reason):
     assert exc.value.reason == reason
 
 
-def test_all_reasons_counted_and_nothing_escapes():
-    val = FeatureValidator(SHAPE, ["3", "7"], "0", max_age_s=0.5, max_future_s=0.1)
-    assert val.validate(_good(seq=1), NOW) is not None
+def _signed(signer, d):
+    m = FeatureFields.from_dict(d)
+    m.chunk_digests, m.signature = signer.sign(m)
+    return m
+
+
+def test_all_reasons_counted_and_nothing_escapes(tmp_path):
+    from v2vlc_core.security import Keyring, Signer, keyring_path, make_keys, private_key_path
+
+    make_keys(tmp_path, ["3", "7"])
+    make_keys(tmp_path / "other", ["3"])
+    ring, signer = Keyring.from_file(keyring_path(tmp_path)), Signer.from_file(private_key_path(tmp_path, "3"))
+    val = FeatureValidator(SHAPE, ["3", "7"], "0", max_age_s=0.5, max_future_s=0.1, keyring=ring,
+                           value_range=(-10.0, 10.0))
+    assert val.validate(_signed(signer, _good(seq=1)), NOW) is not None
     for i, (reason, over) in enumerate(sorted(CASES.items())):
-        assert val.validate(_good(seq=10 + i, **over), NOW) is None
+        assert val.validate(_signed(signer, _good(seq=10 + i, **over)), NOW) is None
         assert val.last_error.reason == reason
-    assert val.validate(_good(seq=1), NOW) is None  # replay of an accepted seq
+    assert val.validate(_signed(signer, _good(seq=1)), NOW) is None  # replay of an accepted seq
     assert val.last_error.reason == "duplicate_seq"
+    assert val.validate(_good(seq=2), NOW) is None
+    assert val.last_error.reason == "unsigned"
+    forged = _signed(Signer.from_file(private_key_path(tmp_path / "other", "3")), _good(seq=3))
+    assert val.validate(forged, NOW) is None
+    assert val.last_error.reason == "bad_signature"
+    huge = np.full(SHAPE, 3e38, np.float32).tobytes()
+    assert val.validate(_signed(signer, _good(seq=4, data=huge)), NOW) is None
+    assert val.last_error.reason == "out_of_range"
     c = val.counter
     assert set(c.counts) == set(REASONS)
     assert all(c.counts[r] == 1 for r in REASONS), c.counts

@@ -11,6 +11,9 @@ string sender_id
 string ego_id
 # Per-sender message counter, +1 per published feature; lets the receiver spot gaps and replays.
 uint32 seq
+# The sender's epoch / session id: random per node start (never 0 from a node), so a restarted
+# sender (seq from 0 again) is a new session, not a replay. The receiver's seq history is per epoch.
+uint32 epoch
 # Element type of the decoded tensor: "float32", "float16" or "uint8".
 string dtype
 # Shape of the decoded tensor, channels first: [C, H, W] (e.g. [256, 50, 176] at paper scale).
@@ -26,3 +29,10 @@ uint8[] data
 uint32[] missing_ranges
 # Sender's LiDAR pose in the world at the scan stamp (ROS right-handed convention, see README).
 geometry_msgs/Pose sender_pose
+# Authentication (v2vlc_core.security.auth; empty when the sender does not sign):
+# BLAKE2b-128 digest of each 512-byte chunk of `data` as sent (16 bytes per chunk); a chunk lost
+# or changed on the way no longer matches its digest and is erased by the receiver.
+uint8[] chunk_digests
+# Ed25519 signature (64 bytes) of the canonical bytes of the header stamp and frame, ids, seq,
+# epoch, dtype, shape, codec, codec_params, the size of `data` and `chunk_digests`.
+uint8[] signature

@@ -15,6 +15,10 @@ Missing byte ranges (from the packet channel, ``[start, end)`` offsets into ``pa
 zero-filled and the elements they touch are marked invalid. For zlib payloads the stream cannot
 be resumed after a hole, so everything from the first missing byte on is invalid (the prefix
 before it still decodes).
+
+Bounds: a payload larger than its declared shape allows (:func:`zlib_bound` for zlib) is refused
+before it is copied, and inflation stops one byte past the tensor's size (a zlib bomb costs no
+more memory than the tensor).
 """
 
 from __future__ import annotations
@@ -122,11 +126,15 @@ def decode_tensor(payload: bytes, dtype, shape, codec: str, params: dict | None 
     shp = _check_declared(dtype, shape)
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise CodecError(f"codec: payload must be bytes, got {type(payload).__name__}")
-    payload = bytes(payload)
-    ranges = _check_ranges(missing_ranges, len(payload))
     wire = BASE_CODECS[base]
     count = int(np.prod(shp, dtype=np.int64)) if shp else 1
     expected = count * wire.itemsize
+    limit = zlib_bound(expected) if use_zlib else expected
+    if len(payload) > limit:   # before any copy: an oversized payload costs nothing more
+        raise CodecError(f"codec: {codec} payload has {len(payload)} bytes, shape {shp} "
+                         f"({count} elements) allows at most {limit}")
+    payload = bytes(payload)
+    ranges = _check_ranges(missing_ranges, len(payload))
     if use_zlib:
         raw, valid_bytes = _inflate(payload, ranges, expected, codec, shp)
     else:
@@ -165,14 +173,18 @@ def _inflate(payload: bytes, ranges, expected: int, codec: str, shp) -> tuple[by
 
     After the first missing byte the stream cannot be resynchronised: only the prefix decodes."""
     cut = min((s for s, _ in ranges), default=None)
+    # the output is capped at one byte beyond the tensor: a zlib bomb stops there, never inflates
+    inflater = zlib.decompressobj()
     if cut is None:
         try:
-            data = zlib.decompress(payload)
+            data = inflater.decompress(payload, expected + 1)
         except zlib.error as exc:
             raise CodecError(f"codec: corrupt zlib payload ({exc})") from exc
+        if len(data) == expected and not inflater.eof:
+            raise CodecError("codec: corrupt zlib payload (the stream does not end)")
     else:
         try:
-            data = zlib.decompressobj().decompress(payload[:cut], expected)
+            data = inflater.decompress(payload[:cut], expected)
         except zlib.error:
             data = b""
     if len(data) > expected or (cut is None and len(data) != expected):
@@ -183,6 +195,12 @@ def _inflate(payload: bytes, ranges, expected: int, codec: str, shp) -> tuple[by
         valid_bytes = np.zeros(expected, dtype=bool)
         valid_bytes[:len(data)] = True
     return data + bytes(expected - len(data)), valid_bytes
+
+
+def zlib_bound(n: int) -> int:
+    """The most bytes zlib's deflate can make of ``n`` input bytes (stored blocks + header), the
+    size cap of a compressed payload of an ``n``-byte tensor."""
+    return n + (n >> 12) + (n >> 14) + (n >> 25) + 13 + 6
 
 
 def _dequantise(q: np.ndarray, base: str, params: dict | None) -> np.ndarray:

@@ -19,6 +19,8 @@ Scenario file keys (see scenarios/demo_3cav.yaml):
 ``frames``      play at most this many frames (0 = all)
 ``domains``     one ROS domain per vehicle (list) or ``auto``; ``zenoh_port``: base port or ``auto``
 ``startup_timeout_s``  how long the graph may take to connect
+``keys``        a ``v2vlc keys make`` folder: every CAV signs its features, the ego verifies them
+                (unsigned or badly signed ones are rejected); without it nothing is authenticated
 ``netns``       true: vehicles as hosts - each vehicle's processes in its own network namespace,
                 joined by an emulated radio whose rate (channel.bandwidth_mbps) and Bernoulli
                 datagram loss (channel.per of the packet mode) the kernel applies (root, iproute2,
@@ -40,7 +42,7 @@ CHANNEL_KEYS = spec.KEYS  # the channel schema: v2vlc_core.channel.spec
 KEYS = {"name": str, "bag": str, "scene": str, "ego": (str, int), "vehicles": (list, str),
         "checkpoint": str, "codec": str, "channel": dict, "deadline_s": float, "strict": bool,
         "give_up_s": float, "rate": float, "frames": int, "domains": (list, str), "zenoh_port": (int, str),
-        "startup_timeout_s": float, "threads": int, "netns": bool}
+        "startup_timeout_s": float, "threads": int, "netns": bool, "keys": str}
 # the node parameters' defaults are the nodes' (graph.params); a scenario paces its replay on the
 # ego's output by default (rate 0), where bag_replay alone plays at the recorded rate
 DEFAULTS = {"codec": CavParams.codec, "deadline_s": EgoParams.deadline_s, "strict": EgoParams.strict,
@@ -122,6 +124,9 @@ def load_scenario(path, channel: str | None = None, frames: int | None = None, n
     if "checkpoint" not in sc:
         raise ConfigError(f"{path}: 'checkpoint' is required")
     sc["checkpoint"] = _path(sc["checkpoint"], base, f"{path}: checkpoint")
+    if "keys" in sc:   # signed V2V: the keyring must be there before anything starts
+        sc["keys"] = _path(sc["keys"], base, f"{path}: keys", is_dir=True)
+        _path(str(Path(sc["keys"]) / "keyring.json"), base, f"{path}: keys")
     sc["channel"] = _channel(sc.get("channel"), channel, path)
     if frames is not None:
         sc["frames"] = int(frames)

@@ -192,6 +192,7 @@ class CavParams:
     max_pending: int = 16
     threads: int = 1
     status_out: str = ""
+    private_key: str = ""              # signs the features (security.auth); "": unsigned
 
 
 @dataclass(frozen=True)
@@ -212,6 +213,7 @@ class EgoParams:
     results_out: str = ""
     ego_only_control: bool = True
     status_out: str = ""
+    keyring: str = ""                  # verifies the features (security.auth); "": unsigned
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from pathlib import Path
 from .. import topics
 from ..errors import V2VLCError
 from ..msg_types import DETECTIONS, DIAGNOSTICS, FEATURE_MAP, MARKERS, VEHICLE_META
+from ..security.auth import keyring_path, private_key_path
 from ..topics import FEATURE, POINTS, POSE, vehicle_topic
 from .params import (
     CavParams,
@@ -207,14 +208,17 @@ class GraphPlan:
         """The processes started together: every link, the CAV nodes, the ego node, the recorder."""
         sc, ego, status = self.sc, self.ego, self.node_status()
         threads = sc.get("threads", EgoParams.threads)
+        keys = sc.get("keys")   # signed V2V features: a `v2vlc keys make` folder
         specs = [ProcessSpec(f"v2v_link_{v}", self.domains[v], self._link(v), **self._on(v)) for v in self.vehicles]
         specs += [ProcessSpec(f"cav_node_{v}", self.domains[v], CavParams(
             vehicle_id=v, ego_id=ego, checkpoint=sc["checkpoint"], codec=sc["codec"],
-            status_out=str(status[f"cav_node_{v}"]), threads=threads), **self._on(v)) for v in self.cavs]
+            status_out=str(status[f"cav_node_{v}"]), threads=threads,
+            private_key=str(private_key_path(keys, v)) if keys else ""), **self._on(v)) for v in self.cavs]
         specs.append(ProcessSpec(f"ego_node_{ego}", self.domains[ego], EgoParams(
             vehicle_id=ego, cav_ids=tuple(self.cavs), checkpoint=sc["checkpoint"],
             deadline_s=sc["deadline_s"], strict=bool(sc["strict"]), give_up_s=sc["give_up_s"],
-            results_out=str(self.results), status_out=str(status["ego_node"]), threads=threads),
+            results_out=str(self.results), status_out=str(status["ego_node"]), threads=threads,
+            keyring=str(keyring_path(keys)) if keys else ""),
             **self._on(ego)))
         recorded = (f"{vehicle_topic(ego, topics.DETECTIONS)}={DETECTIONS}",
                     f"{vehicle_topic(ego, topics.MARKERS)}={MARKERS}", f"/diagnostics={DIAGNOSTICS}")

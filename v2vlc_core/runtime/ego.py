@@ -109,7 +109,11 @@ class FrameGatherer:
             one (dropped), else the oldest stamp, emitted as ``"evicted"`` (a result per scan).
         orphan_s: a frame whose ego scan has not arrived this long after its first CAV feature
             is closed as ego-less (``dropped_no_ego``); its CAV features are parked (at most
-            ``max_pending`` parked frames, oldest out) in case the ego scan still comes.
+            ``max_pending`` parked frames) in case the ego scan still comes.
+            Fair to every sender: at either bound the frame evicted is the oldest one holding a
+            feature of the sender holding the most (a sender flooding stamps pushes out its own
+            features, not the others'); features lost so are counted per sender
+            (``dropped/<id>`` in :attr:`stats`).
         sort: order ``expected_cavs`` with :func:`sort_cav_ids` (offline order).
 
     Frames are independent: :meth:`pop_ready` returns every ready frame, oldest stamp first.
@@ -156,7 +160,14 @@ class FrameGatherer:
         if fr is not None and fr.ego_arrival is None and fr.cavs:
             self._parked[stamp] = fr.cavs
             while len(self._parked) > self.max_pending:
-                self._parked.pop(next(iter(self._parked)))
+                victim = _fair_victim([(i, s, cavs) for i, (s, cavs) in enumerate(self._parked.items())])
+                for cid in self._parked.pop(victim):
+                    self._count_drop(cid)
+
+    def _count_drop(self, cid: str) -> None:
+        """A CAV's feature lost to the memory bound, counted per (validated, expected) sender."""
+        key = f"dropped/{cid}"
+        self.stats[key] = self.stats.get(key, 0) + 1
         while len(self._closed) > self._closed_memory:
             old = next(iter(self._closed))
             had_ego = self._closed.pop(old)
@@ -178,9 +189,11 @@ class FrameGatherer:
             self._evict_oldest(now_s)
 
     def _evict_oldest(self, now_s: float) -> None:
-        # ego-less frames go first (oldest arrival first), then the oldest stamp with an ego scan
-        orphans = [(fr.first_arrival, s) for s, fr in self._pending.items() if fr.ego_arrival is None]
-        stamp = min(orphans)[1] if orphans else min(self._pending)
+        # ego-less frames go first (fairly: the oldest one holding a feature of the sender that
+        # holds the most of them, so a flooding sender pushes out its own), then the oldest stamp
+        # with an ego scan
+        orphans = [(fr.first_arrival, s, fr.cavs) for s, fr in self._pending.items() if fr.ego_arrival is None]
+        stamp = _fair_victim(orphans) if orphans else min(self._pending)
         fr = self._pending[stamp]
         if fr.ego_arrival is not None:
             self._evicted.append(self._make_ready(stamp, fr, "evicted", now_s))
@@ -287,6 +300,17 @@ class FrameGatherer:
     def pending(self) -> list[int]:
         """Stamps currently held (sorted)."""
         return sorted(self._pending)
+
+
+def _fair_victim(frames) -> int:
+    """The stamp to evict of ``frames`` ``[(age key, stamp, {cav id: ...})]``: the oldest (least
+    age key) of those holding a feature of a sender that holds the most features among them."""
+    held: dict[str, int] = {}
+    for _, _, cavs in frames:
+        for c in cavs:
+            held[c] = held.get(c, 0) + 1
+    top = max(held.values(), default=0)
+    return min((k, s) for k, s, cavs in frames if not cavs or any(held[c] == top for c in cavs))[1]
 
 
 # ---------------------------------------------------------------------------------- detection

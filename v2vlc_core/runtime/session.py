@@ -158,7 +158,6 @@ class EgoSession:
         (``validate_ms`` counts the conversion too)."""
         t0 = time.perf_counter() if t_start is None else t_start
         self.counts["features_received"] += 1
-        self.bytes_in[str(msg.sender_id)] += len(msg.data)
         # judged against the newest own scan stamp (replay time), or the stamp itself before any
         ref = self.latest_stamp if self.latest_stamp is not None else msg.stamp_ns
         try:
@@ -168,11 +167,13 @@ class EgoSession:
             self.on_error(f"validate: {exc!r}")
             return
         dt = (time.perf_counter() - t0) * 1e3
-        if out is None:
-            self.on_reject(f"rejected feature from {msg.sender_id!r}: {self.validator.last_error}")
+        if out is None:   # the claimed id is not an identity: never a key of any state
+            self.counts["bytes_rejected"] += len(msg.data)
+            self.on_reject(f"rejected feature: {self.validator.last_error}")
             return
         feat, mask = out
         sender, s = str(msg.sender_id), int(msg.stamp_ns)
+        self.bytes_in[sender] += len(msg.data)
         if msg.sender_position is not None:   # back to the CARLA frame
             x, y = mirror_y(msg.sender_position)[:2]
             self.sender_xy[(sender, s)] = (float(x), float(y))
@@ -263,6 +264,7 @@ class EgoSession:
         values = [(f"latency_ms/{k}", f"{v:.3f}") for k, v in timings.items()]
         values.append(("cavs_fused", str(len(frame.det.fused_ids))))
         values += [(f"bytes_received/{c}", str(m.get("bytes", 0))) for c, m in cav_meta.items()]
+        values.append(("security/mode", self.validator.mode))
         values += [(f"messages/{k}", str(v)) for k, v in rej.items()]
         values += [(f"gather/{k}", str(v)) for k, v in self.gather.stats.items()]
         return bool(missing or rej["rejected_total"]), message, values
@@ -270,6 +272,7 @@ class EgoSession:
     def stats(self) -> dict:
         """Counters for the status file (raw timings are in :attr:`timings`)."""
         return {"vehicle_id": self.ego_id, "frames": self.frames, **self.counts,
+                "security": self.validator.mode, "signed": self.validator.signed,
                 "messages": self.validator.counter.as_dict(), "gather": dict(self.gather.stats),
                 "bytes_in": dict(self.bytes_in)}
 

@@ -9,36 +9,52 @@ else escapes: any malformed field ends in a rejection, never in another exceptio
 
 Checks, in this order (cheap ones first, the decode last):
 
-``unknown_sender``  sender_id not in the known set
+``unknown_sender``  sender_id not in the known set (ids longer than :data:`MAX_ID_LEN` never are)
 ``wrong_ego``       ego_id is not this ego (the feature lies on another vehicle's grid)
 ``stale_stamp``     stamp older than ``now - max_age_s``
 ``future_stamp``    stamp newer than ``now + max_future_s`` (clock skew allowance)
-``duplicate_seq``   this sender's seq was already accepted (replay / duplicate delivery)
 ``wrong_dtype``     dtype is not ``"float32"`` (the only decoded type the model takes)
 ``wrong_shape``     shape is not the model's ``(C, H, W)``
 ``bad_codec``       unknown codec, codec_params not a JSON object, missing_ranges not pairs
-                    inside the payload, corrupt compressed data, bad int8 parameters
-``wrong_size``      payload size does not match shape x codec element size
+                    inside the payload (or more of them than :func:`max_missing_pairs`), corrupt
+                    compressed data, bad int8 parameters
+``wrong_size``      payload size does not match shape x codec element size (zlib: larger than
+                    the bound of compressing it, or inflating to another size) - checked before
+                    the payload is copied or hashed
+``unsigned``        signed mode (a keyring): the message carries no signature
+``bad_signature``   signed mode: no key for the sender, or the signature does not verify
+``duplicate_seq``   this sender's seq was already accepted in this epoch (replay / duplicate)
 ``nan_or_inf``      a decoded element is NaN or Inf
+``out_of_range``    a valid element lies outside the plausible range (:func:`plausible_range` of
+                    the checkpoint's recorded feature range)
 
-Only accepted messages enter the seq history, so a rejected (e.g. garbled) copy never makes
-the good one a "duplicate".
+Only accepted messages enter the seq history, so a rejected (e.g. garbled or spoofed) copy never
+makes the good one a "duplicate". The seq history is per sender and per epoch (the sender's random
+id of one node start, :func:`v2vlc_core.security.new_epoch`): a restarted sender starts a new
+epoch and its seq may restart at 0. In signed mode, bytes whose chunk digest does not match the
+signed one (lost or changed on the way) are erased like missing ranges
+(:mod:`v2vlc_core.security.auth`). Without a keyring nothing is authenticated (benchmarks only):
+any process reaching the ego's topics can then claim a known sender's id.
 """
 
 from __future__ import annotations
 
 import json
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 import torch
 
-from ..channel.codec import BASE_CODECS, CODECS, CodecError, decode_tensor
+from ..channel.codec import BASE_CODECS, CODECS, CodecError, decode_tensor, zlib_bound
 from ..errors import V2VLCError
+from ..security.auth import SignatureError
 
 REASONS = ("unknown_sender", "wrong_ego", "wrong_shape", "wrong_dtype", "wrong_size", "bad_codec",
-           "nan_or_inf", "stale_stamp", "future_stamp", "duplicate_seq")
+           "nan_or_inf", "stale_stamp", "future_stamp", "duplicate_seq", "unsigned", "bad_signature",
+           "out_of_range")
+#: longest sender id looked at; longer ones are unknown senders (and never logged whole)
+MAX_ID_LEN = 64
 
 
 class RejectedMessage(V2VLCError):
@@ -65,7 +81,8 @@ class FeatureFields:
     codec_params: JSON string (or an already parsed dict);
     missing_ranges: flattened ``[start, end)`` byte pairs, as in the message;
     sender_position: ``sender_pose.position`` (x, y, z) as in the message (ROS, right-handed),
-    or None when not known.
+    or None when not known; epoch: the sender's session id; chunk_digests / signature: its
+    authentication (:mod:`v2vlc_core.security.auth`), empty when unsigned.
     """
 
     sender_id: str
@@ -80,6 +97,9 @@ class FeatureFields:
     missing_ranges: list = field(default_factory=list)
     frame_id: str = ""
     sender_position: tuple | None = None
+    epoch: int = 0
+    chunk_digests: bytes = b""
+    signature: bytes = b""
 
     @classmethod
     def from_dict(cls, d: dict) -> FeatureFields:
@@ -117,26 +137,41 @@ class RejectCounter:
 
 
 class SeqTracker:
-    """Seq numbers accepted per sender, the last ``window`` of each (bounded memory)."""
+    """Seq numbers accepted per sender and epoch, the last ``window`` of each; at most
+    ``max_epochs`` epochs per sender and ``max_senders`` senders (least recently used out), so
+    the state is bounded whatever arrives. Only verified senders may be added (the validator
+    adds accepted messages only)."""
 
-    def __init__(self, window: int = 256):
-        self.window = int(window)
-        self._seen: dict[str, tuple[deque, set]] = {}
+    def __init__(self, window: int = 256, max_epochs: int = 4, max_senders: int = 256):
+        self.window, self.max_epochs, self.max_senders = int(window), int(max_epochs), int(max_senders)
+        self._seen: OrderedDict[str, OrderedDict[int, tuple[deque, set]]] = OrderedDict()
 
-    def seen(self, sender: str, seq: int) -> bool:
-        """True when ``seq`` of ``sender`` is among the remembered accepted ones."""
-        entry = self._seen.get(sender)
+    def seen(self, sender: str, seq: int, epoch: int = 0) -> bool:
+        """True when ``seq`` of ``sender`` in ``epoch`` is among the remembered accepted ones."""
+        entry = self._seen.get(sender, {}).get(epoch)
         return entry is not None and seq in entry[1]
 
-    def add(self, sender: str, seq: int) -> None:
+    def add(self, sender: str, seq: int, epoch: int = 0) -> None:
         """Remember an accepted ``seq``; the oldest falls out beyond the window."""
-        order, members = self._seen.setdefault(sender, (deque(), set()))
+        epochs = self._seen.setdefault(sender, OrderedDict())
+        self._seen.move_to_end(sender)
+        while len(self._seen) > self.max_senders:
+            self._seen.popitem(last=False)
+        order, members = epochs.setdefault(epoch, (deque(), set()))
+        epochs.move_to_end(epoch)
+        while len(epochs) > self.max_epochs:
+            epochs.popitem(last=False)
         if seq in members:
             return
         order.append(seq)
         members.add(seq)
         if len(order) > self.window:
             members.discard(order.popleft())
+
+    @property
+    def senders(self) -> int:
+        """Senders tracked now."""
+        return len(self._seen)
 
 
 def _as_fields(msg) -> FeatureFields:
@@ -150,11 +185,24 @@ def _as_fields(msg) -> FeatureFields:
     raise RejectedMessage("bad_codec", f"message must be FeatureFields or dict, got {type(msg).__name__}")
 
 
+def max_missing_pairs(n: int) -> int:
+    """Most ``[start, end)`` pairs accepted in ``missing_ranges`` of an ``n``-byte payload: one per
+    64 bytes (fragments are larger), so the list costs at most a fraction of the payload."""
+    return 16 + n // 64
+
+
 def _pairs(flat, n: int) -> list[tuple[int, int]]:
+    flat = flat if flat is not None else []
     try:
-        vals = [int(v) for v in (flat if flat is not None else [])]
+        count = len(flat)
+    except TypeError:
+        raise RejectedMessage("bad_codec", f"missing_ranges must be a list, got {type(flat).__name__}") from None
+    if count > 2 * max_missing_pairs(n):   # before looking at the items
+        raise RejectedMessage("bad_codec", f"missing_ranges has {count // 2} pairs (max {max_missing_pairs(n)})")
+    try:
+        vals = [int(v) for v in flat]
     except (TypeError, ValueError):
-        raise RejectedMessage("bad_codec", f"missing_ranges must be integers, got {flat!r}") from None
+        raise RejectedMessage("bad_codec", f"missing_ranges must be integers, got {str(flat)[:80]}") from None
     if len(vals) % 2:
         raise RejectedMessage("bad_codec", f"missing_ranges has an odd count ({len(vals)})")
     pairs = list(zip(vals[0::2], vals[1::2]))
@@ -164,8 +212,26 @@ def _pairs(flat, n: int) -> list[tuple[int, int]]:
     return pairs
 
 
+def max_payload_bytes(expected_shape) -> int:
+    """The largest payload any codec may carry for a tensor of ``expected_shape`` (zlib of raw
+    float32 at its worst): the ego node cuts longer payloads before copying them."""
+    return zlib_bound(int(np.prod(tuple(int(s) for s in expected_shape), dtype=np.int64)) * 4)
+
+
+def plausible_range(feature_range) -> tuple[float, float] | None:
+    """The accepted value range for a checkpoint's recorded ``feature_range`` ``(lo, hi)`` (from
+    training data): widened by its own span on each side, because other scenes reach a little
+    further; None (no check) when the checkpoint recorded none."""
+    if not feature_range:
+        return None
+    lo, hi = (float(v) for v in feature_range)
+    span = max(hi - lo, 1e-6)
+    return lo - span, hi + span
+
+
 def validate_feature(msg, expected_shape, known_senders, ego_id, now_ns: int, max_age_s: float,
-                     max_future_s: float = 0.1, seq_tracker: SeqTracker | None = None):
+                     max_future_s: float = 0.1, seq_tracker: SeqTracker | None = None, keyring=None,
+                     value_range: tuple[float, float] | None = None):
     """Check and decode one received feature message (see the module docstring for the checks).
 
     Args:
@@ -176,8 +242,11 @@ def validate_feature(msg, expected_shape, known_senders, ego_id, now_ns: int, ma
         now_ns: reference time in integer ns - the ego's latest own scan stamp (replay) or
             its clock; stamps are judged against it.
         max_age_s / max_future_s: accepted stamp window ``[now - max_age, now + max_future]``.
-        seq_tracker: per-sender seq history; when given, a repeated seq is ``duplicate_seq``
-            and an accepted message's seq is recorded.
+        seq_tracker: per-sender seq history; when given, a repeated seq (in the same epoch) is
+            ``duplicate_seq`` and an accepted message's seq is recorded.
+        keyring: ``security.Keyring``: signed mode (unsigned / badly signed messages rejected,
+            unverified bytes erased); None: no authentication.
+        value_range: ``(lo, hi)`` plausible values (:func:`plausible_range`); None: no check.
 
     Returns:
         ``(feature (C, H, W) torch.float32, valid_mask (C, H, W) torch.bool or None)``; invalid
@@ -187,54 +256,95 @@ def validate_feature(msg, expected_shape, known_senders, ego_id, now_ns: int, ma
         RejectedMessage: with ``reason`` in :data:`REASONS`.
     """
     m = _as_fields(msg)
-    sender, seq = _check_header(m, known_senders, ego_id, now_ns, max_age_s, max_future_s, seq_tracker)
+    sender, seq, epoch = _check_header(m, known_senders, ego_id, now_ns, max_age_s, max_future_s)
     expected = _check_layout(m, expected_shape)
-    feat, mask = _decode(m, expected)
+    unverified = _check_signature(m, keyring)
+    if seq_tracker is not None and seq_tracker.seen(sender, seq, epoch):
+        raise RejectedMessage("duplicate_seq", f"seq {seq} of sender {sender!r} (epoch {epoch}) was already received")
+    feat, mask = _decode(m, expected, unverified)
+    _check_values(feat, mask, value_range)
     if seq_tracker is not None:
-        seq_tracker.add(sender, seq)
+        seq_tracker.add(sender, seq, epoch)
     return feat, mask
 
 
 def _check_header(m: FeatureFields, known_senders, ego_id, now_ns: int, max_age_s: float,
-                  max_future_s: float, seq_tracker: SeqTracker | None) -> tuple[str, int]:
-    """Who, for whom, when: sender, ego, stamp window, seq -> (sender, seq)."""
-    sender = str(m.sender_id)
-    if sender not in {str(s) for s in known_senders}:
-        raise RejectedMessage("unknown_sender", f"sender {sender!r} is not one of {sorted(map(str, known_senders))}")
-    if str(m.ego_id) != str(ego_id):
-        raise RejectedMessage("wrong_ego", f"message is for ego {m.ego_id!r}, this ego is {ego_id!r}")
+                  max_future_s: float) -> tuple[str, int, int]:
+    """Who, for whom, when: sender, ego, stamp window -> (sender, seq, epoch)."""
+    sender = m.sender_id if isinstance(m.sender_id, str) else str(m.sender_id)[:MAX_ID_LEN + 1]
+    if len(sender) > MAX_ID_LEN or sender not in {str(s) for s in known_senders}:
+        raise RejectedMessage("unknown_sender", f"sender {sender[:MAX_ID_LEN]!r}{'...' * (len(sender) > MAX_ID_LEN)} "
+                              f"is not one of {sorted(map(str, known_senders))}")
+    if str(m.ego_id)[:MAX_ID_LEN + 1] != str(ego_id):
+        raise RejectedMessage("wrong_ego", f"message is for ego {str(m.ego_id)[:MAX_ID_LEN]!r}, this ego is {ego_id!r}")
     try:
-        stamp, seq = int(m.stamp_ns), int(m.seq)
+        stamp, seq, epoch = int(m.stamp_ns), int(m.seq), int(m.epoch)
     except (TypeError, ValueError):
-        raise RejectedMessage("stale_stamp", f"stamp/seq not integers: {m.stamp_ns!r}, {m.seq!r}") from None
+        raise RejectedMessage("stale_stamp", f"stamp/seq/epoch not integers: {m.stamp_ns!r}, {m.seq!r}, "
+                              f"{m.epoch!r}") from None
     age = (int(now_ns) - stamp) / 1e9
     if age > max_age_s:
         raise RejectedMessage("stale_stamp", f"stamp is {age:.3f} s old (max {max_age_s} s)")
     if -age > max_future_s:
         raise RejectedMessage("future_stamp", f"stamp is {-age:.3f} s in the future (max {max_future_s} s)")
-    if seq_tracker is not None and seq_tracker.seen(sender, seq):
-        raise RejectedMessage("duplicate_seq", f"seq {seq} of sender {sender!r} was already received")
-    return sender, seq
+    return sender, seq, epoch
 
 
 def _check_layout(m: FeatureFields, expected_shape) -> tuple:
-    """What the payload claims to be: dtype, shape, codec name -> the expected (C, H, W)."""
+    """What the payload claims to be: dtype, shape, codec name, payload size -> the expected (C, H, W)."""
     if str(m.dtype) != "float32":
-        raise RejectedMessage("wrong_dtype", f"dtype {m.dtype!r}, expected 'float32'")
+        raise RejectedMessage("wrong_dtype", f"dtype {str(m.dtype)[:40]!r}, expected 'float32'")
     try:
         shape = tuple(int(s) for s in m.shape)
     except (TypeError, ValueError):
-        raise RejectedMessage("wrong_shape", f"shape {m.shape!r} is not a list of integers") from None
+        raise RejectedMessage("wrong_shape", f"shape {str(m.shape)[:80]} is not a list of integers") from None
     expected = tuple(int(s) for s in expected_shape)
     if shape != expected:
-        raise RejectedMessage("wrong_shape", f"shape {list(shape)}, expected {list(expected)}")
+        raise RejectedMessage("wrong_shape", f"shape {list(shape)[:8]}, expected {list(expected)}")
     if m.codec not in CODECS:
-        raise RejectedMessage("bad_codec", f"unknown codec {m.codec!r}")
+        raise RejectedMessage("bad_codec", f"unknown codec {str(m.codec)[:40]!r}")
+    if not isinstance(m.data, (bytes, bytearray, memoryview)):
+        raise RejectedMessage("wrong_size", f"data must be bytes, got {type(m.data).__name__}")
+    use_zlib = m.codec.startswith("zlib+")
+    raw = int(np.prod(expected, dtype=np.int64)) * BASE_CODECS[m.codec[5:] if use_zlib else m.codec].itemsize
+    n = len(m.data)
+    if (n > zlib_bound(raw)) if use_zlib else (n != raw):
+        raise RejectedMessage("wrong_size", f"{n} bytes, {m.codec} of shape {list(expected)} "
+                              f"{'allows at most' if use_zlib else 'needs'} {zlib_bound(raw) if use_zlib else raw}")
     return expected
+
+
+def _check_signature(m: FeatureFields, keyring) -> list[tuple[int, int]]:
+    """Signed mode: the message's signature (raises ``unsigned`` / ``bad_signature``) -> the byte
+    ranges whose chunks do not match their signed digests (to erase). No keyring: nothing."""
+    if keyring is None:
+        return []
+    try:
+        return keyring.verify(m)
+    except SignatureError as err:
+        raise RejectedMessage(err.reason, str(err)) from None
+    except (TypeError, ValueError) as exc:   # signature / digest fields that are not bytes
+        raise RejectedMessage("bad_signature", f"signature fields malformed ({exc})") from None
+
+
+def _check_values(feat: torch.Tensor, mask, value_range) -> None:
+    """Plausibility: every valid element inside ``value_range`` (a finite 3e38 must not reach fusion)."""
+    if value_range is None:
+        return
+    lo, hi = value_range
+    bad = (feat < lo) | (feat > hi)
+    if mask is not None:
+        bad &= mask
+    if bool(bad.any()):
+        vals = feat[bad]
+        raise RejectedMessage("out_of_range", f"{int(bad.sum())} values outside [{lo:.4g}, {hi:.4g}] "
+                              f"(min {float(vals.min()):.4g}, max {float(vals.max()):.4g})")
 
 
 def _codec_params(params) -> dict:
     if isinstance(params, (str, bytes)):
+        if len(params) > 4096:
+            raise RejectedMessage("bad_codec", f"codec_params has {len(params)} characters (max 4096)")
         try:
             params = json.loads(params) if params else {}
         except (ValueError, UnicodeDecodeError):
@@ -244,27 +354,18 @@ def _codec_params(params) -> dict:
     return params
 
 
-def _decode(m: FeatureFields, expected: tuple):
-    """The payload itself: codec parameters, missing ranges, size, decode, NaN/Inf ->
-    (feature, mask or None)."""
+def _decode(m: FeatureFields, expected: tuple, unverified=()):
+    """The payload itself: codec parameters, missing ranges (+ the ``unverified`` ones of signed
+    mode), decode, NaN/Inf -> (feature, mask or None). Layout and size are already checked."""
     params = _codec_params(m.codec_params)
-    if not isinstance(m.data, (bytes, bytearray, memoryview)):
-        raise RejectedMessage("wrong_size", f"data must be bytes, got {type(m.data).__name__}")
-    data = bytes(m.data)
-    ranges = _pairs(m.missing_ranges, len(data))
-    use_zlib = m.codec.startswith("zlib+")
-    base = m.codec[5:] if use_zlib else m.codec
-    n_elem = int(np.prod(expected, dtype=np.int64))
-    if not use_zlib and len(data) != n_elem * BASE_CODECS[base].itemsize:
-        raise RejectedMessage("wrong_size", f"{len(data)} bytes, {m.codec} of shape {list(expected)} "
-                              f"needs {n_elem * BASE_CODECS[base].itemsize}")
+    ranges = _pairs(m.missing_ranges, len(m.data)) + list(unverified)
     try:
-        arr, mask = decode_tensor(data, "float32", expected, m.codec, params, ranges)
+        arr, mask = decode_tensor(m.data, "float32", expected, m.codec, params, ranges)
     except CodecError as exc:
         text = str(exc)
         if "NaN or Inf" in text:
             raise RejectedMessage("nan_or_inf", text) from None
-        if "decompresses to" in text:
+        if "decompresses to" in text or "allows at most" in text:
             raise RejectedMessage("wrong_size", text) from None
         raise RejectedMessage("bad_codec", text) from None
     feat = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))
@@ -276,24 +377,40 @@ class FeatureValidator:
 
     ``validate(msg, now_ns)`` returns what :func:`validate_feature` returns, or ``None`` for a
     rejected message (counted in ``self.counter``; the exception is in ``self.last_error``).
+    ``keyring`` (``security.Keyring``) switches on signed mode; ``value_range`` the plausibility check.
     """
 
     def __init__(self, expected_shape, known_senders, ego_id, max_age_s: float,
-                 max_future_s: float = 0.1, seq_window: int = 256):
+                 max_future_s: float = 0.1, seq_window: int = 256, keyring=None,
+                 value_range: tuple[float, float] | None = None):
         self.expected_shape = tuple(int(s) for s in expected_shape)
         self.known_senders = {str(s) for s in known_senders}
         self.ego_id = str(ego_id)
         self.max_age_s = float(max_age_s)
         self.max_future_s = float(max_future_s)
-        self.seq = SeqTracker(seq_window)
+        self.keyring = keyring
+        self.value_range = value_range
+        self.seq = SeqTracker(seq_window, max_senders=max(1, len(self.known_senders)))
         self.counter = RejectCounter()
         self.last_error: RejectedMessage | None = None
+
+    @property
+    def signed(self) -> bool:
+        """Whether senders are authenticated (a keyring was given)."""
+        return self.keyring is not None
+
+    @property
+    def mode(self) -> str:
+        """One line for logs and diagnostics: signed, or the unauthenticated benchmark mode."""
+        if self.signed:
+            return "signed (ed25519, keyring)"
+        return "UNSIGNED: no keyring, any sender id is believed (benchmarks only)"
 
     def validate(self, msg, now_ns: int):
         """Validated ``(feature, mask)`` or ``None`` (rejected and counted)."""
         try:
             out = validate_feature(msg, self.expected_shape, self.known_senders, self.ego_id, now_ns,
-                                   self.max_age_s, self.max_future_s, self.seq)
+                                   self.max_age_s, self.max_future_s, self.seq, self.keyring, self.value_range)
         except RejectedMessage as err:
             self.counter.reject(err)
             self.last_error = err
@@ -302,5 +419,5 @@ class FeatureValidator:
         return out
 
 
-__all__ = ["REASONS", "FeatureFields", "FeatureValidator", "RejectCounter", "RejectedMessage", "SeqTracker",
-           "stamp_to_ns", "validate_feature"]
+__all__ = ["MAX_ID_LEN", "REASONS", "FeatureFields", "FeatureValidator", "RejectCounter", "RejectedMessage",
+           "SeqTracker", "max_missing_pairs", "max_payload_bytes", "plausible_range", "stamp_to_ns", "validate_feature"]

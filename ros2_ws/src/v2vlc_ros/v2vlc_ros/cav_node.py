@@ -8,12 +8,14 @@ Inputs (in this vehicle's own ROS 2 domain):
 For every scan stamp that has all three, ``CavProcessor.process`` projects the points into the
 ego LiDAR frame, pillarises, encodes (backbone + shrink header) and the codec packs the tensor;
 the result goes out as v2vlc_msgs/FeatureMap on ``/cav_<id>/feature`` (header stamp = scan
-stamp, frame_id = ``cav_<ego>_lidar``, sender/ego ids, seq, sender_pose), which the link
+stamp, frame_id = ``cav_<ego>_lidar``, sender/ego ids, seq, the epoch - random per start -,
+sender_pose, and with a key its chunk digests and signature), which the link
 forwards to the ego. Scans wait (bounded, ``max_pending``) for their poses; the oldest are dropped.
 
 Parameters: ``vehicle_id``, ``ego_id``, ``checkpoint``, ``codec`` (raw | fp16 | int8 | zlib+...),
 ``points_topic`` / ``pose_topic`` / ``ego_pose_topic`` / ``feature_topic`` (defaults above),
-``max_pending`` (16), ``threads`` (torch threads, 1), ``status_out`` (JSON status/stats file,
+``max_pending`` (16), ``threads`` (torch threads, 1), ``private_key`` (this vehicle's key from
+``v2vlc keys make``: every feature is signed, ``security.auth``; empty: unsigned), ``status_out`` (JSON status/stats file,
 rewritten while running; ``ready`` is true once the ego-pose input has a publisher (the link)
 and the feature output a subscriber). Prints ``CAV_NODE_STATS <json>`` at shutdown.
 
@@ -64,9 +66,12 @@ class CavNode(Node):
 
         from v2vlc_core.checkpoint import load_model
         from v2vlc_core.runtime import CavProcessor
+        from v2vlc_core.security import Signer, new_epoch
 
         torch.set_num_threads(max(1, p.threads))
         model, cfg, _ = load_model(p.checkpoint)
+        self.signer = Signer.from_file(p.private_key) if p.private_key else None
+        self.epoch = new_epoch()   # this start's session: the ego does not take our seq 0 for a replay
         self.proc = CavProcessor(model, cfg, codec=p.codec)
         warm = self.proc.warm_up()   # before `ready`: the first real scan must not pay for it
         self.frame_id = lidar_frame(self.ego)
@@ -89,7 +94,8 @@ class CavNode(Node):
                        "feature": feature_topic}
         self.timer = self.create_timer(0.2, self._write_status)
         self.get_logger().info(f"cav_node {self.vid} -> ego {self.ego}: {self.topics}, codec {p.codec}, "
-                               f"feature {self.proc.shape}, warmed up in {warm:.2f} s")
+                               f"feature {self.proc.shape}, epoch {self.epoch}, "
+                               f"{'signed' if self.signer else 'UNSIGNED'}, warmed up in {warm:.2f} s")
 
     # -------------------------------------------------------------------- inputs
     def _bound(self, d: OrderedDict, what: str) -> None:
@@ -125,8 +131,12 @@ class CavNode(Node):
             self.get_logger().error(f"scan {s}: {exc!r}")
             return
         t1 = time.perf_counter()
-        self.pub.publish(feature_msg(payload, msg.header, self.frame_id, self.vid, self.ego, self.seq, own.pose))
+        out = feature_msg(payload, msg.header, self.frame_id, self.vid, self.ego, self.seq, own.pose,
+                          epoch=self.epoch, signer=self.signer)
+        t_sign = time.perf_counter()
+        self.pub.publish(out)
         t2 = time.perf_counter()
+        self.timings["message_ms"].append((t_sign - t1) * 1e3)   # the message, with its signature if signed
         self.seq += 1
         self.counts["published"] += 1
         self.bytes_out += len(payload.data)
@@ -146,7 +156,8 @@ class CavNode(Node):
         return self.subs[2].get_publisher_count() > 0 and self.pub.get_subscription_count() > 0
 
     def stats(self) -> dict:
-        return {"vehicle_id": self.vid, "ego_id": self.ego, "ready": self.ready(), **self.counts,
+        return {"vehicle_id": self.vid, "ego_id": self.ego, "ready": self.ready(), "epoch": self.epoch,
+                "signed": self.signer is not None, **self.counts,
                 "bytes_out": self.bytes_out,
                 "bytes_per_frame": self.bytes_out / max(1, self.counts["published"]),
                 "timings_ms": {k: percentiles(v) for k, v in self.timings.items()}}

@@ -43,27 +43,40 @@ def set_stamp(header, ns: int) -> None:
 
 
 # ---------------------------------------------------------------------------- features
-def feature_fields(msg: FeatureMap):
-    """A received FeatureMap -> the core's ``runtime.FeatureFields`` (what the ego session validates)."""
+def feature_fields(msg: FeatureMap, max_bytes: int | None = None):
+    """A received FeatureMap -> the core's ``runtime.FeatureFields`` (what the ego session validates).
+
+    The payload is not copied (a view of the message's buffer); a payload longer than
+    ``max_bytes`` is cut there (the validator then rejects it as ``wrong_size``), so an oversized
+    message costs no second copy."""
     from v2vlc_core.runtime.validate import FeatureFields
 
     p = msg.sender_pose.position
+    data = memoryview(msg.data).cast("B")
+    if max_bytes is not None and len(data) > max_bytes:
+        data = data[:max_bytes + 1]
     return FeatureFields(sender_id=msg.sender_id, ego_id=msg.ego_id, stamp_ns=stamp_ns(msg.header), seq=msg.seq,
-                         dtype=msg.dtype, shape=list(msg.shape), codec=msg.codec, codec_params=msg.codec_params,
-                         data=bytes(msg.data), missing_ranges=list(msg.missing_ranges),
-                         frame_id=msg.header.frame_id, sender_position=(float(p.x), float(p.y), float(p.z)))
+                         dtype=msg.dtype, shape=msg.shape, codec=msg.codec, codec_params=msg.codec_params,
+                         data=data, missing_ranges=msg.missing_ranges, frame_id=msg.header.frame_id,
+                         sender_position=(float(p.x), float(p.y), float(p.z)), epoch=msg.epoch,
+                         chunk_digests=memoryview(msg.chunk_digests).cast("B"),
+                         signature=memoryview(msg.signature).cast("B"))
 
 
-def feature_msg(payload, header, frame_id: str, sender_id: str, ego_id: str, seq: int, sender_pose) -> FeatureMap:
-    """A CAV's ``runtime.FeaturePayload`` -> the FeatureMap it publishes (stamp of ``header``)."""
+def feature_msg(payload, header, frame_id: str, sender_id: str, ego_id: str, seq: int, sender_pose,
+                epoch: int = 0, signer=None) -> FeatureMap:
+    """A CAV's ``runtime.FeaturePayload`` -> the FeatureMap it publishes (stamp of ``header``),
+    signed with ``signer`` (``security.Signer``) when given."""
     out = FeatureMap()
     out.header.stamp = header.stamp
     out.header.frame_id = frame_id
-    out.sender_id, out.ego_id, out.seq = sender_id, ego_id, seq
+    out.sender_id, out.ego_id, out.seq, out.epoch = sender_id, ego_id, seq, epoch
     out.dtype, out.shape = payload.dtype, [int(v) for v in payload.shape]
     out.codec, out.codec_params = payload.codec, payload.codec_params
     out.data = payload.data
     out.sender_pose = sender_pose
+    if signer is not None:
+        out.chunk_digests, out.signature = signer.sign(feature_fields(out))
     return out
 
 

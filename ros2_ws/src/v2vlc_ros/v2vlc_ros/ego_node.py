@@ -8,7 +8,8 @@ Inputs (in the ego's own ROS 2 domain):
                               this domain by the ego's v2v_link after the channel model
 The session logic is ``runtime.session.EgoSession`` (no ROS); this node converts messages
 (``v2vlc_ros.convert``) and publishes. Every feature message is validated (``runtime.FeatureValidator``: unknown sender, wrong ego,
-stale/future stamp, duplicate seq, dtype, shape, size, codec, NaN/Inf - rejected and counted,
+stale/future stamp, duplicate seq, dtype, shape, size, codec, signature, NaN/Inf, values outside
+the checkpoint's plausible feature range - rejected and counted,
 never raised) and gathered per scan stamp (``runtime.FrameGatherer``) until all expected CAVs
 delivered or ``deadline_s`` after the ego's own scan (``strict``: wait for all, give up after
 ``give_up_s``). CAVs whose ``sender_pose`` is farther than the config's ``comm_range`` from the
@@ -30,6 +31,8 @@ Parameters: ``vehicle_id`` (the ego id), ``cav_ids`` (expected CAV ids), ``check
 ``max_future_s`` (0.5), ``threads`` (1, torch threads per step), ``fusion_workers`` (2: threads
 running the early fusion steps side by side; 0 = in the executor thread), ``results_out`` (JSON
 lines, one per frame: boxes at full precision, scores, ids, timings - the supervisor's source),
+``keyring`` (a ``v2vlc keys make`` keyring.json: signed mode, unsigned or badly signed features are
+rejected; empty: no authentication, for benchmarks, said in the log and the diagnostics),
 ``ego_only_control`` (true: after publishing, also run the same model on the ego alone and write
 those boxes to ``results_out`` - the supervisor's cooperation gain; never delays the detections),
 ``status_out`` (JSON status file;
@@ -82,16 +85,25 @@ class EgoNode(Node):
         from v2vlc_core.checkpoint import load_model
         from v2vlc_core.runtime import EgoProcessor, FeatureValidator, FrameGatherer
         from v2vlc_core.runtime.session import EgoSession
+        from v2vlc_core.runtime.validate import max_payload_bytes, plausible_range
+        from v2vlc_core.security import Keyring
 
         torch.set_num_threads(max(1, p.threads))
-        model, cfg, _ = load_model(p.checkpoint)
+        model, cfg, state = load_model(p.checkpoint)
         gather = FrameGatherer(self.cav_ids, deadline_s=p.deadline_s, strict=p.strict,
                                give_up_s=p.give_up_s if p.give_up_s > 0 else None)
         ego = EgoProcessor(model, cfg, cav_order=gather.expected, workers=max(0, p.fusion_workers))
         validator = FeatureValidator(cfg.feature_shape, self.cav_ids, self.vid, max_age_s=p.max_age_s,
-                                     max_future_s=p.max_future_s)
+                                     max_future_s=p.max_future_s,
+                                     keyring=Keyring.from_file(p.keyring) if p.keyring else None,
+                                     value_range=plausible_range(state.get("feature_range")))
+        self.max_bytes = max_payload_bytes(cfg.feature_shape)
         warm = ego.warm_up(len(self.cav_ids))   # before `ready`: not on the first real frame
         log = self.get_logger()
+        if validator.signed:
+            log.info(f"ego_node {self.vid}: features {validator.mode} {p.keyring}")
+        else:
+            log.warning(f"ego_node {self.vid}: features {validator.mode}")
         self.session = EgoSession(ego, gather, validator, self.vid, cfg.data.comm_range, cfg.data.max_cav,
                                   results_out=p.results_out, ego_only_control=p.ego_only_control,
                                   on_error=log.error,
@@ -121,7 +133,8 @@ class EgoNode(Node):
 
     def _on_feature(self, msg) -> None:
         t0 = time.perf_counter()
-        self.session.add_feature(feature_fields(msg), now_s=time.monotonic(), t_rx_ns=time.time_ns(), t_start=t0)
+        self.session.add_feature(feature_fields(msg, self.max_bytes), now_s=time.monotonic(), t_rx_ns=time.time_ns(),
+                                 t_start=t0)
         self._poll()
 
     # ------------------------------------------------------------------ outputs
