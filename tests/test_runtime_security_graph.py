@@ -3,6 +3,7 @@ domain, an attacker beside them sending spoofed copies under the CAV's id (unsig
 with another key) and replays of the CAV's captured features before each frame: every hostile
 message is rejected and counted by reason, and the genuine CAV is fused in every frame."""
 
+import json
 from pathlib import Path
 
 import pytest
@@ -65,3 +66,53 @@ def test_spoofed_and_replayed_features_rejected_while_the_genuine_cav_is_fused(w
     finally:
         procs.stop()
     assert "features signed" in procs.log("ego") and "signed" in procs.log("cav")
+
+
+def _up_signed(world, name, channel, tmp_path):
+    """`v2vlc up` (the supervisor) on the scene with ``keys``: every CAV signs, the ego verifies."""
+    import subprocess
+
+    from runtime_util import free_port, ros_env_or_skip
+
+    from v2vlc_core.cli.up import load_scenario
+
+    doms = unique_domains(2)
+    yml = tmp_path / f"{name}.yaml"
+    yml.write_text(json.dumps({"bag": str(world["bag"]), "checkpoint": str(world["ckpt"]), "channel": channel,
+                               "strict": True, "give_up_s": 20.0, "domains": doms, "zenoh_port": free_port(),
+                               "keys": str(world["tmp"] / "keys")}))
+    sc = load_scenario(yml)
+    sc.update(json=str(tmp_path / "result.json"), record=str(tmp_path / "ego.mcap"), out_dir=str(tmp_path),
+              progress=True)
+    (tmp_path / "resolved.json").write_text(json.dumps(sc))
+    with open(tmp_path / "up.log", "w") as log:
+        rc = subprocess.run([str(ROOT / ".venv" / "bin" / "python"), "-m", "v2vlc_core.graph.supervisor",
+                             "--resolved", str(tmp_path / "resolved.json")], env=ros_env_or_skip(doms[0]),
+                            stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT), timeout=240).returncode
+    return rc, read_json(tmp_path / "result.json"), (tmp_path / "up.log").read_text()
+
+
+def test_signed_graph_through_the_link_fuses_every_frame(world, tmp_path):
+    """The link passes epoch, digests and signature through: signed ideal = the same boxes as the
+    unsigned ego would give (every message accepted, nothing rejected)."""
+    rc, res, log = _up_signed(world, "ideal", {"mode": "ideal"}, tmp_path)
+    assert rc == 0, log
+    assert res["frames_out"] == world["n"] and all(fr["missing_ids"] == [] for fr in res["frames"]), log
+    st = res["nodes"]["ego_node"]
+    assert st["signed"] and st["messages"]["accepted"] == world["n"] and st["messages"]["rejected_total"] == 0
+    assert res["nodes"][f"cav_node_{world['cav']}"]["signed"]
+
+
+def test_signed_partial_deliveries_verify_with_erasures(world, tmp_path):
+    """Packet loss with partial delivery: the lost fragments' chunks are erased, the rest verifies
+    (no message rejected for its signature)."""
+    rc, res, log = _up_signed(world, "packet", {"mode": "packet", "per": 0.05, "mtu": 1200, "partial": "deliver",
+                                                "seed": 3}, tmp_path)
+    assert rc == 0, log
+    st = res["nodes"]["ego_node"]
+    m = st["messages"]
+    assert res["frames_out"] == world["n"] and m["rejected_bad_signature"] == 0 and m["rejected_unsigned"] == 0, m
+    assert m["accepted"] >= 1, m
+    recs = [json.loads(line) for line in (tmp_path / "ego_results.jsonl").read_text().splitlines()]
+    fused = [r["cavs"][world["cav"]] for r in recs if world["cav"] in r["fused_ids"]]
+    assert any(c["missing_bytes"] > 0 for c in fused), recs   # a partial message, verified and fused

@@ -17,7 +17,8 @@ Parameters (``--ros-args -p name:=value``):
   out        echo: also write the JSON summary lines to this file (default "": stdout only)
 
 Echo mode prints one line ``FEATURE_PROBE <json>`` per message and exits 0 after ``count``
-messages, 1 if ``duration`` passes first.
+messages, 1 if ``duration`` passes first. Published probes are unsigned (epoch 0): a transport
+check, not a vehicle; a signed ego rejects them (``unsigned``).
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ def summarize(msg: FeatureMap) -> dict:
         "dtype": msg.dtype, "shape": shape, "codec": msg.codec, "codec_params": msg.codec_params,
         "nbytes": len(data), "sha256": hashlib.sha256(data).hexdigest(),
         "missing_ranges": [int(v) for v in msg.missing_ranges],
+        "epoch": int(msg.epoch), "signed": len(msg.signature) > 0,
     }
     if msg.codec == "raw" and msg.dtype in ("float32", "float16", "uint8"):
         arr = np.frombuffer(data, dtype=np.dtype(msg.dtype).newbyteorder("<")).reshape(shape)
