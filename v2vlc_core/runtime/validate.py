@@ -294,11 +294,13 @@ def _check_layout(m: FeatureFields, expected_shape) -> tuple:
     """What the payload claims to be: dtype, shape, codec name, payload size -> the expected (C, H, W)."""
     if str(m.dtype) != "float32":
         raise RejectedMessage("wrong_dtype", f"dtype {str(m.dtype)[:40]!r}, expected 'float32'")
+    expected = tuple(int(s) for s in expected_shape)
     try:
+        if len(m.shape) != len(expected):   # before looking at the items
+            raise RejectedMessage("wrong_shape", f"shape has {len(m.shape)} dimensions, expected {list(expected)}")
         shape = tuple(int(s) for s in m.shape)
     except (TypeError, ValueError):
         raise RejectedMessage("wrong_shape", f"shape {str(m.shape)[:80]} is not a list of integers") from None
-    expected = tuple(int(s) for s in expected_shape)
     if shape != expected:
         raise RejectedMessage("wrong_shape", f"shape {list(shape)[:8]}, expected {list(expected)}")
     if m.codec not in CODECS:
