@@ -17,6 +17,7 @@ BENCHES = {
     "cooperation": ("bench_cooperation.py", "cooperation gain vs the same model ego-only, per p, repair quality"),
     "codecs": ("bench_codecs.py", "the shared feature's codecs: bytes per CAV per frame and AP against raw"),
     "radio": ("bench_radio.py", "best-effort V2V transport across namespaces: plain UDP vs Zenoh over UDP"),
+    "security": ("bench_security.py", "signed V2V features: sign + verify per message, validation signed vs not"),
 }
 
 
