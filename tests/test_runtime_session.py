@@ -20,8 +20,9 @@ EGO_POSE = [0.0, 8.0, 1.9, 0.0, 0.0, 0.0]   # CARLA frame: y = +8
 
 
 def _cloud(points, extra_field=False):
-    """A PointCloud2-like object (what decode_cloud reads)."""
-    pts = np.asarray(points, np.float32)
+    """A PointCloud2-like object (what decode_cloud reads) of core (CARLA) points: in its ROS
+    frame, y mirrored."""
+    pts = np.asarray(points, np.float32) * np.array([1, -1, 1, 1], np.float32)
     names = ["x", "y", "z", "intensity"]
     if extra_field:   # a ring field in front: offsets shift, point_step 20
         pts = np.concatenate([np.zeros((len(pts), 1), np.float32), pts], 1)

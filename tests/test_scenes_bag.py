@@ -10,10 +10,11 @@ import pytest
 from v2vlc_core.cli.main import main as cli_main
 from v2vlc_core.errors import BagFormatError
 from v2vlc_core.geometry.poses import pose_to_matrix
-from v2vlc_core.msg_types import DETECTIONS, POINTCLOUD2, VEHICLE_META
+from v2vlc_core.msg_types import CLOCK, DETECTIONS, POINTCLOUD2, TF_MESSAGE, VEHICLE_META
 from v2vlc_core.scenes.bag import (
     msg_definition,
     read_scene_bag,
+    ros_boxes,
     ros_pose_from_carla,
     type_hash,
 )
@@ -94,17 +95,18 @@ def test_mcap_layout_and_rosbag2_records(scene):
         summary = r.get_summary()
         meta = {m.name: m.metadata for m in r.iter_metadata()}
     assert header.profile == "ros2"
-    assert summary.statistics.message_count == 27 and len(summary.channels) == 9
+    # per CAV points, pose, ground truth; /tf and /clock once a frame
+    assert summary.statistics.message_count == 33 and len(summary.channels) == 11
     for ch in summary.channels.values():
         schema = summary.schemas[ch.schema_id]
         assert ch.message_encoding == "cdr" and schema.encoding == "ros2msg"
         assert "reliability: reliable" in ch.metadata["offered_qos_profiles"]
         assert ch.metadata["topic_type_hash"].startswith("RIHS01_")
     names = {summary.schemas[c.schema_id].name for c in summary.channels.values()}
-    assert names == {POINTCLOUD2, VEHICLE_META, DETECTIONS}
+    assert names == {POINTCLOUD2, VEHICLE_META, DETECTIONS, TF_MESSAGE, CLOCK}
     assert "=" * 80 + "\nMSG: std_msgs/msg/Header" in msg_definition(VEHICLE_META)
     info = meta["rosbag2"]["serialized_metadata"]
-    assert "rosbag2_bagfile_information" in info and "message_count: 27" in info
+    assert "rosbag2_bagfile_information" in info and "message_count: 33" in info
     assert json.loads(meta["v2vlc_scene"]["timestamps"]) == ["000068", "000070", "000072"]
 
 
@@ -142,17 +144,28 @@ def test_rosbags_and_mcap_ros2_read_the_same(scene):
         for _s, ch, m, msg in make_reader(f, decoder_factories=[DecoderFactory()]) \
                 .iter_decoded_messages():
             via_mcap[(ch.topic, m.log_time)] = msg
-    assert via_rosbags.keys() == via_mcap.keys() and len(via_mcap) == 27
+    assert via_rosbags.keys() == via_mcap.keys() and len(via_mcap) == 33
     t0 = 1_600_000_000 * 10**9
+    ros_ref = ref_pts = None
     for (topic, t), a in via_rosbags.items():
         b = via_mcap[(topic, t)]
-        cav = int(topic.split("/")[1][4:])
         ts = sc.timestamps[(t - t0) // 100_000_000]
+        if topic in ("/tf", "/clock"):
+            assert (a.clock.sec * 10**9 + a.clock.nanosec == t) if topic == "/clock" else \
+                [x.child_frame_id for x in a.transforms] == [f"cav_{c}_lidar" for c in sc.cav_ids]
+            if topic == "/tf":   # world -> cav_<id>_lidar is the ROS pose
+                for x in a.transforms:
+                    ros_ref = ros_pose_from_carla(sc.read(int(x.child_frame_id[4:-6]), ts).lidar_pose)
+                    assert x.header.frame_id == "world" and x.transform.rotation.w == ros_ref["orientation"]["w"]
+                    assert x.transform.translation.y == ros_ref["position"]["y"]
+            continue
+        cav = int(topic.split("/")[1][4:])
         ref = sc.read(cav, ts)
         if topic.endswith("/lidar/points"):
             pa = np.frombuffer(a.data.tobytes(), "<f4").reshape(-1, 4)
             pb = np.frombuffer(bytes(b.data), "<f4").reshape(-1, 4)
-            assert np.array_equal(pa, ref.points) and np.array_equal(pb, ref.points)
+            ref_pts = ref.points * np.array([1, -1, 1, 1], np.float32)   # ROS frame: y mirrored
+            assert np.array_equal(pa, ref_pts) and np.array_equal(pb, ref_pts)
             assert a.header.frame_id == b.header.frame_id == f"cav_{cav}_lidar"
             assert [fl.name for fl in a.fields] == ["x", "y", "z", "intensity"]
         elif topic.endswith("/pose"):
@@ -164,6 +177,9 @@ def test_rosbags_and_mcap_ros2_read_the_same(scene):
             assert [d.object_id for d in a.detections] == [d.object_id for d in b.detections] \
                 == sorted(ref.vehicles)
             assert [d.yaw for d in a.detections] == [d.yaw for d in b.detections]
+            want = ros_boxes(labels_to_boxes(ref.vehicles, np.linalg.inv(pose_to_matrix(ref.lidar_pose)))[0])
+            assert np.array_equal([[d.center.y, d.yaw] for d in a.detections], want[:, [1, 6]].reshape(-1, 2))
+    assert ros_ref is not None and ref_pts is not None
 
 
 def test_not_a_scene_bag(tmp_path):
@@ -198,6 +214,9 @@ def test_replay_plan_of_a_scene_bag(scene):
     assert "v2vlc_scene" in meta and len(frames) == 3
     assert [t for t, _ in frames] == sorted(t for t, _ in frames)
     for log_time, items in frames:
+        # /tf and /clock (no vehicle: not replayed) between the ground truth and the points
+        assert [t for t, _, _ in items if vehicle_of(t) is None] == ["/clock", "/tf"]
+        items = [it for it in items if vehicle_of(it[0]) is not None]
         kinds = ["/".join(t.strip("/").split("/")[1:]) for t, _, _ in items]
         assert kinds == ["pose"] * 3 + ["ground_truth"] * 3 + ["lidar/points"] * 3
         assert all(cdr_header_stamp_ns(data) == log_time for _, _, data in items)
@@ -230,7 +249,7 @@ def test_replay_plan_of_a_scene_bag(scene):
 def test_mirror_y_and_cloud_layouts():
     from types import SimpleNamespace
 
-    from v2vlc_core.scenes.bag import MIRROR_Y, decode_cloud, mirror_y
+    from v2vlc_core.scenes.bag import MIRROR_Y, decode_cloud, mirror_y, ros_boxes
 
     pts = np.array([[1.0, 2.0, 3.0], [-4.0, -5.0, 6.0]])
     assert np.array_equal(mirror_y(pts), [[1.0, -2.0, 3.0], [-4.0, 5.0, 6.0]])
@@ -248,7 +267,10 @@ def test_mirror_y_and_cloud_layouts():
               for n in rec.dtype.names]
     cloud = SimpleNamespace(fields=fields, point_step=rec.itemsize, width=3, height=1, is_bigendian=False,
                             data=rec.tobytes())
-    assert np.array_equal(decode_cloud(cloud), xyzi)
+    # decoded from the ROS frame into the core's CARLA convention: y mirrored back
+    assert np.array_equal(decode_cloud(cloud), xyzi * np.array([1, -1, 1, 1], np.float32))
+    assert np.array_equal(ros_boxes(ros_boxes([[1, 2, 3, 4, 5, 6, 0.5]])), [[1, 2, 3, 4, 5, 6, 0.5]])
+    assert np.array_equal(ros_boxes([[1, 2, 3, 4, 5, 6, 0.5]]), [[1, -2, 3, 4, 5, 6, -0.5]])
     cloud.is_bigendian = True
     with pytest.raises(BagFormatError, match="little-endian"):
         decode_cloud(cloud, "here")

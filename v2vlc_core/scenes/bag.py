@@ -1,14 +1,22 @@
 """Scene <-> ROS 2 MCAP bag, without ROS: `mcap` writes the file, `mcap-ros2-support` the CDR.
 
+Frames: every message is in a ROS REP 103 right-handed frame; the scene files' CARLA (left-handed)
+coordinates are mirrored in y (:func:`mirror_y`) once, here, when a message is built
+(:func:`scene_to_bag`, the nodes' detections) and back when one is read (:func:`decode_cloud`,
+:func:`ros_boxes`), so the core keeps the CARLA convention.
+
 Layout of a scene bag (profile `ros2`, schemas `ros2msg` with their dependencies appended after a
 line of 80 `=` and `MSG: pkg/msg/Name`, messages `cdr`), per CAV `<id>`:
-- `/cav_<id>/lidar/points` sensor_msgs/msg/PointCloud2: the raw sensor-frame points exactly as in
-  the PCD (fields x, y, z, intensity float32, little endian), frame_id `cav_<id>_lidar`.
+- `/cav_<id>/lidar/points` sensor_msgs/msg/PointCloud2: the sensor-frame points of the PCD, y
+  mirrored (fields x, y, z, intensity float32, little endian), frame_id `cav_<id>_lidar`.
 - `/cav_<id>/pose` v2vlc_msgs/msg/VehicleMeta: `lidar_pose` the exact OPV2V 6-tuple (CARLA,
   left-handed, degrees) and `pose` the same pose in ROS convention (right-handed): the world is
   mirrored in y, so position (x, -y, z) and rotation S R S with S = diag(1, -1, 1).
 - `/cav_<id>/ground_truth` v2vlc_msgs/msg/Detection3DArray: that CAV's labelled vehicles as boxes
-  in its LiDAR frame (CARLA coordinates, like the points), `object_id` the actor id, score 1.
+  in its LiDAR frame (y and yaw mirrored, like the points), `object_id` the actor id, score 1.
+and for all: `/tf` tf2_msgs/msg/TFMessage (`world -> cav_<id>_lidar` of every CAV, from `pose`)
+and `/clock` rosgraph_msgs/msg/Clock (the stamp: nodes with use_sim_time follow a replay), so a
+viewer places the vehicles together on the scene timeline.
 Stamps: `t0 + 0.1 s * index` on the scene timeline (10 Hz); the original 6-digit timestamps, the
 scenario name, the CAV ids and the ego id are in the metadata record `v2vlc_scene`. Channels carry
 `offered_qos_profiles` (rosbag2's YAML) and `topic_type_hash` (RIHS01, computed with the `rosbags`
@@ -29,7 +37,7 @@ import yaml
 from .. import topics as names
 from ..errors import BagFormatError
 from ..geometry.poses import pose_to_matrix
-from ..msg_types import DETECTIONS, POINTCLOUD2, VEHICLE_META
+from ..msg_types import CLOCK, DETECTIONS, POINTCLOUD2, TF_MESSAGE, VEHICLE_META
 from .cooperative import labels_to_boxes
 
 T0_NS = 1_600_000_000 * 10**9  # fixed epoch of the scene timeline (2020-09-13T12:26:40Z)
@@ -39,23 +47,28 @@ _PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "i
                "int32", "uint32", "int64", "uint64", "string", "wstring"}
 _FLOAT32 = 7  # sensor_msgs/PointField FLOAT32
 
-# rosbag2 (Jazzy) QoS YAML: keep_last 10, reliable, volatile, default (0) durations.
-QOS_YAML = """- history: keep_last
-  depth: 10
-  reliability: reliable
-  durability: volatile
-  deadline:
-    sec: 0
-    nsec: 0
-  lifespan:
-    sec: 0
-    nsec: 0
-  liveliness: automatic
-  liveliness_lease_duration:
-    sec: 0
-    nsec: 0
-  avoid_ros_namespace_conventions: false
-"""
+def qos_yaml(profiles) -> str:
+    """rosbag2's (Jazzy) ``offered_qos_profiles`` YAML of QoS profiles, each a dict with
+    ``history``, ``depth``, ``reliability``, ``durability``, ``liveliness`` (the policy names in
+    lower case, as rosbag2 writes them) and optional ``deadline`` / ``lifespan`` /
+    ``liveliness_lease_duration`` in ns (0: the default)."""
+    out = []
+    for p in profiles:
+        def dur(key, p=p):
+            ns = int(p.get(key, 0))
+            return {"sec": ns // 10**9, "nsec": ns % 10**9}
+
+        out.append({"history": p["history"], "depth": int(p["depth"]), "reliability": p["reliability"],
+                    "durability": p["durability"], "deadline": dur("deadline"), "lifespan": dur("lifespan"),
+                    "liveliness": p.get("liveliness", "automatic"),
+                    "liveliness_lease_duration": dur("liveliness_lease_duration"),
+                    "avoid_ros_namespace_conventions": False})
+    return yaml.safe_dump(out, sort_keys=False) if out else ""
+
+
+# the graph's publishers (v2vlc_ros.node_util.QOS): keep_last 10, reliable, volatile
+DEFAULT_QOS = {"history": "keep_last", "depth": 10, "reliability": "reliable", "durability": "volatile"}
+QOS_YAML = qos_yaml([DEFAULT_QOS])
 
 
 def msg_search_paths() -> list:
@@ -67,6 +80,19 @@ def msg_search_paths() -> list:
     roots += [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
               if p]
     return roots
+
+
+# tf2_msgs/msg/TFMessage (its one field): the ROS wheels of the set-up do not ship tf2_msgs
+TF_DEFINITION = "geometry_msgs/TransformStamped[] transforms\n"
+
+
+def _msg_text(typename: str) -> str:
+    try:
+        return _msg_file(typename).read_text()
+    except BagFormatError:
+        if typename == TF_MESSAGE:
+            return TF_DEFINITION
+        raise
 
 
 def _msg_file(typename: str) -> Path:
@@ -108,7 +134,7 @@ def _deps(text: str, pkg: str) -> list:
 def msg_definition(typename: str) -> str:
     """The ros2msg schema text of `pkg/msg/Name`: its .msg text, then every dependency (depth
     first, each once) after a line of 80 '=' and `MSG: pkg/msg/Name`."""
-    main = _msg_file(typename).read_text()
+    main = _msg_text(typename)
     parts, seen = [main.rstrip("\n")], {typename}
     stack = list(reversed(_deps(main, typename.split("/")[0])))
     while stack:
@@ -116,7 +142,7 @@ def msg_definition(typename: str) -> str:
         if dep in seen:
             continue
         seen.add(dep)
-        text = _msg_file(dep).read_text()
+        text = _msg_text(dep)
         parts.append(f"{SEPARATOR}\nMSG: {dep}\n{text.rstrip(chr(10))}")
         stack.extend(reversed(_deps(text, dep.split("/")[0])))
     return "\n".join(parts) + "\n"
@@ -154,7 +180,8 @@ MIRROR_Y = np.diag([1.0, -1.0, 1.0])   # S: CARLA (left-handed) <-> ROS (right-h
 def mirror_y(xyz) -> np.ndarray:
     """Coordinates (..., 3) (or (..., 2)) between CARLA (left-handed) and ROS (right-handed): the
     world mirrored in y, so y negated; its own inverse. Rotations map as ``S R S`` (:data:`MIRROR_Y`).
-    The one definition of the mirror: poses in scene bags, markers, the senders' positions."""
+    The one definition of the mirror: poses, clouds and boxes in bags and messages (:func:`ros_boxes`,
+    :func:`cloud_fields`, :func:`decode_cloud`), markers, the senders' positions."""
     out = np.array(xyz, dtype=np.float64)
     out[..., 1] *= -1.0
     return out
@@ -193,14 +220,29 @@ def _stamp(ns: int) -> dict:
     return {"sec": ns // 10**9, "nanosec": ns % 10**9}
 
 
-def _cloud_msg(points: np.ndarray, stamp_ns: int, frame_id: str) -> dict:
-    pts = np.ascontiguousarray(points[:, :4], dtype="<f4")
+def ros_boxes(boxes) -> np.ndarray:
+    """(N, 7) boxes ``[x, y, z, l, w, h, yaw]`` between CARLA and ROS frames: y and yaw negated
+    (the y mirror of :func:`mirror_y` on a box); its own inverse."""
+    out = np.array(boxes, dtype=np.float64).reshape(-1, 7)
+    out[:, :3] = mirror_y(out[:, :3])
+    out[:, 6] *= -1.0   # a heading mirrored in y: (cos a, sin a) -> (cos a, -sin a)
+    return out
+
+
+def cloud_fields(points: np.ndarray) -> dict:
+    """(N, 4) core points (CARLA) -> the PointCloud2 fields of a ROS frame (y mirrored), no header."""
+    pts = np.ascontiguousarray(points[:, :4], dtype="<f4").copy()
+    pts[:, :3] = mirror_y(pts[:, :3])   # exact: a sign flip survives float64 and back
     n = len(pts)
-    return {"header": {"stamp": _stamp(stamp_ns), "frame_id": frame_id}, "height": 1, "width": n,
+    return {"height": 1, "width": n,
             "fields": [{"name": nm, "offset": 4 * i, "datatype": _FLOAT32, "count": 1}
                        for i, nm in enumerate(("x", "y", "z", "intensity"))],
             "is_bigendian": False, "point_step": 16, "row_step": 16 * n,
             "data": pts.tobytes(), "is_dense": True}
+
+
+def _cloud_msg(points: np.ndarray, stamp_ns: int, frame_id: str) -> dict:
+    return {"header": {"stamp": _stamp(stamp_ns), "frame_id": frame_id}, **cloud_fields(points)}
 
 
 def _gt_msg(vehicles: dict, lidar_pose, stamp_ns: int, cav_id: int) -> dict:
@@ -208,10 +250,39 @@ def _gt_msg(vehicles: dict, lidar_pose, stamp_ns: int, cav_id: int) -> dict:
     dets = [{"center": {"x": float(b[0]), "y": float(b[1]), "z": float(b[2])},
              "size": {"x": float(b[3]), "y": float(b[4]), "z": float(b[5])},
              "yaw": float(b[6]), "score": 1.0, "class_name": "vehicle", "object_id": int(i)}
-            for b, i in zip(boxes, ids)]
+            for b, i in zip(ros_boxes(boxes), ids)]
     return {"header": {"stamp": _stamp(stamp_ns), "frame_id": names.lidar_frame(cav_id)},
             "detections": dets, "ego_id": str(cav_id), "fused_vehicle_ids": [],
             "missing_vehicle_ids": []}
+
+
+def tf_transform(stamp_ns: int, child_frame: str, ros_pose: dict) -> dict:
+    """A geometry_msgs/TransformStamped dict ``world -> child_frame`` of a ROS pose dict (as
+    :func:`ros_pose_from_carla` gives): the pose of the child frame in the world."""
+    p, q = ros_pose["position"], ros_pose["orientation"]
+    return {"header": {"stamp": _stamp(stamp_ns), "frame_id": names.WORLD_FRAME},
+            "child_frame_id": child_frame,
+            "transform": {"translation": {k: float(p[k]) for k in "xyz"},
+                          "rotation": {k: float(q[k]) for k in "xyzw"}}}
+
+
+def _frame_messages(fr_of: dict, stamp: int, ego: int) -> list:
+    """One scene frame's messages ``[(topic, type, message dict)]``: per CAV pose, ground truth and
+    cloud, then /tf and /clock. ``fr_of`` {cav id: CavFrame}."""
+    out, tf = [], []
+    for cav, fr in fr_of.items():
+        pose = ros_pose_from_carla(fr.lidar_pose)
+        out += [(names.vehicle_topic(cav, names.POSE), VEHICLE_META,
+                 {"header": {"stamp": _stamp(stamp), "frame_id": names.WORLD_FRAME},
+                  "vehicle_id": str(cav), "is_ego": cav == ego,
+                  "lidar_pose": [float(v) for v in fr.lidar_pose], "pose": pose}),
+                (names.vehicle_topic(cav, names.GROUND_TRUTH), DETECTIONS,
+                 _gt_msg(fr.vehicles, fr.lidar_pose, stamp, cav)),
+                (names.vehicle_topic(cav, names.POINTS), POINTCLOUD2,
+                 _cloud_msg(fr.points, stamp, names.lidar_frame(cav)))]
+        tf.append(tf_transform(stamp, names.lidar_frame(cav), pose))
+    out += [(names.TF, TF_MESSAGE, {"transforms": tf}), (names.CLOCK, CLOCK, {"clock": _stamp(stamp)})]
+    return out
 
 
 def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd") -> dict:
@@ -224,7 +295,7 @@ def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd")
 
     sc = Scenario(scenario_dir)
     ego = sc.cav_ids[0] if ego_id is None else int(ego_id)
-    types = (POINTCLOUD2, VEHICLE_META, DETECTIONS)
+    types = (POINTCLOUD2, VEHICLE_META, DETECTIONS, TF_MESSAGE, CLOCK)
     defs = {t: msg_definition(t) for t in types}
     hashes = {t: type_hash(t, defs) for t in types}
     encoders = {t: serialize_dynamic(t, defs[t])[t] for t in types}
@@ -232,39 +303,23 @@ def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd")
     out_path.parent.mkdir(parents=True, exist_ok=True)
     comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
             "none": CompressionType.NONE}[compression]
-    counts, topics = {}, {}
+    counts, topics, channels = {}, {}, {}
     with open(out_path, "wb") as f:
         w = Writer(f, compression=comp)
         w.start(profile="ros2", library="v2vlc scenes.bag")
         schema_ids = {t: w.register_schema(t, "ros2msg", defs[t].encode()) for t in types}
-        channels = {}
-        for cav in sc.cav_ids:
-            for suffix, t in ((names.POINTS, POINTCLOUD2), (names.POSE, VEHICLE_META),
-                              (names.GROUND_TRUTH, DETECTIONS)):
-                topic = names.vehicle_topic(cav, suffix)
-                meta = {"offered_qos_profiles": QOS_YAML}
-                if hashes[t]:
-                    meta["topic_type_hash"] = hashes[t]
-                channels[(cav, suffix)] = w.register_channel(topic, "cdr", schema_ids[t], meta)
-                topics[topic] = t
-                counts[topic] = 0
         for i, ts in enumerate(sc.timestamps):
             stamp = T0_NS + i * PERIOD_NS
-            for cav in sc.cav_ids:
-                fr = sc.read(cav, ts)
-                msgs = ((names.POINTS, POINTCLOUD2, _cloud_msg(fr.points, stamp, names.lidar_frame(cav))),
-                        (names.POSE, VEHICLE_META,
-                         {"header": {"stamp": _stamp(stamp), "frame_id": "world"},
-                          "vehicle_id": str(cav), "is_ego": cav == ego,
-                          "lidar_pose": [float(v) for v in fr.lidar_pose],
-                          "pose": ros_pose_from_carla(fr.lidar_pose)}),
-                        (names.GROUND_TRUTH, DETECTIONS, _gt_msg(fr.vehicles, fr.lidar_pose, stamp,
-                                                                  cav)))
-                for suffix, t, msg in msgs:
-                    topic = names.vehicle_topic(cav, suffix)
-                    w.add_message(channels[(cav, suffix)], log_time=stamp, publish_time=stamp,
-                                  sequence=i, data=encoders[t](msg))
-                    counts[topic] += 1
+            for topic, t, msg in _frame_messages({cav: sc.read(cav, ts) for cav in sc.cav_ids}, stamp, ego):
+                if topic not in channels:
+                    meta = {"offered_qos_profiles": QOS_YAML}
+                    if hashes[t]:
+                        meta["topic_type_hash"] = hashes[t]
+                    channels[topic] = w.register_channel(topic, "cdr", schema_ids[t], meta)
+                    topics[topic], counts[topic] = t, 0
+                w.add_message(channels[topic], log_time=stamp, publish_time=stamp,
+                              sequence=i, data=encoders[t](msg))
+                counts[topic] += 1
         n_msgs = sum(counts.values())
         start = T0_NS
         dur = (len(sc.timestamps) - 1) * PERIOD_NS
@@ -281,10 +336,11 @@ def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd")
             "bytes": out_path.stat().st_size, "type_hashes": hashes}
 
 
-def rosbag2_metadata(fname, topics, counts, hashes, start, dur, n_msgs, qos: str = QOS_YAML) -> str:
+def rosbag2_metadata(fname, topics, counts, hashes, start, dur, n_msgs, qos=QOS_YAML) -> str:
     """rosbag2's ``serialized_metadata`` (YAML) of one MCAP file ``fname``: ``topics`` {topic:
     type}, ``counts`` {topic: messages}, ``hashes`` {type: RIHS01 or None}, ``start`` / ``dur`` in
-    ns, ``n_msgs`` in all, ``qos`` each topic's ``offered_qos_profiles``."""
+    ns, ``n_msgs`` in all, ``qos`` the ``offered_qos_profiles`` of every topic (a str) or per
+    topic ({topic: str})."""
     info = {"rosbag2_bagfile_information": {
         "version": 9, "storage_identifier": "mcap",
         "duration": {"nanoseconds": int(dur)},
@@ -292,7 +348,7 @@ def rosbag2_metadata(fname, topics, counts, hashes, start, dur, n_msgs, qos: str
         "message_count": int(n_msgs),
         "topics_with_message_count": [
             {"topic_metadata": {"name": tp, "type": t, "serialization_format": "cdr",
-                                "offered_qos_profiles": qos,
+                                "offered_qos_profiles": qos if isinstance(qos, str) else qos[tp],
                                 "type_description_hash": hashes[t] or ""},
              "message_count": counts[tp]} for tp, t in topics.items()],
         "compression_format": "", "compression_mode": "",
@@ -331,7 +387,8 @@ class SceneBag:
 
 
 def decode_cloud(msg, where: str = "") -> np.ndarray:
-    """A PointCloud2 -> (N, 4) float32 ``[x, y, z, intensity]``.
+    """A PointCloud2 in a ROS (right-handed) frame -> (N, 4) float32 ``[x, y, z, intensity]`` in
+    the core's CARLA convention (y mirrored back; the inverse of :func:`cloud_fields`).
 
     Duck-typed: any object with ``fields`` (``name``, ``offset``, ``datatype``), ``point_step``,
     ``width``, ``height``, ``is_bigendian`` and ``data`` - a rclpy message or a decoded bag
@@ -348,11 +405,14 @@ def decode_cloud(msg, where: str = "") -> np.ndarray:
     step = int(msg.point_step)
     buf = np.frombuffer(bytes(msg.data), dtype=np.uint8, count=n * step)
     if step == 16 and [offs[k] for k in names] == [0, 4, 8, 12]:
-        return buf.view("<f4").reshape(n, 4).astype(np.float32)
-    dt = np.dtype({"names": list(names), "formats": ["<f4"] * 4, "offsets": [offs[k] for k in names],
-                   "itemsize": step})
-    rec = buf.view(dt)
-    return np.stack([rec[k] for k in names], 1).astype(np.float32)
+        out = buf.view("<f4").reshape(n, 4).astype(np.float32)
+    else:
+        dt = np.dtype({"names": list(names), "formats": ["<f4"] * 4,
+                       "offsets": [offs[k] for k in names], "itemsize": step})
+        rec = buf.view(dt)
+        out = np.stack([rec[k] for k in names], 1).astype(np.float32)
+    out[:, :3] = mirror_y(out[:, :3])
+    return out
 
 
 def cdr_header_stamp_ns(cdr: bytes) -> int | None:
@@ -407,9 +467,8 @@ def read_scene_bag(path) -> SceneBag:
                     fr.ros_pose = {"position": {"x": p.x, "y": p.y, "z": p.z},
                                    "orientation": {"x": o.x, "y": o.y, "z": o.z, "w": o.w}}
                 elif kind == "ground_truth":
-                    fr.gt_boxes = np.array([[d.center.x, d.center.y, d.center.z, d.size.x,
-                                             d.size.y, d.size.z, d.yaw] for d in msg.detections],
-                                           dtype=np.float64).reshape(-1, 7)
+                    fr.gt_boxes = ros_boxes([[d.center.x, d.center.y, d.center.z, d.size.x,
+                                              d.size.y, d.size.z, d.yaw] for d in msg.detections])
                     fr.gt_ids = np.array([d.object_id for d in msg.detections], dtype=np.int64)
         except BagFormatError:
             raise

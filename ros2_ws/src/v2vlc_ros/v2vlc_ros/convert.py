@@ -93,14 +93,17 @@ def encode_feature(msg, arr: np.ndarray) -> None:
 
 # ---------------------------------------------------------------------------- ego outputs
 def detections_msg(frame, frame_id: str) -> Detection3DArray:
-    """A fused ``runtime.session.EgoFrame`` -> Detection3DArray (boxes in the scene-file frame)."""
+    """A fused ``runtime.session.EgoFrame`` -> Detection3DArray (boxes in the ego's ROS LiDAR
+    frame: the core's CARLA boxes y-mirrored by ``scenes.bag.ros_boxes``, like the clouds)."""
+    from v2vlc_core.scenes.bag import ros_boxes
+
     arr = Detection3DArray()
     set_stamp(arr.header, frame.stamp_ns)
     arr.header.frame_id = frame_id
     arr.ego_id = frame.ego_id
     arr.fused_vehicle_ids = frame.fused_ids
     arr.missing_vehicle_ids = list(frame.ready.missing_ids)
-    for b, sc in zip(frame.det.boxes, frame.det.scores):
+    for b, sc in zip(ros_boxes(frame.det.boxes), frame.det.scores):
         d = Detection3D()
         d.center.x, d.center.y, d.center.z = float(b[0]), float(b[1]), float(b[2])
         d.size.x, d.size.y, d.size.z = float(b[3]), float(b[4]), float(b[5])

@@ -18,10 +18,11 @@ intra-vehicle attention on the own feature, LCRN repair + inter-vehicle attentio
 feature, in ``fusion_workers`` threads); when the frame is ready ``EgoProcessor.finish`` sums,
 pools, runs the head and decodes (+ NMS), and for EVERY scan publishes:
 
-  ``/cav_<ego>/detections``   v2vlc_msgs/Detection3DArray (scene-file ego LiDAR frame; fused and
-                              missing vehicle ids)
-  ``/cav_<ego>/markers``      visualization_msgs/MarkerArray (LINE_LIST box outlines, converted
-                              to ROS right-handed coordinates - y mirrored - for Foxglove/RViz)
+  ``/cav_<ego>/detections``   v2vlc_msgs/Detection3DArray (the ego's ROS right-handed LiDAR frame,
+                              like the scans: the core's CARLA boxes y-mirrored; fused and missing
+                              vehicle ids)
+  ``/cav_<ego>/markers``      visualization_msgs/MarkerArray (LINE_LIST box outlines, the same frame)
+  (no /tf: the ROS wheels have no tf2_msgs; the recorder and the live view build it from the poses)
   ``/diagnostics``            diagnostic_msgs/DiagnosticArray (per-stage latency, CAVs fused, bytes
                               received, messages rejected by reason, gatherer counters)
 
