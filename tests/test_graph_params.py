@@ -14,6 +14,7 @@ import yaml
 from v2vlc_core.graph.params import (
     CavParams,
     EgoParams,
+    FoxgloveParams,
     LinkParams,
     RecorderParams,
     ReplayParams,
@@ -26,7 +27,7 @@ from v2vlc_core.graph.params import (
 
 NODES = Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "v2vlc_ros" / "v2vlc_ros"
 KINDS = {LinkParams: "zenoh_link.py", CavParams: "cav_node.py", EgoParams: "ego_node.py",
-         RecorderParams: "recorder.py", ReplayParams: "bag_replay.py"}
+         RecorderParams: "recorder.py", ReplayParams: "bag_replay.py", FoxgloveParams: "live_view.py"}
 
 
 def _pairs(args):

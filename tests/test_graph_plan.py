@@ -5,7 +5,14 @@ import json
 
 import pytest
 
-from v2vlc_core.graph.params import CavParams, EgoParams, LinkParams, RecorderParams, ReplayParams
+from v2vlc_core.graph.params import (
+    CavParams,
+    EgoParams,
+    FoxgloveParams,
+    LinkParams,
+    RecorderParams,
+    ReplayParams,
+)
 from v2vlc_core.graph.plan import (
     PlanError,
     ReadyCheck,
@@ -13,6 +20,7 @@ from v2vlc_core.graph.plan import (
     choose_vehicles,
     make_plan,
 )
+from v2vlc_core.msg_types import FEATURE_MAP
 
 
 def _sc(tmp_path, **kw):
@@ -80,21 +88,34 @@ def test_processes_and_parameters(tmp_path):
                             status_out=str(tmp_path / "ego.status.json"))
     rec = specs[6].params
     assert isinstance(rec, RecorderParams) and rec.out == str(tmp_path / "ego.mcap")
-    assert [t.split("=")[0] for t in rec.topics] == ["/cav_2/detections", "/cav_2/markers", "/diagnostics"]
+    # the ego's scan, pose and ground truth with its outputs: one bag shows the scene (clouds, boxes, TF)
+    assert [t.split("=")[0] for t in rec.topics] == ["/cav_2/lidar/points", "/cav_2/pose", "/cav_2/ground_truth",
+                                                    "/cav_2/detections", "/cav_2/markers", "/diagnostics"]
     cmd = specs[5].command("PY")
     assert cmd[:6] == ["PY", "-m", "v2vlc_ros.ego_node", "--ros-args", "-r", "__node:=ego_node_2"]
     assert "cav_ids:=['1','3']" in cmd and "strict:=true" in cmd and "vehicle_id:='2'" in cmd
 
 
 def test_replay_paced_on_the_egos_last_output(tmp_path):
-    plan = make_plan(_sc(tmp_path, strict=True, give_up_s=7.0, domains=[4, 5]), ["1", "2"], "1", 4)
+    sc = _sc(tmp_path, strict=True, give_up_s=7.0, domains=[4, 5])
+    plan = make_plan(sc, ["1", "2"], "1", 4)
     rep = plan.replays()[0]
     assert rep.name == "bag_replay" and rep.domain == 4 and isinstance(rep.params, ReplayParams)
     p = rep.params
     assert (p.vehicles, p.domains, p.frames, p.rate) == (("1", "2"), (4, 5), 4, 0.0)
     assert (p.pace_topic, p.pace_type, p.pace_domain) == ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", 4)
     assert p.pace_timeout == 37.0   # strict: the give-up + one frame's compute
-    assert p.barrier_counts == ("/cav_1/pose=2",) and p.barrier_strict and p.linger == 0.5
+    # the ego node and the ego's link take the pose, the ego node the scan; the recorder all three
+    assert p.barrier_counts == ("/cav_1/pose=3", "/cav_1/lidar/points=2", "/cav_1/ground_truth=1")
+    assert p.barrier_strict and p.linger == 0.5
+    # --foxglove: the live view in the ego's domain, one more subscriber of each sensor topic
+    view = make_plan({**sc, "foxglove": {"port": 9000}}, ["1", "2"], "1", 4)
+    (lv,) = [s for s in view.nodes() if s.name == "live_view"]
+    assert isinstance(lv.params, FoxgloveParams) and lv.domain == 4 and lv.params.port == 9000
+    assert lv.params.topics == view.viewed_topics() and lv.params.tf_topics == ("/cav_2/feature=" + FEATURE_MAP,)
+    assert "live_view" in view.node_status() and "live_view" not in plan.node_status()
+    assert view.replays()[0].params.barrier_counts == ("/cav_1/pose=4", "/cav_1/lidar/points=3",
+                                                       "/cav_1/ground_truth=2")
     loose = make_plan(_sc(tmp_path, deadline_s=0.2, domains=[4, 5]), ["1", "2"], "1", 4).replays()[0].params
     assert loose.pace_timeout == pytest.approx(30.2)
     timed = make_plan(_sc(tmp_path, rate=1.0, domains=[4, 5]), ["1", "2"], "1", 4).replays()[0].params
@@ -155,6 +176,7 @@ def test_vehicles_as_hosts(tmp_path):
     assert [r.params.domains for r in reps] == [(4,), (5,), (6,)]
     assert {r.params.start_at_ns for r in reps} == {123} and {r.params.rate for r in reps} == {1.0}
     assert reps[0].params.timings_out and not reps[1].params.timings_out
-    assert reps[0].params.barrier_counts == ("/cav_1/pose=2",) and reps[1].params.barrier_counts == ()
+    assert reps[0].params.barrier_counts == ("/cav_1/pose=3", "/cav_1/lidar/points=2", "/cav_1/ground_truth=1")
+    assert reps[1].params.barrier_counts == ()
     assert all(r.params.pace_topic == "" for r in reps)   # no pacing across hosts
     assert reps[2].command("PY")[:4] == ["ip", "netns", "exec", "ns3"]

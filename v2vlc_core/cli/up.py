@@ -34,7 +34,7 @@ from pathlib import Path
 
 from ..channel import spec
 from ..errors import ConfigError
-from ..graph.params import CavParams, EgoParams, ReplayParams
+from ..graph.params import CavParams, EgoParams, FoxgloveParams, ReplayParams
 
 CHANNEL_KEYS = spec.KEYS  # the channel schema: v2vlc_core.channel.spec
 KEYS = {"name": str, "bag": str, "scene": str, "ego": (str, int), "vehicles": (list, str),
@@ -171,6 +171,10 @@ def register(sub):
     p.add_argument("--record", default=None, help="MCAP of the ego outputs (default: next to --json)")
     p.add_argument("--out-dir", default=None, help="logs and intermediate files (default: <json>.d/)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--foxglove", nargs="?", type=int, const=FoxgloveParams.port, default=None, metavar="PORT",
+                   help="also serve the ego's domain (scan, boxes, ground truth, TF, diagnostics) live over "
+                   f"the Foxglove WebSocket protocol on ws://127.0.0.1:PORT (default {FoxgloveParams.port}; needs the viz "
+                   "extra: foxglove-sdk)")
     p.add_argument("--netns", action="store_true",
                    help="vehicles as hosts: one network namespace per vehicle over an emulated radio (root)")
     p.set_defaults(func=_run)
@@ -189,6 +193,7 @@ def _run(args) -> int:
     sc["record"] = str(Path(args.record).resolve()) if args.record else str(out_json.with_suffix(".mcap"))
     sc["out_dir"] = str(out_dir)
     sc["progress"] = not args.quiet
+    sc["foxglove"] = None if args.foxglove is None else {"port": args.foxglove}
     resolved = out_dir / "scenario.resolved.json"
     resolved.write_text(json.dumps(sc, indent=2))
     env = rosenv.ros_env()

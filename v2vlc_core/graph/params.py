@@ -225,6 +225,19 @@ class RecorderParams:
 
 
 @dataclass(frozen=True)
+class FoxgloveParams:
+    """``v2vlc_ros.live_view``: serves topics of one domain over the Foxglove WebSocket protocol."""
+
+    MODULE: typing.ClassVar[str] = "v2vlc_ros.live_view"
+    port: int = 8765                   # 0: any free port (the status file says which)
+    host: str = "127.0.0.1"
+    topics: tuple[str, ...] = ()       # "topic=pkg/msg/Type": served as they are
+    tf_topics: tuple[str, ...] = ()    # "topic=pkg/msg/Type": only their poses, as /tf
+    wait_subscribed: bool = False      # ready only once a client subscribed to every channel
+    status_out: str = ""
+
+
+@dataclass(frozen=True)
 class ReplayParams:
     """``v2vlc_ros.bag_replay``: plays a scene bag into one ROS domain per vehicle."""
 

@@ -5,7 +5,9 @@ Graph (vehicle ids from the bag; ego E, CAVs k):
 
   domain(E):  bag_replay -> /cav_E/lidar/points, /cav_E/pose -> ego_node -> /cav_E/detections,
               /cav_E/markers, /diagnostics;  v2v_link E: forwards /cav_E/pose (V2V metadata) to
-              Zenoh, receives /cav_k/feature (channel model applied);  recorder (ego outputs -> MCAP)
+              Zenoh, receives /cav_k/feature (channel model applied);  recorder (the ego's scan, pose,
+              ground truth and outputs -> MCAP, with /tf);  live_view (``--foxglove``: the same
+              topics over the Foxglove WebSocket protocol, /tf also from the CAVs' feature poses)
   domain(k):  bag_replay -> /cav_k/lidar/points, /cav_k/pose -> cav_node k -> /cav_k/feature;
               v2v_link k: forwards /cav_k/feature, receives /cav_E/pose
   Zenoh:      the ego link listens on tcp/127.0.0.1:<port>; every CAV link connects to it (star);
@@ -29,11 +31,12 @@ from pathlib import Path
 
 from .. import topics
 from ..errors import V2VLCError
-from ..msg_types import DETECTIONS, DIAGNOSTICS, FEATURE_MAP, MARKERS, VEHICLE_META
-from ..topics import FEATURE, POINTS, POSE, vehicle_topic
+from ..msg_types import DETECTIONS, DIAGNOSTICS, FEATURE_MAP, MARKERS, POINTCLOUD2, VEHICLE_META
+from ..topics import FEATURE, GROUND_TRUTH, POINTS, POSE, is_sensor_topic, vehicle_topic
 from .params import (
     CavParams,
     EgoParams,
+    FoxgloveParams,
     LinkParams,
     RecorderParams,
     ReplayParams,
@@ -173,7 +176,10 @@ class GraphPlan:
     def node_status(self) -> dict[str, Path]:
         """status name -> the node's status file (the summary's ``nodes`` keys)."""
         st = {f"cav_node_{v}": self.out / f"cav_{v}.status.json" for v in self.cavs}
-        return {**st, "ego_node": self.out / "ego.status.json", "recorder": self.out / "recorder.status.json"}
+        st = {**st, "ego_node": self.out / "ego.status.json", "recorder": self.out / "recorder.status.json"}
+        if self.sc.get("foxglove") is not None:
+            st["live_view"] = self.out / "live_view.status.json"
+        return st
 
     @property
     def results(self) -> Path:
@@ -216,11 +222,36 @@ class GraphPlan:
             deadline_s=sc["deadline_s"], strict=bool(sc["strict"]), give_up_s=sc["give_up_s"],
             results_out=str(self.results), status_out=str(status["ego_node"]), threads=threads),
             **self._on(ego)))
-        recorded = (f"{vehicle_topic(ego, topics.DETECTIONS)}={DETECTIONS}",
-                    f"{vehicle_topic(ego, topics.MARKERS)}={MARKERS}", f"/diagnostics={DIAGNOSTICS}")
         specs.append(ProcessSpec("recorder", self.domains[ego], RecorderParams(
-            out=sc["record"], status_out=str(status["recorder"]), topics=recorded), **self._on(ego)))
+            out=sc["record"], status_out=str(status["recorder"]), topics=self.viewed_topics()), **self._on(ego)))
+        if (view := sc.get("foxglove")) is not None:
+            specs.append(ProcessSpec("live_view", self.domains[ego], FoxgloveParams(
+                port=int(view.get("port", FoxgloveParams.port)), topics=self.viewed_topics(),
+                tf_topics=tuple(f"{vehicle_topic(c, FEATURE)}={FEATURE_MAP}" for c in self.cavs),
+                wait_subscribed=bool(view.get("wait_subscribed", False)),
+                status_out=str(status["live_view"])), **self._on(ego)))
         return specs
+
+    def viewed_topics(self) -> tuple[str, ...]:
+        """What the recorder records and the live view serves (``topic=type``): the ego's scan, pose
+        and ground truth, its detections and markers, the diagnostics - the cooperative scene of
+        the ego's domain, in one time base (the replay's stamps)."""
+        ego = self.ego
+        return (f"{vehicle_topic(ego, POINTS)}={POINTCLOUD2}", f"{vehicle_topic(ego, POSE)}={VEHICLE_META}",
+                f"{vehicle_topic(ego, GROUND_TRUTH)}={DETECTIONS}",
+                f"{vehicle_topic(ego, topics.DETECTIONS)}={DETECTIONS}",
+                f"{vehicle_topic(ego, topics.MARKERS)}={MARKERS}", f"{topics.DIAGNOSTICS}={DIAGNOSTICS}")
+
+    def _ego_barrier(self) -> tuple[str, ...]:
+        """The ego replay's subscriber counts: its pose for the ego node and the ego's link, its
+        scan for the ego node, and each sensor topic once more for the recorder (and the live view),
+        so that they miss no frame."""
+        counts = {vehicle_topic(self.ego, POSE): 2, vehicle_topic(self.ego, POINTS): 1}
+        viewers = 1 + (self.sc.get("foxglove") is not None)
+        for topic in (spec.partition("=")[0] for spec in self.viewed_topics()):
+            if is_sensor_topic(topic):
+                counts[topic] = counts.get(topic, 0) + viewers
+        return tuple(f"{t}={n}" for t, n in counts.items())
 
     def replay_rate(self) -> float:
         """The replay rate: the scenario's; on hosts a rate of 0 (paced on the ego's output, which
@@ -239,7 +270,7 @@ class GraphPlan:
         sc, ego = self.sc, self.ego
         common = dict(bag=sc["bag"], rate=self.replay_rate(), frames=self.n_frames, barrier_topics=(POINTS, POSE),
                       barrier_strict=True, barrier_timeout=30.0, linger=0.5)
-        ego_barrier = (f"{vehicle_topic(ego, POSE)}=2",)   # the ego node and the ego's link
+        ego_barrier = self._ego_barrier()
         if self.hosts is None:
             pace = {}
             if common["rate"] == 0.0:

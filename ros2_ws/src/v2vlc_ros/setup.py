@@ -31,6 +31,7 @@ setup(
             "cav_node = v2vlc_ros.cav_node:main",
             "ego_node = v2vlc_ros.ego_node:main",
             "recorder = v2vlc_ros.recorder:main",
+            "live_view = v2vlc_ros.live_view:main",
         ],
     },
 )

@@ -1,13 +1,22 @@
-"""recorder: write topics of one ROS 2 domain to an MCAP file that rosbag2 and Foxglove accept.
+"""recorder: write topics of one ROS 2 domain to an MCAP file that rosbag2, rosbags and Foxglove read.
 
 Raw subscriptions (the CDR bytes as they arrived, no re-serialisation); profile ``ros2``, schema
 encoding ``ros2msg`` (the .msg text with its dependencies, from ``v2vlc_core.scenes.bag``),
-message encoding ``cdr``, channel metadata ``offered_qos_profiles`` and ``topic_type_hash``, and
-a ``rosbag2`` metadata record. log_time = receive time (wall clock, ns); publish_time = the
-message's header stamp when it starts with a std_msgs/Header.
+message encoding ``cdr``, channel metadata ``offered_qos_profiles`` (the QoS the topic's
+publishers offer, asked when its first message arrives) and ``topic_type_hash``, and a
+``rosbag2`` metadata record.
+
+Time base: the scene's. log_time = publish_time = the message's stamp (``runtime.frames.
+StampReader``: its header, or the first element's header for a MarkerArray), so a recorded bag
+and its scene bag line up; a message stamped off the replay's clock (the links' wall-clock
+diagnostics) or not at all is logged at the clock's time (``runtime.frames.SceneClock``); one
+that arrives before the first replayed message is held and logged at the first frame's stamp. Every message that
+carries a vehicle pose (the ego's VehicleMeta, a CAV's FeatureMap) also gives a ``/tf`` message
+``world -> cav_<id>_lidar`` (``runtime.frames.TfFromPoses``): no node publishes /tf (no tf2_msgs).
 
 Parameters: ``out`` (the .mcap path), ``topics`` (``"/topic=pkg/msg/Type"`` entries),
-``status_out`` (JSON status file: ``ready`` once every topic has a publisher, message counts).
+``status_out`` (JSON status file: ``ready`` once every topic that is not a replayed sensor topic
+has a publisher - the replay starts after, behind its start barrier; message counts).
 Prints ``RECORDER_STATS <json>`` at shutdown; the file is finished on every exit path.
 
 Start::
@@ -20,25 +29,33 @@ from __future__ import annotations
 
 import os
 import sys
-import time
 from collections import defaultdict
 
 from rclpy.node import Node
 
 from v2vlc_core.graph.params import RecorderParams
 from v2vlc_core.link.pipeline import parse_topic_spec
+from v2vlc_core.msg_types import TF_MESSAGE
+from v2vlc_core.runtime.frames import POSE_FIELDS, Cdr, SceneClock, StampReader, TfFromPoses
 from v2vlc_core.runtime.status import StatusFile
-from v2vlc_core.scenes.bag import cdr_header_stamp_ns, rosbag2_metadata
+from v2vlc_core.scenes.bag import QOS_YAML, qos_yaml, rosbag2_metadata, type_hash
+from v2vlc_core.topics import TF, is_sensor_topic
 from v2vlc_ros.convert import get_message_class
 from v2vlc_ros.node_util import QOS, declare_params, run_node
+
+
+def _qos_dict(q) -> dict:
+    """An rclpy QoSProfile -> the dict of ``scenes.bag.qos_yaml``."""
+    return {"history": q.history.name.lower(), "depth": q.depth, "reliability": q.reliability.name.lower(),
+            "durability": q.durability.name.lower(), "liveliness": q.liveliness.name.lower(),
+            "deadline": q.deadline.nanoseconds, "lifespan": q.lifespan.nanoseconds,
+            "liveliness_lease_duration": q.liveliness_lease_duration.nanoseconds}
 
 
 class Recorder(Node):
     def __init__(self) -> None:
         super().__init__("recorder")
         from mcap.writer import CompressionType, Writer
-
-        from v2vlc_core.scenes.bag import QOS_YAML, msg_definition, type_hash
 
         p = declare_params(self, RecorderParams)
         self.out, specs = p.out, list(p.topics)
@@ -48,53 +65,88 @@ class Recorder(Node):
         self.file = open(self.out, "wb")
         self.writer = Writer(self.file, compression=CompressionType.ZSTD)
         self.writer.start(profile="ros2", library="v2vlc recorder")
+        self.cdr = Cdr()
+        self.stamp_of, self.tf_of, self.clock = StampReader(self.cdr), TfFromPoses(self.cdr), SceneClock()
         self.counts: dict[str, int] = defaultdict(int)
         self.topics: dict[str, str] = {}
         self.hashes: dict[str, str] = {}
-        schemas: dict[str, int] = {}
+        self.qos: dict[str, str] = {}
+        self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.subs = []
         for spec in specs:
             topic, type_name = parse_topic_spec(spec)
             if type_name is None:
                 raise ValueError(f"recorder: topic entry {spec!r} needs '=pkg/msg/Type'")
-            if type_name not in schemas:
-                text = msg_definition(type_name)
-                schemas[type_name] = self.writer.register_schema(type_name, "ros2msg", text.encode())
-                self.hashes[type_name] = type_hash(type_name, {type_name: text}) or ""
-            meta = {"offered_qos_profiles": QOS_YAML}
-            if self.hashes[type_name]:
-                meta["topic_type_hash"] = self.hashes[type_name]
-            self.channels[topic] = self.writer.register_channel(topic, "cdr", schemas[type_name], meta)
             self.topics[topic] = type_name
             self.subs.append(self.create_subscription(
                 get_message_class(type_name), topic, lambda data, t=topic: self._on(t, data), QOS, raw=True))
-        self.t_first = None
-        self.t_last = None
+        if any(t in POSE_FIELDS for t in self.topics.values()):
+            self.topics[TF] = TF_MESSAGE
+            self._channel(TF, QOS_YAML)   # built here, from the poses: the recorder's own QoS
+        self.t_first = self.t_last = None
+        self.held: list = []   # messages before the replay's first frame
         self.timer = self.create_timer(0.2, lambda: self.status.write(self.stats()))
         self.finished = False
 
-    def _on(self, topic: str, data: bytes) -> None:
-        now = time.time_ns()
-        self.t_first = self.t_first or now
-        self.t_last = now
-        self.writer.add_message(self.channels[topic], log_time=now, publish_time=cdr_header_stamp_ns(data) or now,
-                                sequence=self.counts[topic], data=bytes(data))
+    def _channel(self, topic: str, qos: str | None = None) -> int:
+        """The MCAP channel of ``topic``, registered on first use with its publishers' QoS."""
+        if topic not in self.channels:
+            type_name = self.topics[topic]
+            if type_name not in self.schemas:
+                text = self.cdr.definition(type_name)
+                self.schemas[type_name] = self.writer.register_schema(type_name, "ros2msg", text.encode())
+                self.hashes[type_name] = type_hash(type_name, {type_name: text}) or ""
+            if qos is None:
+                try:
+                    qos = qos_yaml([_qos_dict(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)])
+                except Exception:   # noqa: BLE001 - at shutdown the graph may be gone: no QoS known
+                    qos = ""
+            self.qos[topic] = qos
+            meta = {"offered_qos_profiles": qos}
+            if self.hashes[type_name]:
+                meta["topic_type_hash"] = self.hashes[type_name]
+            self.channels[topic] = self.writer.register_channel(topic, "cdr", self.schemas[type_name], meta)
+        return self.channels[topic]
+
+    def _write(self, topic: str, data: bytes, stamp: int) -> None:
+        self.writer.add_message(self._channel(topic), log_time=stamp, publish_time=stamp,
+                                sequence=self.counts[topic], data=data)
         self.counts[topic] += 1
+        self.t_first = stamp if self.t_first is None else min(self.t_first, stamp)
+        self.t_last = stamp if self.t_last is None else max(self.t_last, stamp)
+
+    def _on(self, topic: str, data: bytes) -> None:
+        data, type_name = bytes(data), self.topics[topic]
+        stamp = self.clock.log_time(topic, self.stamp_of(type_name, data))
+        if stamp is None:
+            self.held.append((topic, data))
+            return
+        for held in self.held:
+            self._log(*held, self.clock.now)
+        self.held.clear()
+        self._log(topic, data, stamp)
+
+    def _log(self, topic: str, data: bytes, stamp: int) -> None:
+        self._write(topic, data, stamp)
+        if (tf := self.tf_of(self.topics[topic], data)) is not None:
+            self._write(TF, tf, stamp)
 
     def stats(self) -> dict:
-        return {"out": self.out, "ready": all(s.get_publisher_count() > 0 for s in self.subs),
-                "messages": dict(self.counts)}
+        ready = all(s.get_publisher_count() > 0 for s in self.subs if not is_sensor_topic(s.topic_name))
+        return {"out": self.out, "ready": ready, "messages": dict(self.counts)}
 
     def finish(self) -> None:
         """Write the rosbag2 metadata record and the summary; idempotent."""
         if self.finished:
             return
         self.finished = True
-        start = self.t_first or time.time_ns()
+        for topic in self.topics:   # topics without a message are listed too
+            self._channel(topic)
+        start = self.t_first or 0
         dur = (self.t_last or start) - start
         meta = rosbag2_metadata(os.path.basename(self.out), self.topics, self.counts, self.hashes, start, dur,
-                                sum(self.counts.values()), qos="")
+                                sum(self.counts.values()), qos=self.qos)
         self.writer.add_metadata("rosbag2", {"serialized_metadata": meta})
         self.writer.finish()
         self.file.close()

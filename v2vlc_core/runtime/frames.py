@@ -1,0 +1,150 @@
+"""Stamps and TF of the graph's messages without ROS: what the recorder and the live view need to
+put every message on the scene timeline and every frame under ``world``.
+
+Messages arrive as CDR bytes (raw subscriptions) and are decoded with mcap-ros2-support from the
+ros2msg schema texts of ``scenes.bag``; a transform is ``scenes.bag.tf_transform`` (the one
+``world -> cav_<id>_lidar`` rule of the scene bags). The ROS wheels of the set-up have no tf2_msgs,
+so no node publishes ``/tf`` into a domain: the recorder and the live view build it here from the
+poses they receive (the ego's VehicleMeta, the CAVs' FeatureMap ``sender_pose``).
+"""
+
+from __future__ import annotations
+
+from ..msg_types import FEATURE_MAP, TF_MESSAGE, VEHICLE_META
+from ..scenes.bag import cdr_header_stamp_ns, msg_definition, tf_transform
+from ..topics import is_sensor_topic, lidar_frame
+
+_HEADER_TYPES = {"Header", "std_msgs/Header", "std_msgs/msg/Header"}
+# type -> (id field, pose field) of the messages that carry a vehicle's ROS LiDAR pose
+POSE_FIELDS = {VEHICLE_META: ("vehicle_id", "pose"), FEATURE_MAP: ("sender_id", "sender_pose")}
+
+
+class Cdr:
+    """CDR encoders / decoders of message types by name (``pkg/msg/Name``), built once a type."""
+
+    def __init__(self) -> None:
+        self._dec: dict = {}
+        self._enc: dict = {}
+        self._defs: dict = {}
+
+    def definition(self, type_name: str) -> str:
+        """The ros2msg schema text of ``type_name`` (``scenes.bag.msg_definition``), cached."""
+        if type_name not in self._defs:
+            self._defs[type_name] = msg_definition(type_name)
+        return self._defs[type_name]
+
+    def decode(self, type_name: str, data: bytes):
+        """CDR bytes -> a message object (attributes as the .msg fields)."""
+        if type_name not in self._dec:
+            from mcap_ros2._dynamic import generate_dynamic
+
+            self._dec[type_name] = generate_dynamic(type_name, self.definition(type_name))[type_name]
+        return self._dec[type_name](bytes(data))
+
+    def encode(self, type_name: str, msg: dict) -> bytes:
+        """A message as nested dicts -> CDR bytes."""
+        if type_name not in self._enc:
+            from mcap_ros2._dynamic import serialize_dynamic
+
+            self._enc[type_name] = serialize_dynamic(type_name, self.definition(type_name))[type_name]
+        return bytes(self._enc[type_name](msg))
+
+
+def starts_with_header(definition: str) -> bool:
+    """True when the first field of a .msg / ros2msg text is a std_msgs/Header."""
+    for line in definition.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            return line.split()[0] in _HEADER_TYPES
+    return False
+
+
+def _ns(t) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def message_stamp(msg) -> int | None:
+    """The stamp (ns) of a decoded message: its header's; else the header of the first element of
+    its first non-empty array of stamped messages (MarkerArray, TFMessage); else its first time
+    field (Clock); None when it has none."""
+    header = getattr(msg, "header", None)
+    if header is not None:
+        return _ns(header.stamp)
+    for name in getattr(msg, "__slots__", ()):
+        value = getattr(msg, name)
+        if isinstance(value, list) and value and hasattr(value[0], "header"):
+            return _ns(value[0].header.stamp)
+        if hasattr(value, "sec") and hasattr(value, "nanosec"):
+            return _ns(value)
+    return None
+
+
+class StampReader:
+    """``reader(type_name, cdr) -> stamp ns | None``: a type whose first field is a Header is read
+    from its first bytes (``scenes.bag.cdr_header_stamp_ns``: no decode, cheap for clouds), any
+    other type is decoded (:func:`message_stamp`) - a MarkerArray starts with its length."""
+
+    def __init__(self, cdr: Cdr | None = None) -> None:
+        self.cdr = cdr or Cdr()
+        self._headed: dict[str, bool] = {}
+
+    def __call__(self, type_name: str, data: bytes) -> int | None:
+        if type_name not in self._headed:
+            self._headed[type_name] = starts_with_header(self.cdr.definition(type_name))
+        if self._headed[type_name]:
+            return cdr_header_stamp_ns(bytes(data[:12]))
+        return message_stamp(self.cdr.decode(type_name, data))
+
+
+class SceneClock:
+    """The log time of a message on the replay's time base (the scene bag's stamps), as a viewer
+    or a bag needs it: the replayed sensor topics set the clock; a message stamped near it (within
+    ``max_skew_ns``: a frame's outputs, a CAV's feature) is logged at its stamp, any other (the
+    links' wall-clock diagnostics, an unstamped message) at the clock's time - or None before the
+    first replayed message (the caller holds it or drops it)."""
+
+    def __init__(self, max_skew_ns: int = 60 * 1_000_000_000) -> None:
+        self.max_skew_ns = max_skew_ns
+        self.now: int | None = None
+
+    def log_time(self, topic: str, stamp: int | None) -> int | None:
+        """The log time (ns) of a message of ``topic`` stamped ``stamp`` (None: unstamped)."""
+        if stamp is not None and is_sensor_topic(topic):
+            self.now = stamp if self.now is None else max(self.now, stamp)
+            return stamp
+        if stamp is not None and self.now is not None and abs(stamp - self.now) <= self.max_skew_ns:
+            return stamp
+        return self.now
+
+
+def pose_dict(pose) -> dict:
+    """A decoded geometry_msgs/Pose -> the dict ``scenes.bag.tf_transform`` takes."""
+    p, q = pose.position, pose.orientation
+    return {"position": {"x": p.x, "y": p.y, "z": p.z},
+            "orientation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w}}
+
+
+class TfFromPoses:
+    """``tf(type_name, cdr) -> TFMessage CDR | None``: the ``world -> cav_<id>_lidar`` transform of
+    a message that carries a vehicle's pose (:data:`POSE_FIELDS`), stamped like the message."""
+
+    def __init__(self, cdr: Cdr | None = None) -> None:
+        self.cdr = cdr or Cdr()
+
+    @staticmethod
+    def carries_pose(type_name: str) -> bool:
+        """Whether messages of ``type_name`` give a transform."""
+        return type_name in POSE_FIELDS
+
+    def transforms(self, type_name: str, msg) -> list[dict]:
+        """The transforms of a decoded message ([] for a type without a pose)."""
+        if type_name not in POSE_FIELDS:
+            return []
+        id_field, pose_field = POSE_FIELDS[type_name]
+        return [tf_transform(_ns(msg.header.stamp), lidar_frame(getattr(msg, id_field)),
+                             pose_dict(getattr(msg, pose_field)))]
+
+    def __call__(self, type_name: str, data: bytes) -> bytes | None:
+        if type_name not in POSE_FIELDS:
+            return None
+        return self.cdr.encode(TF_MESSAGE, {"transforms": self.transforms(type_name, self.cdr.decode(type_name, data))})
