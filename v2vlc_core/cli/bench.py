@@ -16,6 +16,7 @@ BENCHES = {
     "runtime": ("bench_runtime.py", "the ROS 2 graph: per-stage and end-to-end latency, bytes, overhead"),
     "cooperation": ("bench_cooperation.py", "cooperation gain vs the same model ego-only, per p, repair quality"),
     "codecs": ("bench_codecs.py", "the shared feature's codecs: bytes per CAV per frame and AP against raw"),
+    "packet": ("bench_packet.py", "AP and cooperation gain against fragment loss (Bernoulli, bursty), offline"),
     "radio": ("bench_radio.py", "best-effort V2V transport across namespaces: plain UDP vs Zenoh over UDP"),
     "security": ("bench_security.py", "signed V2V features: sign + verify per message, validation signed vs not"),
 }
