@@ -40,11 +40,17 @@ def idle():
 '''
 NODES = {
     "zenoh_link": "write('stats_out', {'peers': 9}); idle()",
-    "cav_node": "write('status_out', {'ready': True}); idle()",
+    # a CAV node whose '<status>.die' file exists exits at once after start-up (each restart too)
+    "cav_node": """write('status_out', {'ready': True})
+if os.path.exists(P['status_out'] + '.die'):
+    sys.exit(1)
+idle()""",
     "recorder": "open(P['out'], 'wb').close(); write('status_out', {'ready': True}); idle()",
     # one result per frame once the replay has started (its send times are written first)
     "ego_node": """write('status_out', {'ready': True})
+import re
 from v2vlc_core.scenes.bag import PERIOD_NS, T0_NS
+cavs = re.findall("'([^']*)'", P['cav_ids'])
 timings = os.path.join(os.path.dirname(P['results_out']), 'replay_timings.json')
 while not os.path.exists(timings):
     time.sleep(0.05)
@@ -52,7 +58,7 @@ with open(P['results_out'], 'w') as f:
     for i in range(int(os.environ.get('FAKE_FRAMES', '0'))):
         stamp = T0_NS + i * PERIOD_NS
         f.write(json.dumps({'stamp_ns': stamp, 't_pub_ns': time.time_ns(), 'pred_boxes': [], 'pred_scores': [],
-                            'fused_ids': [P['vehicle_id']], 'missing_ids': [], 'reason': 'complete',
+                            'fused_ids': [P['vehicle_id'], *cavs], 'missing_ids': [], 'reason': 'complete',
                             'timings_ms': {'scan_to_publish_ms': 1.0}, 'ego_only_boxes': [],
                             'ego_only_scores': []}) + chr(10))
         f.flush()
@@ -60,6 +66,9 @@ with open(P['results_out'], 'w') as f:
 idle()""",
     "bag_replay": """from v2vlc_core.scenes.bag import PERIOD_NS, T0_NS
 write('timings_out', [{'stamp_ns': T0_NS + i * PERIOD_NS, 't_pub_ns': time.time_ns()} for i in range(3)])
+if os.environ.get('FAKE_REPLAY_FAIL'):
+    time.sleep(1.0)
+    sys.exit(5)
 if os.environ.get('FAKE_PERIOD'):
     idle()""",
 }
@@ -86,7 +95,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _start(tmp: Path, env_extra: dict, ignore_sigint: bool = False, **sc_extra):
+def _start(tmp: Path, env_extra: dict, ignore_sigint: bool = False, loop: int = 1, **sc_extra):
     from v2vlc_core.cli.up import load_scenario
 
     yml = tmp / "sc.yaml"
@@ -95,7 +104,7 @@ def _start(tmp: Path, env_extra: dict, ignore_sigint: bool = False, **sc_extra):
     sc = load_scenario(yml)
     out = tmp / "run"
     out.mkdir()
-    sc.update(json=str(out / "result.json"), record=str(out / "ego.mcap"), out_dir=str(out), progress=True)
+    sc.update(json=str(out / "result.json"), record=str(out / "ego.mcap"), out_dir=str(out), progress=True, loop=loop)
     (out / "resolved.json").write_text(json.dumps(sc))
     env = dict(os.environ, PYTHONPATH=str(_fake_ros(tmp)), **env_extra)
 
@@ -126,18 +135,89 @@ def test_normal_run(tmp_path):
     assert lines[-1] == f"[v2vlc up] wrote {out / 'result.json'} and {out / 'ego.mcap'}"
     res = json.loads((out / "result.json").read_text())
     assert list(res) == ["scenario", "bag", "checkpoint", "method", "channel", "strict", "deadline_s", "ego_id",
-                         "cav_ids", "domains", "frames_expected", "frames_out", "ap", "ap_ego_only",
+                         "cav_ids", "domains", "frames_expected", "loop", "frames_out", "ap", "ap_ego_only",
                          "cooperation_gain", "definition", "latency_ms", "end_to_end_ms", "run_s", "record", "nodes",
-                         "links", "exit_codes", "frames"]
+                         "links", "exit_codes", "process_exits", "ended_by", "frames"]
     assert res["frames_out"] == res["frames_expected"] == 3 and res["bag"] == str(out / "scene.mcap")
     assert len(res["cav_ids"]) == 2 and list(res["domains"].values()) == [11, 12, 13]
     assert res["exit_codes"] == {n: 0 for n in res["exit_codes"]} and len(res["exit_codes"]) == 8
+    assert res["process_exits"] == [] and res["ended_by"] is None
     assert set(res["nodes"]) == {"ego_node", "recorder", *(f"cav_node_{c}" for c in res["cav_ids"])}
     assert res["end_to_end_ms"]["n"] == 3 and res["frames"][0]["timings_ms"]["end_to_end_ms"] is not None
     assert len(res["frames"][0]["gt_boxes"]) > 0   # ground truth of the scene folder
     assert not _left(out)
     log = (out / "logs" / f"ego_node_{res['ego_id']}.log")
     assert log.is_file()
+
+
+def _wait_first_frame(p, out: Path) -> dict:
+    """Once the ego wrote its first result: pids.json (name -> pid)."""
+    res = out / "ego_results.jsonl"
+    deadline = time.monotonic() + 60
+    while not (res.exists() and res.read_text().strip()) and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.05)
+    assert p.poll() is None and res.read_text().strip()
+    return json.loads((out / "pids.json").read_text())
+
+
+@pytest.mark.parametrize("kind", ["cav_node", "v2v_link"])
+def test_killed_cav_node_or_link_is_reported_restarted_and_rejoins(tmp_path, kind):
+    p, out = _start(tmp_path, {"FAKE_FRAMES": "9", "FAKE_PERIOD": "0.4"}, loop=3)   # the scene has 3 frames
+    pids = _wait_first_frame(p, out)
+    ego = next(n for n in pids if n.startswith("ego_node_")).rsplit("_", 1)[1]
+    name = next(n for n in pids if n.startswith(kind + "_") and not n.endswith("_" + ego))
+    os.kill(pids[name], signal.SIGKILL)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 3, stdout + stderr
+    assert f"[v2vlc up] process {name} exited (exit code -9)" in stdout and "restarting it (1/3)" in stdout
+    vehicle = name.rsplit("_", 1)[1]
+    assert f"[v2vlc up] {name} rejoined: ['{vehicle}'] fused again in frame" in stdout
+    assert f"v2vlc up: error: 1 process exit(s) during the run: ['{name}']" in stderr
+    res = json.loads((out / "result.json").read_text())
+    (ex,) = res["process_exits"]
+    assert ex["process"] == name and ex["code"] == -9 and ex["action"] == "restart" and ex["restarts"] == 1
+    assert ex["t_s"] <= ex["restarted_s"] and ex["rejoined_after_s"] >= 0 and ex["rejoin_frame"] > ex["frames_out"]
+    assert res["ended_by"] is None and res["frames_out"] == 9   # the run went on to the end
+    new = json.loads((out / "pids.json").read_text())
+    assert new[name] != pids[name] and res["exit_codes"][name] == 0   # the restarted one, stopped at the end
+    assert "--- v2vlc up: restarted ---" in (out / "logs" / f"{name}.log").read_text()
+    assert not _left(out)
+
+
+def test_a_cav_node_that_keeps_dying_is_given_up(tmp_path):
+    p, out = _start(tmp_path, {"FAKE_FRAMES": "18", "FAKE_PERIOD": "0.4"}, loop=6)
+    pids = _wait_first_frame(p, out)
+    name = next(n for n in pids if n.startswith("cav_node_"))
+    Path(json.loads((out / "resolved.json").read_text())["out_dir"], f"cav_{name.rsplit('_', 1)[1]}.status.json.die"
+         ).write_text("")
+    os.kill(pids[name], signal.SIGKILL)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 3, stdout + stderr
+    res = json.loads((out / "result.json").read_text())
+    assert [(e["code"], e["action"]) for e in res["process_exits"]] == [(-9, "restart"), (1, "restart"),
+                                                                         (1, "restart"), (1, "gave_up")]
+    assert "not restarted again (3 restarts used)" in stdout
+    assert res["frames_out"] == 18 and res["ended_by"] is None and not _left(out)
+
+
+@pytest.mark.parametrize("who", ["ego", "replay"])
+def test_a_dead_ego_or_replay_ends_the_run_promptly_with_partial_results(tmp_path, who):
+    env = {"FAKE_FRAMES": "42", "FAKE_PERIOD": "0.4", **({"FAKE_REPLAY_FAIL": "1"} if who == "replay" else {})}
+    p, out = _start(tmp_path, env, loop=14)
+    pids = _wait_first_frame(p, out)
+    name = next(n for n in pids if n.startswith("ego_node_")) if who == "ego" else "bag_replay"
+    t0 = time.monotonic()
+    if who == "ego":
+        os.kill(pids[name], signal.SIGKILL)
+    stdout, stderr = p.communicate(timeout=60)
+    took = time.monotonic() - t0
+    assert p.returncode == 3, stdout + stderr
+    code = -9 if who == "ego" else 5
+    assert f"v2vlc up: error: process {name} exited (exit code {code})" in stderr and "ending the run" in stderr
+    assert took < 5.0, took
+    res = json.loads((out / "result.json").read_text())
+    assert res["ended_by"] == name and res["process_exits"][0]["action"] == "end_run"
+    assert 1 <= res["frames_out"] < 42 and not _left(out)
 
 
 def test_sigint_with_sigint_inherited_ignored(tmp_path):

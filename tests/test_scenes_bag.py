@@ -194,15 +194,16 @@ def test_replay_plan_of_a_scene_bag(scene):
     from v2vlc_core.scenes.bag import cdr_header_stamp_ns
 
     sc, bag_path = scene
-    frames, meta = replay.load_frames(bag_path)
-    assert "v2vlc_scene" in meta and len(frames) == 3
+    stream = replay.BagStream(bag_path)
+    frames = list(stream.frames())
+    assert "v2vlc_scene" in stream.meta and len(frames) == 3
     assert [t for t, _ in frames] == sorted(t for t, _ in frames)
     for log_time, items in frames:
         kinds = ["/".join(t.strip("/").split("/")[1:]) for t, _, _ in items]
         assert kinds == ["pose"] * 3 + ["ground_truth"] * 3 + ["lidar/points"] * 3
         assert all(cdr_header_stamp_ns(data) == log_time for _, _, data in items)
     assert cdr_header_stamp_ns(b"\x00\x00\x00") is None and cdr_header_stamp_ns(b"\x00\x00" + b"\x00" * 12) is None
-    assert replay.vehicles_in(frames) == ["-1", "7", "9"] and vehicle_of("/tf") is None and vehicle_of("/cav_7/pose") == "7"
+    assert replay.vehicles_in(stream.topics) == ["-1", "7", "9"] and vehicle_of("/tf") is None and vehicle_of("/cav_7/pose") == "7"
     assert replay.plan_domains([], [], ["7", "9"], 5) == {"7": 5, "9": 5}
     assert replay.plan_domains(["9"], [41], ["7", "9"], 5) == {"9": 41}
     with pytest.raises(ValueError, match=r"vehicles \['3'\] not in"):
@@ -210,10 +211,10 @@ def test_replay_plan_of_a_scene_bag(scene):
     with pytest.raises(ValueError, match="2 domains for 1 vehicles"):
         replay.plan_domains(["7"], [1, 2], ["7", "9"], 0)
     fr, dom = replay.plan(str(bag_path), ["7", "9"], [40, 41], 0)
-    assert dom == {"7": 40, "9": 41} and len(fr) == 3
+    assert dom == {"7": 40, "9": 41} and len(list(fr.frames())) == 3
     with pytest.raises(ValueError, match="must name an MCAP file"):
         replay.plan(str(bag_path) + ".missing", [], [], 0)
-    topics = replay.topics_of(frames, {"7": 40})
+    topics = replay.topics_of(stream.topics, {"7": 40})
     assert topics == {"/cav_7/pose": (VEHICLE_META, "7"), "/cav_7/ground_truth": (DETECTIONS, "7"),
                       "/cav_7/lidar/points": (POINTCLOUD2, "7")}
     subs = {"/cav_7/lidar/points": 1, "/cav_7/pose": 0, "/cav_9/lidar/points": 2}
@@ -221,7 +222,7 @@ def test_replay_plan_of_a_scene_bag(scene):
     assert counts == {"/cav_9/lidar/points": 3}
     assert replay.barrier_short(subs, ["lidar/points"], counts, 1) == ["/cav_9/lidar/points"]
     assert replay.barrier_short(subs, ["lidar/points", "pose"], {}, 1) == ["/cav_7/pose"]
-    assert replay.select_frames(frames, 1, 1) == frames[1:2] and replay.select_frames(frames, 0, 0) == frames
+    assert list(stream.frames(1, 1)) == frames[1:2] and list(stream.frames(0, 0)) == frames
     assert replay.rate_wait(10.0, 0, 500_000_000, 2.0, 10.1) == pytest.approx(0.15)
     assert replay.rate_wait(10.0, 0, 500_000_000, 2.0, 11.0) == 0.0
     assert replay.rate_wait(10.0, 0, 500_000_000, 0.0, 10.0) == 0.0

@@ -167,6 +167,8 @@ def register(sub):
                    help="override the channel: MODE or MODE:key=value,... e.g. 'packet:per=0.2,mtu=1200' "
                    f"or 'lossy:p=-1' (modes: {', '.join(spec.LINK_MODES)})")
     p.add_argument("--frames", type=int, default=None, help="play at most N frames")
+    p.add_argument("--loop", type=int, default=1, metavar="N",
+                   help="play the (--frames) frames N times, re-stamped so stamps keep increasing (soak runs)")
     p.add_argument("--json", required=True, help="write per-frame detections, timings and AP here")
     p.add_argument("--record", default=None, help="MCAP of the ego outputs (default: next to --json)")
     p.add_argument("--out-dir", default=None, help="logs and intermediate files (default: <json>.d/)")
@@ -182,6 +184,9 @@ def _run(args) -> int:
     from .. import rosenv
 
     sc = load_scenario(args.scenario, channel=args.channel, frames=args.frames, netns=args.netns)
+    if args.loop < 1:
+        raise ConfigError(f"--loop must be >= 1, got {args.loop}")
+    sc["loop"] = args.loop
     out_json = Path(args.json).resolve()
     out_dir = Path(args.out_dir).resolve() if args.out_dir else out_json.with_suffix(".d")
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -244,6 +244,7 @@ class ReplayParams:
     barrier_strict: bool = False
     frames: int = 0                    # 0 = all
     start_frame: int = 0
+    loop: int = 1                      # play the frames this many times, re-stamped (soak runs)
     linger: float = 1.0
     start_at_ns: int = 0               # > 0: play frame 0 at this wall-clock time (replays in step)
     timings_out: str = ""

@@ -154,8 +154,14 @@ class GraphPlan:
     vehicles: list[str]   # ego first
     domains: dict[str, int]
     port: int
-    n_frames: int
+    n_frames: int   # all passes
     hosts: Hosts | None = None   # None: every process on this host's loopback
+    loop: int = 1   # the bag's frames are played this many times (soak runs)
+
+    @property
+    def pass_frames(self) -> int:
+        """The frames of one pass through the bag."""
+        return self.n_frames // self.loop
 
     @property
     def ego(self) -> str:
@@ -237,7 +243,8 @@ class GraphPlan:
         links' own diagnostics carry wall-clock stamps and never match. On hosts: one replay per
         vehicle, in its namespace, all starting at ``start_at_ns``."""
         sc, ego = self.sc, self.ego
-        common = dict(bag=sc["bag"], rate=self.replay_rate(), frames=self.n_frames, barrier_topics=(POINTS, POSE),
+        common = dict(bag=sc["bag"], rate=self.replay_rate(), frames=self.pass_frames, loop=self.loop,
+                      barrier_topics=(POINTS, POSE),
                       barrier_strict=True, barrier_timeout=30.0, linger=0.5)
         ego_barrier = (f"{vehicle_topic(ego, POSE)}=2",)   # the ego node and the ego's link
         if self.hosts is None:
@@ -279,8 +286,9 @@ class GraphPlan:
     def describe(self) -> str:
         """The first progress line of a run."""
         where = "" if self.hosts is None else f", vehicles as hosts {dict(self.hosts.address)}"
+        loop = f" ({self.loop} x {self.pass_frames})" if self.loop > 1 else ""
         return (f"scenario {self.sc['name']}: ego {self.ego}, CAVs {self.cavs}, domains {self.domains}, "
-                f"channel {self.sc['channel']}, {self.n_frames} frame(s), zenoh port {self.port}{where}")
+                f"channel {self.sc['channel']}, {self.n_frames} frame(s){loop}, zenoh port {self.port}{where}")
 
 
 def make_plan(sc: Mapping, in_bag: list[str], bag_ego: str, n_timestamps: int, *,
@@ -290,7 +298,9 @@ def make_plan(sc: Mapping, in_bag: list[str], bag_ego: str, n_timestamps: int, *
     vehicles = choose_vehicles(sc, in_bag, bag_ego)
     domains = choose_domains(sc, vehicles, os.getpid() if pid is None else pid)
     port = sc.get("zenoh_port", "auto")
-    n = n_timestamps
+    n = min(n_timestamps, sc["frames"]) if sc.get("frames") else n_timestamps
+    loop = int(sc.get("loop", 1))
+    if loop < 1:
+        raise PlanError(f"v2vlc up: --loop must be >= 1, got {loop}")
     return GraphPlan(sc=sc, out=Path(sc["out_dir"]), vehicles=vehicles, domains=domains,
-                     port=free_port() if port == "auto" else int(port),
-                     n_frames=min(n, sc["frames"]) if sc.get("frames") else n)
+                     port=free_port() if port == "auto" else int(port), n_frames=n * loop, loop=loop)

@@ -1,9 +1,14 @@
-"""A group of node processes: started with their logs, watched until ready, stopped for sure.
+"""A group of node processes: started with their logs, watched until ready and while they run,
+restarted when allowed, stopped for sure.
 
 Every process gets its own session (= its own process group), so a terminal's Ctrl-C reaches the
 supervisor only, which then stops every group in order: SIGINT, then SIGTERM, then SIGKILL
 (:data:`STOP_STEPS`), then a last SIGKILL to each group for grandchildren. So nothing outlives the
 supervisor and every Zenoh session is closed by its own process.
+
+:class:`Watch` follows the group during a run: every process that exits is reported once (an
+:class:`Exit`), and one its policy allows is started again after a short back-off, at most
+:data:`RESTARTS` times (a process that keeps dying is given up, not restarted for ever).
 """
 
 from __future__ import annotations
@@ -14,13 +19,16 @@ import signal
 import subprocess
 import time
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .plan import ProcessSpec, ReadyCheck
 
 #: (signal, seconds to wait for every process to exit) in order.
 STOP_STEPS = ((signal.SIGINT, 8.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0))
+#: restarts of one process at most, and the back-off before each (seconds, the last one repeats)
+RESTARTS = 3
+BACKOFF_S = (0.5, 1.0, 2.0)
 
 
 @dataclass
@@ -30,6 +38,9 @@ class Proc:
     name: str
     p: subprocess.Popen
     log: Path
+    spec: ProcessSpec | None = None
+    starts: int = 1   # 1 + the restarts so far
+    reported: bool = False   # its exit was reported by a Watch
 
     def running(self) -> bool:
         return self.p.poll() is None
@@ -52,19 +63,40 @@ class ProcessGroup:
         self.env = dict(os.environ if env is None else env)
         self.procs: list[Proc] = []
 
-    def start(self, spec: ProcessSpec) -> Proc:
-        """Start ``spec`` in its ROS domain, stdout and stderr to ``<logs>/<name>.log``."""
+    def _popen(self, spec: ProcessSpec, log: Path, mode: str) -> subprocess.Popen:
         env = dict(self.env)
         env["ROS_DOMAIN_ID"] = str(spec.domain)
         env["PYTHONUNBUFFERED"] = "1"
-        log = self.logs / f"{spec.name}.log"
-        with open(log, "w") as fh:
-            p = subprocess.Popen(spec.command(), env=env, stdout=fh, stderr=subprocess.STDOUT,
-                                 start_new_session=True)
-        proc = Proc(spec.name, p, log)
-        self.procs.append(proc)
+        with open(log, mode) as fh:
+            if mode == "a":
+                fh.write("\n--- v2vlc up: restarted ---\n")
+                fh.flush()
+            return subprocess.Popen(spec.command(), env=env, stdout=fh, stderr=subprocess.STDOUT,
+                                    start_new_session=True)
+
+    def _write_pids(self) -> None:
         self.pids_file.write_text(json.dumps({pr.name: pr.p.pid for pr in self.procs}))
+
+    def start(self, spec: ProcessSpec) -> Proc:
+        """Start ``spec`` in its ROS domain, stdout and stderr to ``<logs>/<name>.log``."""
+        log = self.logs / f"{spec.name}.log"
+        proc = Proc(spec.name, self._popen(spec, log, "w"), log, spec)
+        self.procs.append(proc)
+        self._write_pids()
         return proc
+
+    def restart(self, proc: Proc) -> Proc:
+        """Start ``proc``'s spec again in its place (the log goes on, pids.json has the new pid)."""
+        if proc.running():
+            raise RuntimeError(f"{proc.name} is still running")
+        try:   # what its process group left behind (children of a killed node)
+            os.killpg(proc.p.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        new = Proc(proc.name, self._popen(proc.spec, proc.log, "a"), proc.log, proc.spec, proc.starts + 1)
+        self.procs[self.procs.index(proc)] = new
+        self._write_pids()
+        return new
 
     def first_dead(self) -> Proc | None:
         """The first process that has exited, if any."""
@@ -115,3 +147,86 @@ def wait_ready(group: ProcessGroup, checks: list[ReadyCheck], timeout_s: float,
         if time.monotonic() > end:
             raise RuntimeError(f"graph did not connect within {timeout_s} s: {last}")
         time.sleep(poll_s)
+
+
+@dataclass
+class Exit:
+    """One process that exited while the graph ran: ``t_s`` seconds into the run, with
+    ``frames_out`` frames out of the ego by then; ``action`` is what the supervisor did:
+    ``restart`` (``restarts`` so far, the last one ``restarted_s`` into the run; set by the
+    supervisor: ``rejoined_after_s`` after that restart its vehicle's features were fused again,
+    in frame ``rejoin_frame``), ``gave_up`` (no
+    restart left) or ``end_run`` (a process the run cannot go on without)."""
+
+    process: str
+    code: int | None
+    t_s: float
+    frames_out: int
+    action: str
+    restarts: int = 0
+    restarted_s: float | None = None
+    rejoined_after_s: float | None = None
+    rejoin_frame: int | None = None
+    log: str = ""
+    restarted_ns: int | None = field(default=None, repr=False)   # wall clock of the last restart
+
+    def line(self) -> str:
+        """The progress line that reports the exit."""
+        what = {"restart": f"restarting it ({self.restarts + 1}/{RESTARTS})",
+                "gave_up": f"not restarted again ({RESTARTS} restarts used)",
+                "end_run": "ending the run"}[self.action]
+        return (f"process {self.process} exited (exit code {self.code}) {self.t_s:.1f} s into the run, "
+                f"after {self.frames_out} frame(s): {what}; log {self.log}")
+
+    def as_dict(self) -> dict:
+        """The summary JSON's record of the exit."""
+        d = asdict(self)
+        del d["restarted_ns"]
+        return d
+
+
+@dataclass
+class Watch:
+    """The group during a run: :meth:`poll` reports each exited process once and restarts those
+    ``restartable(proc)`` allows (after :data:`BACKOFF_S`, at most :data:`RESTARTS` times);
+    ``expected(proc)`` says an exit is the normal end (the replay's exit 0)."""
+
+    group: ProcessGroup
+    restartable: Callable[[Proc], bool]
+    expected: Callable[[Proc], bool]
+    t0: float = field(default_factory=time.monotonic)
+    retries: int = RESTARTS
+    exits: list[Exit] = field(default_factory=list)
+    _due: dict = field(default_factory=dict)     # name -> (monotonic time of its restart, Exit)
+
+    def poll(self, frames_out: int, now: float | None = None) -> list[Exit]:
+        """The exits new since the last call; due restarts are started."""
+        now = time.monotonic() if now is None else now
+        new = []
+        for proc in list(self.group.procs):
+            if proc.running() or proc.reported:
+                continue
+            proc.reported = True
+            if self.expected(proc):
+                continue
+            used = proc.starts - 1
+            action = ("restart" if used < self.retries else "gave_up") if self.restartable(proc) else "end_run"
+            ex = Exit(proc.name, proc.p.returncode, round(now - self.t0, 3), frames_out, action, restarts=used,
+                      log=str(proc.log))
+            if action == "restart":
+                self._due[proc.name] = (now + BACKOFF_S[min(used, len(BACKOFF_S) - 1)], ex)
+            self.exits.append(ex)
+            new.append(ex)
+        for name, (due, ex) in list(self._due.items()):
+            if now >= due:
+                del self._due[name]
+                proc = next(p for p in self.group.procs if p.name == name)
+                self.group.restart(proc)
+                ex.restarts += 1
+                ex.restarted_s = round(time.monotonic() - self.t0, 3)
+                ex.restarted_ns = time.time_ns()
+        return new
+
+    def fatal(self) -> Exit | None:
+        """The first exit the run cannot go on without, if any."""
+        return next((e for e in self.exits if e.action == "end_run"), None)

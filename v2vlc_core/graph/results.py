@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..runtime.status import percentiles
+from ..topics import GROUND_TRUTH
 
 
 class ResultsTail:
@@ -72,30 +73,51 @@ def gt_from_bag(bag, ego: int, cfg, n_frames: int) -> dict:
     LiDAR frame in the bag) moved into the ego frame, de-duplicated by actor id in CAV order, and
     cropped to the evaluation range - the rules of ``build_cooperative_frame`` + the dataset
     (``cavs_in_range``, ``range_mask``). Boxes are moved with ``transform_boxes``, so this equals
-    the scene-folder path up to float round-off on flat scenes."""
+    the scene-folder path up to float round-off on flat scenes. ``bag`` is a ``SceneBag`` read
+    whole or only described (``scenes.bag.open_scene_bag``): then its poses and boxes are streamed
+    from the file (no point cloud is decoded or kept)."""
+    from ..scenes.bag import GROUND_TRUTH_KINDS, iter_scene_frames
+
+    if bag.frames:
+        frames = ({c: bag.frames[(c, ts)] for c in bag.cav_ids if (c, ts) in bag.frames}
+                  for ts in bag.timestamps)
+    else:
+        frames = iter_scene_frames(bag.path, kinds=GROUND_TRUTH_KINDS)
+    index = {ts: i for i, ts in enumerate(bag.timestamps[:n_frames])}
+    out = {}
+    for frame in frames:
+        ts = next(iter(frame.values())).timestamp
+        if ts not in index:
+            break
+        out[index[ts]] = frame_ground_truth(frame, bag.cav_ids, ego, cfg)
+    return out
+
+
+def frame_ground_truth(frame: dict, cav_ids, ego: int, cfg) -> tuple:
+    """(gt_boxes (M,7) in the ego frame cropped to the evaluation range, in-range ids ego first)
+    of one bag frame ``{cav_id: BagFrame}`` (see :func:`gt_from_bag`)."""
     from ..eval.ap import filter_to_range
     from ..geometry.boxes import transform_boxes
     from ..geometry.poses import x1_to_x2
     from ..scenes.cooperative import cavs_in_range
 
-    out = {}
-    for i, ts in enumerate(bag.timestamps[:n_frames]):
-        ego_pose = bag.frames[(ego, ts)].lidar_pose
-        others = [(c, bag.frames[(c, ts)].lidar_pose) for c in bag.cav_ids if c != ego]
-        ids = [ego] + cavs_in_range(ego_pose, others, cfg.data.max_cav, cfg.data.comm_range)[0]
-        merged: dict[int, np.ndarray] = {}
-        for c in ids:
-            fr = bag.frames[(c, ts)]
-            boxes = transform_boxes(fr.gt_boxes, x1_to_x2(fr.lidar_pose, ego_pose))
-            for b, oid in zip(boxes, fr.gt_ids):
-                merged.setdefault(int(oid), b)   # same actor: the first CAV's label, as offline
-        arr = np.asarray([merged[k] for k in sorted(merged)], dtype=np.float64).reshape(-1, 7)  # by actor id
-        out[i] = (filter_to_range(arr.astype(np.float32), cfg.data.eval_range), ids)
-    return out
+    ego_pose = frame[ego].lidar_pose
+    others = [(c, frame[c].lidar_pose) for c in cav_ids if c != ego]
+    ids = [ego] + cavs_in_range(ego_pose, others, cfg.data.max_cav, cfg.data.comm_range)[0]
+    merged: dict[int, np.ndarray] = {}
+    for c in ids:
+        fr = frame[c]
+        boxes = transform_boxes(fr.gt_boxes, x1_to_x2(fr.lidar_pose, ego_pose))
+        for b, oid in zip(boxes, fr.gt_ids):
+            merged.setdefault(int(oid), b)   # same actor: the first CAV's label, as offline
+    arr = np.asarray([merged[k] for k in sorted(merged)], dtype=np.float64).reshape(-1, 7)  # by actor id
+    return filter_to_range(arr.astype(np.float32), cfg.data.eval_range), ids
 
 
 def has_ground_truth(bag) -> bool:
     """Whether the bag carries ground-truth boxes (then the run reports AP)."""
+    if bag.message_counts:
+        return any(n > 0 for t, n in bag.message_counts.items() if t.endswith("/" + GROUND_TRUTH))
     return any(f.gt_boxes is not None for f in bag.frames.values())
 
 
@@ -122,14 +144,17 @@ def _cav_id(c: str):
     return int(c) if c.lstrip("-").isdigit() else c
 
 
-def join_frames(results: list[dict], bag, ego: int, gts: dict, sent: dict) -> RunFrames:
+def join_frames(results: list[dict], bag, ego: int, gts: dict, sent: dict, pass_frames: int = 0) -> RunFrames:
     """Each ego result with its frame's timestamp (from its scan stamp), ground truth and the
-    replay's publish time of that scan (``sent``: stamp -> replay timing record)."""
+    replay's publish time of that scan (``sent``: stamp -> replay timing record). A looped replay
+    (``pass_frames`` frames a pass, re-stamped one period after the last) gives stamps past the
+    bag: frame ``k * pass_frames + i`` is the bag's frame ``i``."""
     t0 = int(bag.metadata["v2vlc_scene"]["t0_ns"])
     period = int(bag.metadata["v2vlc_scene"]["period_ns"])
     out = RunFrames()
     for r in results:
         idx = (r["stamp_ns"] - t0) // period
+        idx = idx % pass_frames if pass_frames else idx
         gt = gts.get(idx, (np.zeros((0, 7)), []))[0]
         e2e = (r["t_pub_ns"] - sent[r["stamp_ns"]]["t_pub_ns"]) / 1e6 if r["stamp_ns"] in sent else None
         out.frames.append({"scenario": bag.name, "timestamp": bag.timestamps[idx], "ego_id": ego,
@@ -174,10 +199,12 @@ def latency(extra: list[dict]) -> tuple[dict, dict]:
 
 # ---------------------------------------------------------------------------- summary
 
-def summarise_run(sc: Mapping, plan, bag, results: list[dict], codes: dict, t_run: float) -> dict:
+def summarise_run(sc: Mapping, plan, bag, results: list[dict], codes: dict, t_run: float,
+                  exits: list = ()) -> dict:
     """The summary JSON of a run (see the module doc): AP when the bag has ground truth, the
     cooperation control when the ego wrote its ego-only outputs, latency, every node's last
-    status and link stats, exit codes and the per-frame records."""
+    status and link stats, exit codes, the processes that exited during the run (``exits``:
+    ``processes.Exit``; ``ended_by`` the one that ended it) and the per-frame records."""
     from ..checkpoint import read_checkpoint
     from ..eval.evaluate import frames_to_json, summarise
     from .plan import read_json
@@ -185,8 +212,8 @@ def summarise_run(sc: Mapping, plan, bag, results: list[dict], codes: dict, t_ru
     cfg = read_checkpoint(sc["checkpoint"])["config_obj"]
     sent = {d["stamp_ns"]: d for d in (read_json(plan.replay_timings) or [])}
     have_gt = has_ground_truth(bag)
-    gts = ground_truth(sc, bag, int(plan.ego), cfg, plan.n_frames) if have_gt else {}
-    run = join_frames(results, bag, int(plan.ego), gts, sent)
+    gts = ground_truth(sc, bag, int(plan.ego), cfg, plan.pass_frames) if have_gt else {}
+    run = join_frames(results, bag, int(plan.ego), gts, sent, plan.pass_frames)
     dump = frames_to_json(run.frames)
     for d, e in zip(dump, run.extra):
         d.update(e)
@@ -196,11 +223,13 @@ def summarise_run(sc: Mapping, plan, bag, results: list[dict], codes: dict, t_ru
     return {"scenario": sc["name"], "bag": sc["bag"], "checkpoint": sc["checkpoint"],
             "method": cfg.name, "channel": sc["channel"], "strict": sc["strict"],
             "deadline_s": sc["deadline_s"], "ego_id": plan.ego, "cav_ids": plan.cavs,
-            "domains": plan.domains, "frames_expected": plan.n_frames, "frames_out": len(run.frames),
+            "domains": plan.domains, "frames_expected": plan.n_frames, "loop": plan.loop,
+            "frames_out": len(run.frames),
             "ap": ap, **(coop or {}), "latency_ms": per_stage, "end_to_end_ms": e2e, "run_s": round(t_run, 3),
             "record": sc["record"], "nodes": {name: read_json(p) for name, p in plan.node_status().items()},
             "links": {v: read_json(p) for v, p in plan.link_stats().items()}, "exit_codes": codes,
-            "frames": dump}
+            "process_exits": [e.as_dict() for e in exits],
+            "ended_by": next((e.process for e in exits if e.action == "end_run"), None), "frames": dump}
 
 
 def write_summary(summary: dict, path) -> None:

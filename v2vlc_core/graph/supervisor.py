@@ -16,6 +16,15 @@ inherit. Run through ``v2vlc up`` (which validates the scenario file), or direct
 ``python -m v2vlc_core.graph.supervisor --resolved <scenario.resolved.json>`` under
 ``v2vlc_core.rosenv``.
 
+While the graph runs the supervisor watches every process (:class:`~v2vlc_core.graph.processes.Watch`):
+an exit is reported at once (a progress line with the process, its exit code and when); a CAV node
+or a link is started again (at most ``processes.RESTARTS`` times, after a short back-off) and a
+line says when its vehicle's features are fused again; the ego node, the recorder or a replay that
+fails ends the run at once (the replay would otherwise wait for every frame's output). The summary
+JSON lists every exit (``process_exits``, ``ended_by``). Exit status: 0 all frames out and no
+process exited; 1 an error (start-up, a frame missing); :data:`EXIT_PROCESS` a process of the graph
+exited during the run (results are still written); 130 interrupted.
+
 With ``netns: true`` (``v2vlc up --netns``) the vehicles are hosts: a
 :class:`~v2vlc_core.radio.medium.RadioMedium` gives each its own network namespace before any
 process starts (the kernel applies the radio's rate and datagram loss,
@@ -36,26 +45,44 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..errors import V2VLCError
+from .params import CavParams, LinkParams, ReplayParams
 from .plan import REPLAY_START_S, GraphPlan, Hosts, PlanError, make_plan
-from .processes import Proc, ProcessGroup, wait_ready
+from .processes import Exit, Proc, ProcessGroup, Watch, wait_ready
 from .results import ResultsTail, progress_line, summarise_run, summary_lines, write_summary
 
 #: Zenoh declarations propagate after the peers connect: the pause before the replay starts.
 DECLARE_S = 0.3
 #: After the replay exits: how long past the ego's give-up the last frames may still come.
 TAIL_S = 5.0
+#: The exit status of a run in which a process of the graph exited.
+EXIT_PROCESS = 3
+
+
+class GraphExit(RuntimeError):
+    """A process the run cannot go on without exited (the ego node, the recorder, a failed replay)."""
+
+
+def restartable(proc: Proc) -> bool:
+    """CAV nodes and links are started again when they exit; the ego, recorder and replay not."""
+    return isinstance(proc.spec.params, (CavParams, LinkParams))
+
+
+def expected_exit(proc: Proc) -> bool:
+    """A replay that played its frames exits 0: the normal end, not a fault."""
+    return isinstance(proc.spec.params, ReplayParams) and proc.p.returncode == 0
 
 
 def open_bag(sc: dict, out: Path):
-    """The run's scene bag, read; a ``scene`` folder is first converted to ``<out>/scene.mcap``
-    (and ``sc["bag"]`` names it from then on)."""
-    from ..scenes.bag import read_scene_bag, scene_to_bag
+    """The run's scene bag, described (``scenes.bag.open_scene_bag``: metadata and counts; the
+    frames are streamed where needed, so memory does not grow with the bag); a ``scene`` folder is
+    first converted to ``<out>/scene.mcap`` (and ``sc["bag"]`` names it from then on)."""
+    from ..scenes.bag import open_scene_bag, scene_to_bag
 
     if sc.get("scene"):
         bag = out / "scene.mcap"
         scene_to_bag(sc["scene"], bag, ego_id=sc.get("ego"))
         sc["bag"] = str(bag)
-    return read_scene_bag(sc["bag"])
+    return open_scene_bag(sc["bag"])
 
 
 class Supervisor:
@@ -69,6 +96,7 @@ class Supervisor:
         self.plan: GraphPlan | None = None
         self.bag = None
         self.medium = None   # the radio.medium.RadioMedium of a run with vehicles as hosts
+        self.watch = Watch(self.group, restartable, expected_exit)
 
     def say(self, text: str) -> None:
         """A progress line (unless the run is quiet)."""
@@ -94,9 +122,38 @@ class Supervisor:
         self.plan = replace(self.plan, hosts=Hosts.of(self.medium))
         self.say(f"vehicles as hosts: {dict(self.plan.hosts.address)}, radio {radio}")
 
+    def _vehicles_of(self, ex: Exit) -> set[str]:
+        """The CAVs whose features stop with process ``ex``: its vehicle, all CAVs for the ego's link."""
+        proc = next(p for p in self.group.procs if p.name == ex.process)
+        v = str(proc.spec.params.vehicle_id)
+        return set(self.plan.cavs) if v == self.plan.ego else {v}
+
+    def _rejoins(self, done: list[dict]) -> None:
+        """Mark each restarted process whose vehicles are all fused again in a frame published
+        after its restart (and say so)."""
+        for ex in self.watch.exits:
+            if ex.restarted_ns is None or ex.rejoined_after_s is not None:
+                continue
+            want = self._vehicles_of(ex)
+            for i, r in enumerate(done):
+                if r["t_pub_ns"] > ex.restarted_ns and want <= {str(c) for c in r["fused_ids"]}:
+                    ex.rejoined_after_s = round((r["t_pub_ns"] - ex.restarted_ns) / 1e9, 3)
+                    ex.rejoin_frame = i + 1
+                    self.say(f"{ex.process} rejoined: {sorted(want)} fused again in frame {i + 1}, "
+                             f"{ex.rejoined_after_s:.2f} s after its restart")
+                    break
+
+    def _watch(self, shown: int) -> None:
+        """Report new exits, start due restarts; raise GraphExit when the run cannot go on."""
+        for ex in self.watch.poll(shown):
+            self.say(ex.line())
+            if ex.action == "end_run":
+                raise GraphExit(ex.line())
+
     def _follow(self, rep: Proc, tail: ResultsTail) -> None:
         """Until every frame is out (progress line per frame), the time limit passes, or the
-        replay has exited and the ego's give-up for the last frames has passed."""
+        replay has exited and the ego's give-up for the last frames has passed; every process
+        watched meanwhile."""
         plan, give_up = self.plan, float(self.sc["give_up_s"])
         shown = 0
         end = time.monotonic() + plan.run_limit_s()
@@ -105,12 +162,12 @@ class Supervisor:
             if len(done) != shown:
                 shown = len(done)
                 self.say(progress_line(done[-1], shown, plan.n_frames))
+                self._rejoins(done)
+            self._watch(shown)
             if shown >= plan.n_frames:
                 break
             if not rep.running():
                 end = min(end, time.monotonic() + give_up + TAIL_S)
-                if rep.p.returncode != 0:
-                    raise RuntimeError(f"bag_replay failed (exit {rep.p.returncode}); see {rep.log}")
             time.sleep(0.05)
 
     def _run_graph(self, t0: float, tail: ResultsTail) -> float:
@@ -120,6 +177,7 @@ class Supervisor:
             self.group.start(spec)
         wait_ready(self.group, plan.ready_checks(), float(self.sc.get("startup_timeout_s", 90.0)), self.say)
         t_ready = time.monotonic()
+        self.watch.t0 = t_ready
         self.say(f"graph connected in {t_ready - t0:.1f} s; replay starts")
         time.sleep(DECLARE_S)
         start_at = time.time_ns() + int(REPLAY_START_S * 1e9) if plan.hosts is not None else 0
@@ -142,6 +200,9 @@ class Supervisor:
         except PlanError as exc:
             print(exc, file=sys.stderr)
             return 1
+        except V2VLCError as exc:   # a bag that cannot be read: one line
+            print(f"v2vlc up: error: {exc}", file=sys.stderr)
+            return 1
         self.say(plan.describe())
         tail = ResultsTail(plan.results)
         rc, t_run = 0, 0.0
@@ -152,6 +213,9 @@ class Supervisor:
         except KeyboardInterrupt:
             self.say("interrupted: shutting down")
             rc = 130
+        except GraphExit as exc:
+            print(f"v2vlc up: error: {exc}", file=sys.stderr)
+            rc = EXIT_PROCESS
         except (RuntimeError, SystemExit, V2VLCError) as exc:
             print(f"v2vlc up: error: {exc}", file=sys.stderr)
             rc = 1
@@ -161,12 +225,17 @@ class Supervisor:
             if self.medium is not None:
                 self.medium.down()
                 self.say("network namespaces removed")
-        if rc in (0, 130):
-            summary = summarise_run(self.sc, self.plan, self.bag, tail.read(), codes, t_run)
+        if rc in (0, 130, EXIT_PROCESS):
+            summary = summarise_run(self.sc, self.plan, self.bag, tail.read(), codes, t_run, self.watch.exits)
             write_summary(summary, self.sc["json"])
             for line in summary_lines(summary, self.sc["json"]):
                 self.say(line)
-            if rc == 0 and summary["frames_out"] < self.plan.n_frames:
+            if rc == 0 and self.watch.exits:
+                print(f"v2vlc up: error: {len(self.watch.exits)} process exit(s) during the run: "
+                      f"{[e.process for e in self.watch.exits]} (see process_exits in {self.sc['json']})",
+                      file=sys.stderr)
+                rc = EXIT_PROCESS
+            elif rc == 0 and summary["frames_out"] < self.plan.n_frames:
                 print(f"v2vlc up: error: {summary['frames_out']} of {self.plan.n_frames} frames produced",
                       file=sys.stderr)
                 rc = 1

@@ -16,7 +16,9 @@ type store; omitted when `rosbags` is not installed); a `rosbag2` metadata recor
 `serialized_metadata`. The mcap writer adds statistics, summary and indexes.
 """
 
+import contextlib
 import json
+import os
 import re
 import struct
 import sys
@@ -61,8 +63,6 @@ QOS_YAML = """- history: keep_last
 def msg_search_paths() -> list:
     """Folders `<root>/<pkg>/msg/*.msg` are looked up in: this repo's msgs/ (as v2vlc_msgs), then
     the share/ folders of the Python prefix and of AMENT_PREFIX_PATH."""
-    import os
-
     roots = [Path(sys.prefix) / "share"]
     roots += [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
               if p]
@@ -214,6 +214,19 @@ def _gt_msg(vehicles: dict, lidar_pose, stamp_ns: int, cav_id: int) -> dict:
             "missing_vehicle_ids": []}
 
 
+@contextlib.contextmanager
+def atomic_output(path: Path):
+    """A binary file that appears at ``path`` only complete: written as a temporary file next to
+    it and renamed at the end; removed when the writing fails (no partial bag at ``--out``)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    try:
+        with open(tmp, "wb") as f:
+            yield f
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd") -> dict:
     """Write one OPV2V scenario as a ROS 2 MCAP bag (see module doc); returns a summary dict
     (`path`, `messages`, `topics`, `frames`, `bytes`, `type_hashes`)."""
@@ -233,7 +246,7 @@ def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd")
     comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
             "none": CompressionType.NONE}[compression]
     counts, topics = {}, {}
-    with open(out_path, "wb") as f:
+    with atomic_output(out_path) as f:
         w = Writer(f, compression=comp)
         w.start(profile="ros2", library="v2vlc scenes.bag")
         schema_ids = {t: w.register_schema(t, "ros2msg", defs[t].encode()) for t in types}
@@ -320,7 +333,8 @@ class BagFrame:
 
 @dataclass
 class SceneBag:
-    """A scene bag read back: `frames[(cav_id, timestamp)] -> BagFrame`."""
+    """A scene bag read back: `frames[(cav_id, timestamp)] -> BagFrame` (empty when only its
+    description was read: :func:`open_scene_bag`)."""
 
     name: str
     ego_id: int
@@ -328,6 +342,8 @@ class SceneBag:
     timestamps: list
     frames: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
+    message_counts: dict = field(default_factory=dict)   # topic -> messages in the bag
+    path: str = ""
 
 
 def decode_cloud(msg, where: str = "") -> np.ndarray:
@@ -365,55 +381,130 @@ def cdr_header_stamp_ns(cdr: bytes) -> int | None:
     return sec * 1_000_000_000 + nsec
 
 
-def read_scene_bag(path) -> SceneBag:
-    """Read a bag written by `scene_to_bag` with mcap + mcap-ros2-support's decoder."""
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_finished(path) -> Path:
+    """``path`` as a Path once it is an MCAP file with its footer (a bag cut short by a crash or
+    a full disk ends elsewhere); else BagFormatError with one line saying what is wrong."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+            f.seek(0, 2)
+            size = f.tell()
+            f.seek(max(0, size - len(MCAP_MAGIC)))
+            tail = f.read()
+    except OSError as err:
+        raise BagFormatError(f"{path}: cannot open bag ({err.strerror})") from None
+    if head != MCAP_MAGIC:
+        raise BagFormatError(f"{path}: not an MCAP file")
+    if size < 2 * len(MCAP_MAGIC) or tail != MCAP_MAGIC:
+        raise BagFormatError(f"{path}: the bag is truncated ({size} bytes, no MCAP footer at the end): it was "
+                             "not finished; write it again (`v2vlc scenes to-bag`)")
+    return path
+
+
+def open_reader(f, path):
+    """An MCAP reader of the open file ``f`` with its summary and the ROS 2 decoder: ``(reader,
+    summary)``; BagFormatError when the summary section is missing (the bag could not be streamed
+    in time order with bounded memory)."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    path = Path(path)
+    reader = make_reader(f, decoder_factories=[DecoderFactory()])
+    summary = reader.get_summary()
+    if summary is None or not summary.chunk_indexes:
+        raise BagFormatError(f"{path}: the bag has no MCAP summary / chunk index; write it again "
+                             "(`v2vlc scenes to-bag`)")
+    return reader, summary
+
+
+def bag_error(path, err: Exception) -> BagFormatError:
+    """``err`` met reading bag ``path`` as one BagFormatError line."""
+    if isinstance(err, BagFormatError):
+        return err
+    # mcap raises many types for a corrupt file
+    return BagFormatError(f"{path}: cannot read MCAP bag ({type(err).__name__}: {err})")
+
+
+def open_scene_bag(path) -> SceneBag:
+    """A scene bag's description without its messages (``frames`` empty): name, ego, CAVs,
+    timestamps, metadata and ``message_counts`` (topic -> messages, from the summary). Reads only
+    the summary and the metadata, whatever the bag's length."""
+    path = check_finished(path)
     try:
-        f = open(path, "rb")
-    except OSError as err:
-        raise BagFormatError(f"{path}: cannot open bag ({err.strerror})") from None
-    with f:
-        try:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        with open(path, "rb") as f:
+            reader, summary = open_reader(f, path)
             meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            if "v2vlc_scene" not in meta:
-                raise BagFormatError(f"{path}: no 'v2vlc_scene' metadata record; not a scene bag")
-            info = meta["v2vlc_scene"]
-            stamps = json.loads(info["timestamps"])
-            t0, period = int(info["t0_ns"]), int(info["period_ns"])
-            bag = SceneBag(name=info["scenario"], ego_id=int(info["ego_id"]),
-                           cav_ids=json.loads(info["cav_ids"]), timestamps=stamps, metadata=meta)
-            for _schema, channel, message, msg in reader.iter_decoded_messages():
-                parts = channel.topic.split("/")
-                if len(parts) < 3 or not parts[1].startswith("cav_"):
-                    continue
-                cav = int(parts[1][4:])
+    except Exception as err:
+        raise bag_error(path, err) from None
+    if "v2vlc_scene" not in meta:
+        raise BagFormatError(f"{path}: no 'v2vlc_scene' metadata record; not a scene bag")
+    info = meta["v2vlc_scene"]
+    counts = summary.statistics.channel_message_counts if summary.statistics else {}
+    return SceneBag(name=info["scenario"], ego_id=int(info["ego_id"]), cav_ids=json.loads(info["cav_ids"]),
+                    timestamps=json.loads(info["timestamps"]), metadata=meta, path=str(path),
+                    message_counts={ch.topic: int(counts.get(cid, 0)) for cid, ch in summary.channels.items()})
+
+
+def _fill(fr: BagFrame, kind: str, msg, where: str) -> None:
+    """One decoded message of a scene bag into its frame."""
+    if kind == names.POINTS:
+        fr.points = decode_cloud(msg, where)
+    elif kind == names.POSE:
+        fr.lidar_pose = np.array(msg.lidar_pose, dtype=np.float64)
+        fr.is_ego = bool(msg.is_ego)
+        p, o = msg.pose.position, msg.pose.orientation
+        fr.ros_pose = {"position": {"x": p.x, "y": p.y, "z": p.z},
+                       "orientation": {"x": o.x, "y": o.y, "z": o.z, "w": o.w}}
+    elif kind == names.GROUND_TRUTH:
+        fr.gt_boxes = np.array([[d.center.x, d.center.y, d.center.z, d.size.x, d.size.y, d.size.z, d.yaw]
+                                for d in msg.detections], dtype=np.float64).reshape(-1, 7)
+        fr.gt_ids = np.array([d.object_id for d in msg.detections], dtype=np.int64)
+
+
+SCENE_KINDS = (names.POINTS, names.POSE, names.GROUND_TRUTH)
+GROUND_TRUTH_KINDS = (names.POSE, names.GROUND_TRUTH)   # what the ground truth needs: no point clouds
+
+
+def iter_scene_frames(path, kinds=SCENE_KINDS):
+    """The frames of a scene bag one timestamp at a time, in time order: ``{cav_id: BagFrame}``
+    with the messages of ``kinds`` decoded (e.g. without ``lidar/points`` for the ground truth).
+    Streams the bag: one frame (plus the MCAP chunk being read) is in memory at a time.
+    BagFormatError (one line) for a truncated or corrupt bag, also when found half-way."""
+    bag = open_scene_bag(path)
+    path = Path(path)
+    t0, period = int(bag.metadata["v2vlc_scene"]["t0_ns"]), int(bag.metadata["v2vlc_scene"]["period_ns"])
+    wanted = [t for t in bag.message_counts if (names.vehicle_of(t) is not None
+                                                 and t.split("/", 2)[2] in kinds)]
+    current, frame = None, {}
+    try:
+        with open(path, "rb") as f:
+            reader, _ = open_reader(f, path)
+            for _schema, channel, message, msg in reader.iter_decoded_messages(topics=wanted, log_time_order=True):
                 idx = (message.log_time - t0) // period
-                if not 0 <= idx < len(stamps):
-                    raise BagFormatError(f"{path}: {channel.topic} message at {message.log_time}"
-                                         " ns is outside the scene timeline")
-                ts = stamps[idx]
-                fr = bag.frames.setdefault((cav, ts), BagFrame(cav, ts, message.log_time))
-                kind = "/".join(parts[2:])
-                if kind == "lidar/points":
-                    fr.points = decode_cloud(msg, f"{path}:{channel.topic}")
-                elif kind == "pose":
-                    fr.lidar_pose = np.array(msg.lidar_pose, dtype=np.float64)
-                    fr.is_ego = bool(msg.is_ego)
-                    p, o = msg.pose.position, msg.pose.orientation
-                    fr.ros_pose = {"position": {"x": p.x, "y": p.y, "z": p.z},
-                                   "orientation": {"x": o.x, "y": o.y, "z": o.z, "w": o.w}}
-                elif kind == "ground_truth":
-                    fr.gt_boxes = np.array([[d.center.x, d.center.y, d.center.z, d.size.x,
-                                             d.size.y, d.size.z, d.yaw] for d in msg.detections],
-                                           dtype=np.float64).reshape(-1, 7)
-                    fr.gt_ids = np.array([d.object_id for d in msg.detections], dtype=np.int64)
-        except BagFormatError:
-            raise
-        except Exception as err:  # mcap raises many types for a corrupt file
-            raise BagFormatError(f"{path}: cannot read MCAP bag ({type(err).__name__}: {err})") \
-                from None
+                if not 0 <= idx < len(bag.timestamps):
+                    raise BagFormatError(f"{path}: {channel.topic} message at {message.log_time} ns is outside "
+                                         "the scene timeline")
+                if idx != current:
+                    if frame:
+                        yield frame
+                    current, frame = idx, {}
+                cav = int(names.vehicle_of(channel.topic))
+                fr = frame.setdefault(cav, BagFrame(cav, bag.timestamps[idx], message.log_time))
+                _fill(fr, channel.topic.split("/", 2)[2], msg, f"{path}:{channel.topic}")
+    except Exception as err:
+        raise bag_error(path, err) from None
+    if frame:
+        yield frame
+
+
+def read_scene_bag(path) -> SceneBag:
+    """A whole scene bag in memory (``frames[(cav_id, timestamp)]``): for small bags and tests;
+    long runs use :func:`open_scene_bag` + :func:`iter_scene_frames`, which stream."""
+    bag = open_scene_bag(path)
+    for frame in iter_scene_frames(path):
+        for cav, fr in frame.items():
+            bag.frames[(cav, fr.timestamp)] = fr
     return bag

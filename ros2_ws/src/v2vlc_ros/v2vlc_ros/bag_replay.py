@@ -4,8 +4,10 @@ One rclpy ``Context`` per vehicle domain (``rclpy.init(context=..., domain_id=D)
 node and publishers, so vehicle ``k``'s topics (``/cav_<k>/...``: lidar/points, pose, ground_truth)
 appear only in domain ``domains[i]`` of ``vehicles[i] == k``. The CDR bytes of the bag are published as
 they are (raw publish, no re-serialisation). The plan is ``v2vlc_core.runtime.replay``: frames (the
-bag's distinct ``log_time`` values; pose, ground truth, then the point clouds inside one), vehicles
-and domains, pacing.
+bag's distinct ``log_time`` values; pose, ground truth, then the point clouds inside one), streamed
+from the file one at a time (memory independent of the bag's length), vehicles and domains, pacing,
+and the re-stamped passes of ``loop``. A bag that cannot be read (truncated, corrupt) is one
+error line and exit code 2.
 
 Start barrier: before the first frame, every publisher whose topic ends with one of ``barrier_topics``
 waits until it has at least ``expect_subscribers`` matched subscriptions (and, when pacing, the pace
@@ -21,7 +23,7 @@ per vehicle; default ``ROS_DOMAIN_ID`` for all), ``rate`` (1.0), ``pace_topic`` 
 ``barrier_topics`` (["lidar/points"]), ``expect_subscribers`` (1), ``barrier_timeout`` (30.0),
 ``barrier_strict`` (false), ``barrier_counts`` (``"topic=n"`` entries: that topic needs n subscribers),
 ``timings_out`` (JSON file: per frame the scan stamp and the wall time it was published, for end-to-end
-latency), ``frames`` (0 = all), ``start_frame`` (0), ``start_at_ns`` (> 0: frame 0 at that wall-clock
+latency), ``frames`` (0 = all), ``start_frame`` (0), ``loop`` (1: play the frames that many times), ``start_at_ns`` (> 0: frame 0 at that wall-clock
 time, so the replays of vehicles in separate network namespaces play in step), ``linger`` (1.0 s before exit, so reliable readers
 get the last samples). Prints ``BAG_REPLAY_DONE <json>`` at the end. Start::
 
@@ -42,6 +44,7 @@ from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from v2vlc_core.errors import V2VLCError
 from v2vlc_core.graph.params import ReplayParams
 from v2vlc_core.runtime import replay
 from v2vlc_core.scenes.bag import cdr_header_stamp_ns
@@ -60,13 +63,13 @@ class Replay:
         self.rate, self.pace_topic, self.pace_type, pace_domain = p.rate, p.pace_topic, p.pace_type, p.pace_domain
         self.pace_timeout, self.barrier_topics, self.expect = p.pace_timeout, list(p.barrier_topics), p.expect_subscribers
         self.barrier_timeout, self.barrier_strict = p.barrier_timeout, p.barrier_strict
-        self.max_frames, self.start_frame, self.linger = p.frames, p.start_frame, p.linger
+        self.max_frames, self.start_frame, self.linger, self.loop = p.frames, p.start_frame, p.linger, p.loop
         self.start_at_ns = p.start_at_ns
         # per-topic subscriber counts for the barrier: "topic=count" (overrides expect_subscribers)
         self.barrier_counts = replay.parse_counts(list(p.barrier_counts))
         self.timings_out = p.timings_out
         try:
-            self.frames, self.domain_of = replay.plan(self.bag, vehicles, domains,
+            self.stream, self.domain_of = replay.plan(self.bag, vehicles, domains,
                                                       int(os.environ.get("ROS_DOMAIN_ID", "0")))
         except ValueError as exc:
             raise SystemExit(f"bag_replay: {exc}") from None
@@ -74,7 +77,7 @@ class Replay:
         for d in sorted(set(self.domain_of.values())):
             self._node(d)
         self.pubs = {t: self.nodes[self.domain_of[v]].create_publisher(get_message_class(n), t, QOS)
-                     for t, (n, v) in replay.topics_of(self.frames, self.domain_of).items()}
+                     for t, (n, v) in replay.topics_of(self.stream.topics, self.domain_of).items()}
         self.pace_stamps, self.pace_exec = set(), None
         if self.pace_topic:
             node = self._node(pace_domain if pace_domain >= 0 else next(iter(self.domain_of.values())))
@@ -136,20 +139,24 @@ class Replay:
         end = time.monotonic() + self.pace_timeout
         while stamp not in self.pace_stamps and time.monotonic() < end:
             self._spin(0.01)
-        if stamp not in self.pace_stamps:
+        ok = stamp in self.pace_stamps
+        if not ok:
             self.log.warning(f"frame {i}: no {self.pace_topic} for stamp {stamp} within {self.pace_timeout} s; going on")
-        return stamp in self.pace_stamps
+        self.pace_stamps = {s for s in self.pace_stamps if s > stamp}   # bounded over a long run
+        return ok
 
     def play(self) -> dict:
-        frames = replay.select_frames(self.frames, self.start_frame, self.max_frames)
-        counts, paced_ok = defaultdict(int), 0
+        frames = self.stream.frames(self.start_frame, self.max_frames, self.loop)
+        counts, paced_ok, n = defaultdict(int), 0, 0
         late_s = replay.wait_until_wall(self.start_at_ns, time.time_ns(), time.sleep)
         if late_s > 0:
             self.log.warning(f"started {late_s:.2f} s after start_at_ns: out of step with the other replays")
         t_wall0 = time.monotonic()
-        t_log0 = frames[0][0] if frames else 0
+        t_log0 = None
         sent = []   # per frame: scan stamp (ns) and the wall time its first message went out
         for i, (log_time, items) in enumerate(frames):
+            t_log0 = log_time if t_log0 is None else t_log0
+            n += 1
             time.sleep(replay.rate_wait(t_wall0, t_log0, log_time, self.rate, time.monotonic()))
             t_pub = time.time_ns()
             stamp = self._publish(items, counts)
@@ -161,7 +168,7 @@ class Replay:
             with open(self.timings_out, "w") as f:
                 json.dump(sent, f)
         time.sleep(self.linger)
-        return {"frames": len(frames), "messages": dict(counts), "paced": paced_ok,
+        return {"frames": n, "messages": dict(counts), "paced": paced_ok,
                 "wall_s": round(time.monotonic() - t_wall0, 3), "domains": self.domain_of}
 
     def close(self) -> None:
@@ -185,6 +192,9 @@ def main(args=None) -> int:
             print("BAG_REPLAY_DONE " + json.dumps(rep.play(), sort_keys=True), flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         rc = 130
+    except V2VLCError as exc:   # the bag cannot be read: one line, not a traceback
+        print(f"bag_replay: error: {exc}", file=sys.stderr, flush=True)
+        rc = 2
     finally:
         if rep is not None:
             rep.close()
