@@ -171,12 +171,14 @@ def test_killed_cav_node_or_link_is_reported_restarted_and_rejoins(tmp_path, kin
     assert p.returncode == 3, stdout + stderr
     assert f"[v2vlc up] process {name} exited (exit code -9)" in stdout and "restarting it (1/3)" in stdout
     vehicle = name.rsplit("_", 1)[1]
+    assert f"[v2vlc up] {name} is back (ready) " in stdout
     assert f"[v2vlc up] {name} rejoined: ['{vehicle}'] fused again in frame" in stdout
     assert f"v2vlc up: error: 1 process exit(s) during the run: ['{name}']" in stderr
     res = json.loads((out / "result.json").read_text())
     (ex,) = res["process_exits"]
     assert ex["process"] == name and ex["code"] == -9 and ex["action"] == "restart" and ex["restarts"] == 1
-    assert ex["t_s"] <= ex["restarted_s"] and ex["rejoined_after_s"] >= 0 and ex["rejoin_frame"] > ex["frames_out"]
+    assert ex["t_s"] <= ex["restarted_s"] and ex["ready_after_s"] >= 0 and ex["rejoined_after_s"] >= 0
+    assert ex["rejoin_frame"] > ex["frames_out"]
     assert res["ended_by"] is None and res["frames_out"] == 9   # the run went on to the end
     new = json.loads((out / "pids.json").read_text())
     assert new[name] != pids[name] and res["exit_codes"][name] == 0   # the restarted one, stopped at the end

@@ -126,17 +126,18 @@ def small_world(tmp_path_factory):
     return {"tmp": tmp, "bag": tmp / "scene.mcap", "ckpt": tmp / "rand.pt"}
 
 
-def _start(world, name, rate):
+def _start(world, name, rate, loop=1, give_up_s=10.0):
     tmp = world["tmp"]
     doms = unique_domains(2)
     assert max(doms) <= 101
     yml = tmp / f"{name}.yaml"
     yml.write_text(json.dumps({"bag": str(world["bag"]), "checkpoint": str(world["ckpt"]), "strict": True,
-                               "give_up_s": 10.0, "rate": rate, "domains": doms, "zenoh_port": free_port()}))
+                               "give_up_s": give_up_s, "rate": rate, "domains": doms, "zenoh_port": free_port()}))
     sc = load_scenario(yml)
     out = tmp / name
     out.mkdir()
-    sc.update(json=str(out / "result.json"), record=str(out / "ego.mcap"), out_dir=str(out), progress=True)
+    sc.update(json=str(out / "result.json"), record=str(out / "ego.mcap"), out_dir=str(out), progress=True,
+              loop=loop)
     (out / "resolved.json").write_text(json.dumps(sc))
     env = ros_env_or_skip(doms[0])
     log = open(out / "up.log", "w")
@@ -206,3 +207,69 @@ def test_sigint_mid_run_stops_every_process(small_world):
     assert not left, (left, log)
     # what was produced before the interrupt is still written
     assert 1 <= read_json(out / "result.json")["frames_out"] < 4
+
+
+# ---------------------------------------------------------------------------- faults in the real graph
+
+def _first_result(p, out) -> dict:
+    """pids.json once the ego has published its first frame."""
+    res = out / "ego_results.jsonl"
+    assert wait_for(lambda: res.exists() and res.read_text().strip(), 60, 0.05), (out / "up.log").read_text()
+    assert p.poll() is None
+    return read_json(out / "pids.json")
+
+
+@pytest.mark.ros
+def test_sigkilled_ego_ends_the_run_within_5_s_with_partial_results(small_world):
+    p, out = _start(small_world, "ego_killed", rate=0.2, loop=10)   # 40 frames, one every 0.5 s
+    try:
+        pids = _first_result(p, out)
+        ego = next(n for n in pids if n.startswith("ego_node_"))
+        t0 = time.monotonic()
+        os.kill(pids[ego], signal.SIGKILL)
+        rc = p.wait(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        _finish(p, 1)
+    log = (out / "up.log").read_text()
+    assert rc == 3, log
+    assert f"process {ego} exited (exit code -9)" in log and "ending the run" in log
+    assert took < 5.0, (took, [line for line in log.splitlines() if "stopped" in line or "DEBUG" in line])
+    res = read_json(out / "result.json")
+    assert res["ended_by"] == ego and res["exit_codes"][ego] == -9 and 1 <= res["frames_out"] < 40
+    assert not [n for n, pid in read_json(out / "pids.json").items() if _alive(pid)]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("kind", ["cav_node", "v2v_link"])
+def test_sigkilled_cav_node_or_link_is_restarted_and_its_features_flow_again(small_world, kind):
+    """Restart and rejoin as far as the supervisor controls them: the exit reported, the process
+    back and ready, and the CAV's features delivered to the ego again. A restarted link passes the
+    CAV node's seq on unchanged, so its vehicle is fused again. A restarted CAV node starts its seq
+    at 0, which the ego's validator rejects as duplicate_seq until the per-start epoch of the
+    feature messages lands (issue 14, item 1): the rejoin-within-1-s target depends on it."""
+    p, out = _start(small_world, f"{kind}_killed", rate=0.2, loop=8, give_up_s=3.0)   # 32 frames
+    try:
+        pids = _first_result(p, out)
+        ego = next(n for n in pids if n.startswith("ego_node_")).rsplit("_", 1)[1]
+        cav = next(n for n in pids if n.startswith("cav_node_")).rsplit("_", 1)[1]
+        name = f"{kind}_{cav}"
+        stream = f"{cav}/cav_{cav}/feature"
+        before = read_json(out / f"link_{ego}.json")["rx"].get(stream, {}).get("delivered", 0)
+        os.kill(pids[name], signal.SIGKILL)
+        rc = p.wait(timeout=150)
+    finally:
+        _finish(p, 1)
+    log = (out / "up.log").read_text()
+    assert rc == 3, log
+    assert f"process {name} exited (exit code -9)" in log and "restarting it (1/3)" in log
+    assert f"{name} is back (ready)" in log
+    res = read_json(out / "result.json")
+    (ex,) = res["process_exits"]
+    assert ex["process"] == name and ex["action"] == "restart" and ex["restarts"] == 1 and ex["ready_after_s"] > 0
+    assert res["ended_by"] is None and res["frames_out"] == 32 and res["exit_codes"][name] == 0
+    after = res["links"][ego]["rx"][stream]["delivered"]
+    assert after >= before + 3, (before, after)   # the restarted sender's features reach the ego again
+    if kind == "v2v_link":
+        assert ex["rejoined_after_s"] is not None, log   # fused again
+    assert not [n for n, pid in read_json(out / "pids.json").items() if _alive(pid)]

@@ -154,8 +154,8 @@ class Exit:
     """One process that exited while the graph ran: ``t_s`` seconds into the run, with
     ``frames_out`` frames out of the ego by then; ``action`` is what the supervisor did:
     ``restart`` (``restarts`` so far, the last one ``restarted_s`` into the run; set by the
-    supervisor: ``rejoined_after_s`` after that restart its vehicle's features were fused again,
-    in frame ``rejoin_frame``), ``gave_up`` (no
+    supervisor: ready again ``ready_after_s`` after that restart, and ``rejoined_after_s`` after
+    that its vehicle's features were fused again, in frame ``rejoin_frame``), ``gave_up`` (no
     restart left) or ``end_run`` (a process the run cannot go on without)."""
 
     process: str
@@ -165,10 +165,12 @@ class Exit:
     action: str
     restarts: int = 0
     restarted_s: float | None = None
+    ready_after_s: float | None = None
     rejoined_after_s: float | None = None
     rejoin_frame: int | None = None
     log: str = ""
     restarted_ns: int | None = field(default=None, repr=False)   # wall clock of the last restart
+    ready_ns: int | None = field(default=None, repr=False)       # wall clock when it was ready again
 
     def line(self) -> str:
         """The progress line that reports the exit."""
@@ -181,7 +183,7 @@ class Exit:
     def as_dict(self) -> dict:
         """The summary JSON's record of the exit."""
         d = asdict(self)
-        del d["restarted_ns"]
+        del d["restarted_ns"], d["ready_ns"]
         return d
 
 

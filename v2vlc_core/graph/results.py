@@ -200,16 +200,17 @@ def latency(extra: list[dict]) -> tuple[dict, dict]:
 # ---------------------------------------------------------------------------- summary
 
 def summarise_run(sc: Mapping, plan, bag, results: list[dict], codes: dict, t_run: float,
-                  exits: list = ()) -> dict:
+                  exits: list = (), cfg=None) -> dict:
     """The summary JSON of a run (see the module doc): AP when the bag has ground truth, the
     cooperation control when the ego wrote its ego-only outputs, latency, every node's last
     status and link stats, exit codes, the processes that exited during the run (``exits``:
-    ``processes.Exit``; ``ended_by`` the one that ended it) and the per-frame records."""
+    ``processes.Exit``; ``ended_by`` the one that ended it) and the per-frame records. ``cfg``:
+    the checkpoint's config when the caller has it already."""
     from ..checkpoint import read_checkpoint
     from ..eval.evaluate import frames_to_json, summarise
     from .plan import read_json
 
-    cfg = read_checkpoint(sc["checkpoint"])["config_obj"]
+    cfg = cfg if cfg is not None else read_checkpoint(sc["checkpoint"])["config_obj"]
     sent = {d["stamp_ns"]: d for d in (read_json(plan.replay_timings) or [])}
     have_gt = has_ground_truth(bag)
     gts = ground_truth(sc, bag, int(plan.ego), cfg, plan.pass_frames) if have_gt else {}

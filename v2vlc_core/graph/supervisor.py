@@ -97,6 +97,8 @@ class Supervisor:
         self.bag = None
         self.medium = None   # the radio.medium.RadioMedium of a run with vehicles as hosts
         self.watch = Watch(self.group, restartable, expected_exit)
+        self.checks = {}   # process name -> its ReadyCheck (the restarted ones are checked again)
+        self.cfg = None    # the checkpoint's config (prepare)
 
     def say(self, text: str) -> None:
         """A progress line (unless the run is quiet)."""
@@ -104,10 +106,15 @@ class Supervisor:
             print(f"[v2vlc up] {text}", flush=True)
 
     def prepare(self) -> GraphPlan:
-        """Read the bag and plan the run. Raises PlanError when the scenario does not fit it."""
+        """Read the bag and plan the run. Raises PlanError when the scenario does not fit it. The
+        checkpoint's config is read now (torch's import takes ~1 s), so that the results of a run
+        that ends early are written at once."""
+        from ..checkpoint import read_checkpoint
+
         self.bag = open_bag(self.sc, self.out)
         self.plan = make_plan(self.sc, [str(c) for c in self.bag.cav_ids], str(self.bag.ego_id),
                               len(self.bag.timestamps))
+        self.cfg = read_checkpoint(self.sc["checkpoint"])["config_obj"]
         return self.plan
 
     def make_hosts(self) -> None:
@@ -128,19 +135,37 @@ class Supervisor:
         v = str(proc.spec.params.vehicle_id)
         return set(self.plan.cavs) if v == self.plan.ego else {v}
 
+    def _backs(self) -> None:
+        """Mark (and say) each restarted process whose ready check holds again, in a file its new
+        process wrote."""
+        for ex in self.watch.exits:
+            check = self.checks.get(ex.process)
+            if ex.restarted_ns is None or ex.ready_ns is not None or check is None:
+                continue
+            try:
+                fresh = check.path.stat().st_mtime_ns > ex.restarted_ns
+            except OSError:
+                continue
+            if fresh and check.satisfied():
+                ex.ready_ns = time.time_ns()
+                ex.ready_after_s = round((ex.ready_ns - ex.restarted_ns) / 1e9, 3)
+                self.say(f"{ex.process} is back (ready) {ex.ready_after_s:.1f} s after its restart")
+
     def _rejoins(self, done: list[dict]) -> None:
         """Mark each restarted process whose vehicles are all fused again in a frame published
-        after its restart (and say so)."""
+        after its restart (and say so): ``rejoined_after_s`` from its being ready again (from the
+        restart while that was not seen)."""
         for ex in self.watch.exits:
             if ex.restarted_ns is None or ex.rejoined_after_s is not None:
                 continue
             want = self._vehicles_of(ex)
             for i, r in enumerate(done):
                 if r["t_pub_ns"] > ex.restarted_ns and want <= {str(c) for c in r["fused_ids"]}:
-                    ex.rejoined_after_s = round((r["t_pub_ns"] - ex.restarted_ns) / 1e9, 3)
+                    since = ex.ready_ns or ex.restarted_ns
+                    ex.rejoined_after_s = round(max(0, r["t_pub_ns"] - since) / 1e9, 3)
                     ex.rejoin_frame = i + 1
                     self.say(f"{ex.process} rejoined: {sorted(want)} fused again in frame {i + 1}, "
-                             f"{ex.rejoined_after_s:.2f} s after its restart")
+                             f"{ex.rejoined_after_s:.2f} s after it was {'ready' if ex.ready_ns else 'restarted'}")
                     break
 
     def _watch(self, shown: int) -> None:
@@ -164,6 +189,7 @@ class Supervisor:
                 self.say(progress_line(done[-1], shown, plan.n_frames))
                 self._rejoins(done)
             self._watch(shown)
+            self._backs()
             if shown >= plan.n_frames:
                 break
             if not rep.running():
@@ -175,6 +201,7 @@ class Supervisor:
         plan = self.plan
         for spec in plan.nodes():
             self.group.start(spec)
+        self.checks = {c.name: c for c in plan.ready_checks()}
         wait_ready(self.group, plan.ready_checks(), float(self.sc.get("startup_timeout_s", 90.0)), self.say)
         t_ready = time.monotonic()
         self.watch.t0 = t_ready
@@ -220,13 +247,15 @@ class Supervisor:
             print(f"v2vlc up: error: {exc}", file=sys.stderr)
             rc = 1
         finally:
+            t_stop = time.monotonic()
             codes = self.group.stop_all()
-            self.say(f"stopped: {codes}")
+            self.say(f"stopped in {time.monotonic() - t_stop:.1f} s: {codes}")
             if self.medium is not None:
                 self.medium.down()
                 self.say("network namespaces removed")
         if rc in (0, 130, EXIT_PROCESS):
-            summary = summarise_run(self.sc, self.plan, self.bag, tail.read(), codes, t_run, self.watch.exits)
+            summary = summarise_run(self.sc, self.plan, self.bag, tail.read(), codes, t_run, self.watch.exits,
+                                    cfg=self.cfg)
             write_summary(summary, self.sc["json"])
             for line in summary_lines(summary, self.sc["json"]):
                 self.say(line)
