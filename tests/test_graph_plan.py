@@ -55,6 +55,18 @@ def test_frames_and_port(tmp_path):
     assert isinstance(port, int) and 0 < port < 65536
 
 
+def test_loop(tmp_path):
+    plan = make_plan(_sc(tmp_path, frames=3, loop=4, domains=[4, 5]), ["1", "2"], "1", 5)
+    assert (plan.n_frames, plan.pass_frames, plan.loop) == (12, 3, 4)
+    rep = plan.replays()[0].params
+    assert (rep.frames, rep.loop) == (3, 4)   # the replay plays one pass's frames, 4 times
+    assert "12 frame(s) (4 x 3)" in plan.describe()
+    assert plan.run_limit_s() == (10.0 + 30.0) * 12 + 60.0
+    assert make_plan(_sc(tmp_path), ["1"], "1", 5).loop == 1
+    with pytest.raises(PlanError, match="--loop must be >= 1"):
+        make_plan(_sc(tmp_path, loop=0), ["1"], "1", 5)
+
+
 def test_processes_and_parameters(tmp_path):
     ch = {"mode": "packet", "per": 0.2}
     sc = _sc(tmp_path, channel=ch, domains=[4, 5, 6], strict=True, threads=2, codec="fp16")

@@ -42,6 +42,13 @@ def test_results_tail_reads_only_complete_new_lines(tmp_path):
         f.write('}\n\n{"a": 3}\n')
     assert tail.read() == [{"a": 1}, {"a": 2}, {"a": 3}]
     assert tail.read() == [{"a": 1}, {"a": 2}, {"a": 3}]
+    # a long run's supervisor: only the new records of each call, none kept
+    light = ResultsTail(path, keep=False)
+    assert light.read_new() == [{"a": 1}, {"a": 2}, {"a": 3}] and light.count == 3
+    with open(path, "a") as f:
+        f.write('{"a": 4}\n')
+    assert light.read_new() == [{"a": 4}] and light.read_new() == [] and light.count == 4
+    assert light.read() == [] and tail.read()[-1] == {"a": 4}
 
 
 def _record(i, t0=1000, period=100, boxes=1, e2e_ms=None, **kw):

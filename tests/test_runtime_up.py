@@ -100,6 +100,9 @@ def test_cli_refuses_before_starting_anything(files, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "channel.per must be in [0, 1]" in err and str(path) in err
     assert not out.parent.exists()   # not even the output folder
+    good = _write(tmp, "bag: scene.mcap\ncheckpoint: model.pt\n")
+    assert cli(["up", str(good), "--json", str(out), "--loop", "0"]) == 2
+    assert "--loop must be >= 1, got 0" in capsys.readouterr().err and not out.parent.exists()
 
 
 # ---------------------------------------------------------------------------- the real graph
@@ -273,3 +276,16 @@ def test_sigkilled_cav_node_or_link_is_restarted_and_its_features_flow_again(sma
     if kind == "v2v_link":
         assert ex["rejoined_after_s"] is not None, log   # fused again
     assert not [n for n, pid in read_json(out / "pids.json").items() if _alive(pid)]
+
+
+@pytest.mark.ros
+def test_bag_replay_refuses_a_truncated_bag_in_one_line(small_world, tmp_path):
+    data = small_world["bag"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    dom = unique_domains(1)[0]
+    r = subprocess.run([str(ROOT / ".venv" / "bin" / "python"), "-m", "v2vlc_ros.bag_replay", "--ros-args", "-p",
+                        f"bag:='{cut}'"], env=ros_env_or_skip(dom), capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"bag_replay: error: {cut}: the bag is truncated"), r.stderr

@@ -16,6 +16,7 @@ BENCHES = {
     "runtime": ("bench_runtime.py", "the ROS 2 graph: per-stage and end-to-end latency, bytes, overhead"),
     "cooperation": ("bench_cooperation.py", "cooperation gain vs the same model ego-only, per p, repair quality"),
     "radio": ("bench_radio.py", "best-effort V2V transport across namespaces: plain UDP vs Zenoh over UDP"),
+    "soak": ("soak.py", "N vehicles x M minutes on a looped bag: RSS growth per process, missed scans, rate"),
 }
 
 

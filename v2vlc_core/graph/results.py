@@ -22,26 +22,36 @@ from ..topics import GROUND_TRUTH
 class ResultsTail:
     """The ego's results file (JSON lines) read as it grows: each call parses only what was
     appended since the last one (the supervisor polls every 50 ms; re-parsing the whole file each
-    time cost ~5 % of a CPU), and a line still being written waits for the next call."""
+    time cost ~5 % of a CPU), and a line still being written waits for the next call. With
+    ``keep=False`` only the new records of each call are returned and none is kept (a long run's
+    supervisor does not grow with it; the summary reads the file again at the end)."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, keep: bool = True):
         self.path = Path(path)
+        self.keep = keep
+        self.count = 0   # records read so far
         self._pos = 0
         self._records: list[dict] = []
 
-    def read(self) -> list[dict]:
-        """Every complete record so far, in file order."""
+    def read_new(self) -> list[dict]:
+        """The complete records appended since the last call, in file order."""
         try:
             with open(self.path, "rb") as fh:
                 fh.seek(self._pos)
                 chunk = fh.read()
         except OSError:
-            return self._records
+            return []
         end = chunk.rfind(b"\n") + 1
-        for line in chunk[:end].splitlines():
-            if line.strip():
-                self._records.append(json.loads(line))
+        new = [json.loads(line) for line in chunk[:end].splitlines() if line.strip()]
         self._pos += end
+        self.count += len(new)
+        if self.keep:
+            self._records.extend(new)
+        return new
+
+    def read(self) -> list[dict]:
+        """Every complete record so far, in file order (``keep=True``)."""
+        self.read_new()
         return self._records
 
 

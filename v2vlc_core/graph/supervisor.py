@@ -151,20 +151,20 @@ class Supervisor:
                 ex.ready_after_s = round((ex.ready_ns - ex.restarted_ns) / 1e9, 3)
                 self.say(f"{ex.process} is back (ready) {ex.ready_after_s:.1f} s after its restart")
 
-    def _rejoins(self, done: list[dict]) -> None:
+    def _rejoins(self, new: list[dict], first: int) -> None:
         """Mark each restarted process whose vehicles are all fused again in a frame published
         after its restart (and say so): ``rejoined_after_s`` from its being ready again (from the
-        restart while that was not seen)."""
+        restart while that was not seen). ``new`` are the records from frame ``first`` (1-based) on."""
         for ex in self.watch.exits:
             if ex.restarted_ns is None or ex.rejoined_after_s is not None:
                 continue
             want = self._vehicles_of(ex)
-            for i, r in enumerate(done):
+            for i, r in enumerate(new, first):
                 if r["t_pub_ns"] > ex.restarted_ns and want <= {str(c) for c in r["fused_ids"]}:
                     since = ex.ready_ns or ex.restarted_ns
                     ex.rejoined_after_s = round(max(0, r["t_pub_ns"] - since) / 1e9, 3)
-                    ex.rejoin_frame = i + 1
-                    self.say(f"{ex.process} rejoined: {sorted(want)} fused again in frame {i + 1}, "
+                    ex.rejoin_frame = i
+                    self.say(f"{ex.process} rejoined: {sorted(want)} fused again in frame {i}, "
                              f"{ex.rejoined_after_s:.2f} s after it was {'ready' if ex.ready_ns else 'restarted'}")
                     break
 
@@ -183,11 +183,11 @@ class Supervisor:
         shown = 0
         end = time.monotonic() + plan.run_limit_s()
         while time.monotonic() < end:
-            done = tail.read()
-            if len(done) != shown:
-                shown = len(done)
-                self.say(progress_line(done[-1], shown, plan.n_frames))
-                self._rejoins(done)
+            new = tail.read_new()
+            if new:
+                self._rejoins(new, shown + 1)
+                shown += len(new)
+                self.say(progress_line(new[-1], shown, plan.n_frames))
             self._watch(shown)
             self._backs()
             if shown >= plan.n_frames:
@@ -231,7 +231,7 @@ class Supervisor:
             print(f"v2vlc up: error: {exc}", file=sys.stderr)
             return 1
         self.say(plan.describe())
-        tail = ResultsTail(plan.results)
+        tail = ResultsTail(plan.results, keep=False)   # records are read again for the summary
         rc, t_run = 0, 0.0
         try:
             if self.sc.get("netns"):
@@ -254,7 +254,8 @@ class Supervisor:
                 self.medium.down()
                 self.say("network namespaces removed")
         if rc in (0, 130, EXIT_PROCESS):
-            summary = summarise_run(self.sc, self.plan, self.bag, tail.read(), codes, t_run, self.watch.exits,
+            results = ResultsTail(self.plan.results).read()
+            summary = summarise_run(self.sc, self.plan, self.bag, results, codes, t_run, self.watch.exits,
                                     cfg=self.cfg)
             write_summary(summary, self.sc["json"])
             for line in summary_lines(summary, self.sc["json"]):
