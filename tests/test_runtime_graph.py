@@ -160,9 +160,12 @@ def test_killed_cav_does_not_stop_the_ego(world):
         os.kill(pids[next(k for k in pids if k.startswith("cav_node_"))], signal.SIGKILL)
 
     rc, res, log, out = _up(world, "kill", {"mode": "ideal"}, strict=False, deadline=0.3, kill=kill)
-    assert rc == 0, log
+    assert rc == 3, log   # the run went on, and its exit status says a process died (issue 14)
     assert res["frames_out"] == 3
     assert any(fr["missing_ids"] for fr in res["frames"][1:]), res["frames"]
+    (ex,) = res["process_exits"]
+    assert ex["process"].startswith("cav_node_") and ex["code"] == -9 and ex["action"] == "restart"
+    assert f"process {ex['process']} exited (exit code -9)" in log
 
 
 def test_malformed_features_rejected_and_counted_by_running_ego(world, tmp_path):
