@@ -19,6 +19,7 @@ BENCHES = {
     "packet": ("bench_packet.py", "AP and cooperation gain against fragment loss (Bernoulli, bursty), offline"),
     "radio": ("bench_radio.py", "best-effort V2V transport across namespaces: plain UDP vs Zenoh over UDP"),
     "security": ("bench_security.py", "signed V2V features: sign + verify per message, validation signed vs not"),
+    "soak": ("soak.py", "N vehicles x M minutes on a looped bag: RSS growth per process, missed scans, rate"),
 }
 
 

@@ -262,6 +262,7 @@ class ReplayParams:
     barrier_strict: bool = False
     frames: int = 0                    # 0 = all
     start_frame: int = 0
+    loop: int = 1                      # play the frames this many times, re-stamped (soak runs)
     linger: float = 1.0
     sync_dir: str = ""                 # replays in step: each says ready here, all start together
     sync_count: int = 0                # how many replays share sync_dir
