@@ -6,8 +6,8 @@ scene: ../out/demo/test/2021_08_16_08_06_28   # written by bench/demo.sh (seed 7
 checkpoint: ../v2vlc_core/checkpoints/cpu_rt_v2vam_lcrn__lossy.pt
 codec: raw
 channel: {mode: ideal}
-deadline_s: 0.1
-strict: true
+deadline_s: 0.2   # the ego fuses what arrived 0.2 s after its own scan and answers every scan
+strict: false      # strict (wait for every CAV) would wait give_up_s for a feature lost whole
 give_up_s: 20.0
 rate: 0.0          # as fast as the ego produces results (paced on its detections)
 domains: auto

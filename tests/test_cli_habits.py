@@ -60,3 +60,31 @@ def test_eval_takes_the_up_channel_syntax(tmp_path, capsys):
                      (["--channel", "radio"], "mode must be one of")):
         assert cli_main(["eval", ckpt, "--data", data, *bad]) == 2
         assert msg in capsys.readouterr().err
+
+
+def test_eval_prints_a_one_line_summary(capsys):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    ckpt = str(root / "v2vlc_core" / "checkpoints" / "cpu_rt_v2vam_lcrn__lossy.pt")
+    data = str(root / "tests" / "fixtures" / "twin_small" / "test")
+    assert cli_main(["eval", ckpt, "--data", data, "--codec", "fp16"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("AP@0.3 ") and "(3 frames, channel ideal, cpu_rt_v2vam_lcrn; codec fp16)" in err
+
+
+def test_strict_over_packet_loss_warns(tmp_path, capsys):
+    import json
+    from pathlib import Path
+
+    from v2vlc_core.cli.up import load_scenario
+
+    root = Path(__file__).resolve().parents[1]
+    yml = tmp_path / "s.yaml"
+    yml.write_text(json.dumps({"scene": str(root / "tests" / "fixtures" / "twin_small" / "test" / "2021_08_16_10_21_13"),
+                               "checkpoint": str(root / "v2vlc_core" / "checkpoints" / "cpu_rt_v2vam_lcrn__lossy.pt"),
+                               "strict": True}))
+    load_scenario(yml, channel="packet:per=0.1")
+    assert "strict gathering over a lossy packet channel waits give_up_s" in capsys.readouterr().err
+    load_scenario(yml)
+    assert capsys.readouterr().err == ""

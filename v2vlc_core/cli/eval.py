@@ -122,6 +122,14 @@ def _check(args):
     return channel, sweep if sweep is not None else [args.p], packet
 
 
+def summary_line(result: dict) -> str:
+    """The one-line summary of a plain eval (stderr; stdout stays the JSON)."""
+    what = "ego only" if result.get("ego_only") else f"channel {result['channel']}" + (
+        "" if result.get("p") is None or result["channel"] == "ideal" else f", p {result['p']}")
+    return (f"AP@0.3 {result['ap_30']:.4f}  AP@0.5 {result['ap_50']:.4f}  AP@0.7 {result['ap_70']:.4f}  "
+            f"({result['frames']} frames, {what}, {result['method']}; codec {result.get('codec', 'raw')})")
+
+
 def _write(path, text: str) -> None:
     from pathlib import Path
 
@@ -161,7 +169,7 @@ def _run(args):
                                              seed=args.seed, opencood_order=args.opencood_order,
                                              max_frames=args.max_frames, ego_only=args.ego_only,
                                              codec=args.codec, packet=packet)
-        lines = []
+        lines = [summary_line(result)]
     # NaN is not JSON: undefined statistics are None already
     text = json.dumps(result, indent=2)
     print(text)

@@ -131,6 +131,13 @@ def load_scenario(path, channel: str | None = None, frames: int | None = None, n
     if frames is not None:
         sc["frames"] = int(frames)
     sc["netns"] = bool(sc["netns"] or netns)
+    if sc["strict"] and sc["channel"].get("mode") == spec.PACKET:
+        import sys
+
+        # a feature whose header fragment is lost never arrives: strict waits give_up_s for it
+        print(f"v2vlc up: warning: strict gathering over a lossy packet channel waits give_up_s "
+              f"({sc['give_up_s']} s) for every feature that is lost whole; the deadline rule "
+              f"(strict: false, deadline_s) answers every scan in time", file=sys.stderr)
     if sc["netns"]:
         from ..radio.medium import check_tools, split_channel
 
