@@ -95,8 +95,8 @@ def plot(result: dict, path: Path) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--checkpoints", nargs="+",
-                    default=[str(CKPTS / "cpu_v2vam_elcrn__lossy.pt"), str(CKPTS / "cpu_v2vam_elcrn_packet__lossy.pt")])
+    ap.add_argument("--checkpoints", nargs="+", default=[str(CKPTS / "cpu_v2vam_elcrn__lossy.pt")],
+                    help="e.g. also a run of config cpu_v2vam_elcrn_packet (runs/<dir>/best.pt)")
     ap.add_argument("--data", nargs="+", default=[str(REPO / "data" / "twin2" / "test")])
     ap.add_argument("--loss", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.4, 0.6])
     ap.add_argument("--burst", type=float, default=8.0, help="mean burst length (fragments) of the bursty channel")
