@@ -4,6 +4,7 @@ grow with the bag's length; looped passes are re-stamped (in the CDR bytes too);
 one clear error; `scenes to-bag` writes atomically."""
 
 import json
+import struct
 import tracemalloc
 from pathlib import Path
 
@@ -115,11 +116,21 @@ def test_looped_passes_are_restamped_in_the_messages_too():
     assert len(one) == 3 and len(three) == 9
     times = [t for t, _ in three]
     assert times == [T0_NS + i * PERIOD_NS for i in range(9)]   # one period after the last, every pass
+    tf_type = "tf2_msgs/msg/TFMessage"   # its stamps sit in each transform, not at the front
+
+    def stamp_of(type_name, data):
+        if type_name == tf_type:   # the first transform's header
+            sec, nsec = struct.unpack_from("<iI", data, 8)
+            return sec * 1_000_000_000 + nsec
+        return cdr_header_stamp_ns(data)
+
     for t, items in three:
-        assert all(cdr_header_stamp_ns(data) == t for _, _, data in items)
+        assert all(stamp_of(tp, data) == t for _, tp, data in items)
+    shift = three[6][0] - one[0][0]
     for (_, a), (_, b) in zip(one, three[6:]):   # the same content, only the stamps moved
         assert [(tp, len(d)) for tp, _, d in a] == [(tp, len(d)) for tp, _, d in b]
-        assert all(x[2][12:] == y[2][12:] for x, y in zip(a, b))
+        assert all(replay.restamp(y[2], "tf", -shift) == x[2] if x[1] == tf_type else x[2][12:] == y[2][12:]
+                   for x, y in zip(a, b))
     assert [t for t, _ in stream.frames(1, 1, loop=2)] == [T0_NS + PERIOD_NS, T0_NS + 2 * PERIOD_NS]
 
 
