@@ -47,6 +47,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from v2vlc_core.graph.params import CavParams
+
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CKPT = ROOT / "v2vlc_core" / "checkpoints" / "cpu_rt_v2vam_lcrn__lossy.pt"
 
@@ -345,7 +347,7 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped real-time-scale V2VAM+LCRN, else random)")
     ap.add_argument("--rate", type=float, default=0.0,
                     help="replay rate: 1 = recorded 10 Hz, 0 = as fast as the ego consumes (default 0)")
-    ap.add_argument("--codec", default="raw", help="feature codec of the CAV nodes (default raw)")
+    ap.add_argument("--codec", default=CavParams.codec, help=f"feature codec of the CAV nodes (default {CavParams.codec})")
     ap.add_argument("--out", default=None, help="work folder (default: a new temporary folder)")
     ap.add_argument("--json", default=None, help="write the numbers here")
     args = ap.parse_args(argv)

@@ -4,7 +4,7 @@
 name: demo_3cav
 scene: ../out/demo/test/2021_08_16_08_06_28   # written by bench/demo.sh (seed 7)
 checkpoint: ../v2vlc_core/checkpoints/cpu_rt_v2vam_lcrn__lossy.pt
-codec: raw
+codec: fp16
 channel: {mode: ideal}
 deadline_s: 0.2   # the ego fuses what arrived 0.2 s after its own scan and answers every scan
 strict: false      # strict (wait for every CAV) would wait give_up_s for a feature lost whole

@@ -46,7 +46,7 @@ def _spoof(template: FeatureMap, stamp_ns: int, seq: int, signer=None) -> Featur
     m.header.frame_id = template.header.frame_id
     m.sender_id, m.ego_id, m.seq, m.epoch = template.sender_id, template.ego_id, seq, template.epoch
     m.dtype, m.shape, m.codec, m.codec_params = template.dtype, template.shape, "raw", "{}"
-    m.data = np.full(len(template.data) // 4, 5.0, "<f4").tobytes()   # plausible values, wrong content
+    m.data = np.full(int(np.prod(template.shape)), 5.0, "<f4").tobytes()   # plausible values, wrong content (raw)
     m.sender_pose = template.sender_pose
     if signer is not None:
         m.chunk_digests, m.signature = signer.sign(feature_fields(m))

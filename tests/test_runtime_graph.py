@@ -91,8 +91,10 @@ def _canon(boxes, scores):
 
 def _offline(world):
     from v2vlc_core.eval.evaluate import evaluate_checkpoint, frames_to_json
+    from v2vlc_core.graph.params import CavParams
 
-    res, frames = evaluate_checkpoint(world["ckpt"], world["split"], progress=False)
+    # the same codec as the graph's CAV nodes (encoded and decoded between the vehicles)
+    res, frames = evaluate_checkpoint(world["ckpt"], world["split"], progress=False, codec=CavParams.codec)
     return res, {f["timestamp"]: f for f in frames_to_json(frames)}, frames
 
 

@@ -191,7 +191,10 @@ class CavParams:
     vehicle_id: str
     ego_id: str
     checkpoint: str
-    codec: str = "raw"
+    # fp16: half the bytes of raw float32 (73.7 kB per CAV per frame at the runtime scale) with the
+    # same AP (v2vlc bench codecs, docs/NETWORK.md); element-aligned, so a lost fragment erases
+    # only its own elements and a signed feature's untouched chunks still verify
+    codec: str = "fp16"
     max_pending: int = 16
     threads: int = 1
     status_out: str = ""
