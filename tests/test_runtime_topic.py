@@ -1,9 +1,10 @@
-"""`v2vlc topic list/echo` against a topic published by another process in another domain."""
+"""`v2vlc topic list/info/echo` against a topic published by another process in another domain."""
 
 import subprocess
 import sys
 
 import pytest
+import yaml
 from runtime_util import ROOT, Procs, ros_env_or_skip, unique_domains
 
 pytestmark = pytest.mark.ros
@@ -25,9 +26,21 @@ def test_topic_list_and_feature_echo_summary(tmp_path):
         assert "/cav_5/feature [v2vlc_msgs/msg/FeatureMap]" in out.stdout
         out = run("echo", "/cav_5/feature", "--count", "1", "--domain", str(d))
         assert out.returncode == 0, out.stderr
-        for line in ("sender_id: 5", "shape: [4, 6, 8]", "dtype: float32", "codec: raw", "bytes: 768",
-                     "missing_ranges: 0 (0 bytes)"):
-            assert line in out.stdout, out.stdout
-        assert "data:" not in out.stdout
+        summary = yaml.safe_load(out.stdout.split("---")[0])   # valid YAML
+        assert summary["sender_id"] == "5" and summary["shape"] == [4, 6, 8] and summary["bytes"] == 768
+        assert summary["codec"] == "raw" and summary["missing_ranges"]["count"] == 0 and "data" not in summary
+        out = run("echo", "/cav_5/feature", "--count", "1", "--full", "--domain", str(d), "--field", "shape")
+        assert out.returncode == 0 and yaml.safe_load(out.stdout.split("---")[0]) == [4, 6, 8], out.stderr
+        full = run("echo", "/cav_5/feature", "--count", "1", "--full", "--full-length", "--domain", str(d))
+        assert len(yaml.safe_load(full.stdout.split("---")[0])["data"]) == 768   # every element
+        no_arr = yaml.safe_load(run("echo", "/cav_5/feature", "--count", "1", "--full", "--no-arr", "--domain",
+                                    str(d)).stdout.split("---")[0])
+        assert no_arr["data"] == "<sequence of 768 elements>" and no_arr["shape"] == "<sequence of 3 elements>"
+        bad = run("echo", "/cav_5/feature", "--count", "1", "--field", "nope", "--domain", str(d))
+        assert bad.returncode == 2 and "no 'nope' here" in bad.stderr
+        info = run("info", "/cav_5/feature", "-v", "--domain", str(d))
+        assert info.returncode == 0, info.stderr
+        assert "Type: v2vlc_msgs/msg/FeatureMap" in info.stdout and "Publisher count: 1" in info.stdout
+        assert "reliability RELIABLE" in info.stdout
     finally:
         procs.stop()

@@ -1,4 +1,4 @@
-"""``v2vlc topic list|echo|hz|bw [--domain D]``: live topic inspection without the ros2 CLI.
+"""``v2vlc topic list|info|echo|hz|bw [--domain D]``: live topic inspection without the ros2 CLI.
 
 This front end is ROS-free: it parses the arguments, then runs
 ``python -m v2vlc_ros.topic_tool <same arguments>`` under the ROS environment of
@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import subprocess
 
-VERBS = ("list", "echo", "hz", "bw")
+VERBS = ("list", "info", "echo", "hz", "bw")
 
 
 def add_verbs(sub) -> None:
-    """Add the list/echo/hz/bw sub-parsers (shared with ``v2vlc_ros.topic_tool``)."""
+    """Add the list/info/echo/hz/bw sub-parsers (shared with ``v2vlc_ros.topic_tool``)."""
     def common(sp):
         sp.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: the environment's)")
         return sp
@@ -23,8 +23,15 @@ def add_verbs(sub) -> None:
     sp.add_argument("-t", "--show-types", action="store_true", help="also print each topic's type")
     sp.add_argument("-a", "--all", action="store_true", help="include /rosout and /parameter_events")
     sp.add_argument("--wait", type=float, default=1.5, help="seconds of discovery before listing")
-    sp = common(sub.add_parser("echo", help="print messages (a FeatureMap as a summary, never its payload)"))
+    sp = common(sub.add_parser("info", help="a topic's type, publishers and subscribers (-v: each with its QoS)"))
     sp.add_argument("topic")
+    sp.add_argument("-v", "--verbose", action="store_true", help="every endpoint: node, type, QoS")
+    sp.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the topic")
+    sp = common(sub.add_parser("echo", help="print messages as YAML (a FeatureMap as a summary, never its payload)"))
+    sp.add_argument("topic")
+    sp.add_argument("--no-arr", action="store_true", help="print no array field, only its length")
+    sp.add_argument("--full-length", action="store_true", help="print arrays whole (default: up to 128 elements)")
+    sp.add_argument("--field", default=None, help="print only this field (dotted path, e.g. header.stamp)")
     sp.add_argument("--count", "-n", type=int, default=0, help="exit after N messages (0 = forever)")
     sp.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the topic / messages")
     sp.add_argument("--full", action="store_true", help="print a FeatureMap field by field (payload elided)")
@@ -41,11 +48,11 @@ def to_argv(args) -> list[str]:
     argv = [args.verb]
     if getattr(args, "topic", None):
         argv.append(args.topic)
-    for flag in ("domain", "wait", "count", "timeout", "window"):
+    for flag in ("domain", "wait", "count", "timeout", "window", "field"):
         v = getattr(args, flag, None)
         if v is not None:
             argv += [f"--{flag}", str(v)]
-    for flag in ("show_types", "all", "full"):
+    for flag in ("show_types", "all", "full", "no_arr", "full_length", "verbose"):
         if getattr(args, flag, False):
             argv.append("--" + flag.replace("_", "-"))
     return argv

@@ -1,62 +1,72 @@
-"""Text of the topic tool (``v2vlc topic``): messages as YAML-like lines, the FeatureMap summary,
+"""Text of the topic tool (``v2vlc topic``): messages as valid YAML, the FeatureMap summary,
 the ``hz`` / ``bw`` reports. Works on any generated message object (duck-typed through
 ``get_fields_and_field_types``); no ROS import.
 """
 
 from __future__ import annotations
 
-MAX_ARRAY = 8
+#: sequences longer than this print as '<sequence of N elements>' (ros2 topic echo's default)
+TRUNCATE_LENGTH = 128
 
 
-def _fmt_scalar(v) -> str:
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, str):
-        return repr(v) if (not v or v.strip() != v or ":" in v) else v
-    return str(v)
+def _plain_value(v, truncate: int | None, no_arr: bool):
+    if hasattr(v, "get_fields_and_field_types"):
+        return to_plain(v, truncate, no_arr)
+    if isinstance(v, str) or not hasattr(v, "__len__"):
+        return v.item() if hasattr(v, "item") else v
+    n = len(v)
+    if no_arr or (truncate is not None and n > truncate):
+        return f"<sequence of {n} elements>"
+    items = list(v)
+    return [_plain_value(x, truncate, no_arr) for x in items]
 
 
-def to_lines(msg, indent: int = 0, max_array: int = MAX_ARRAY) -> list[str]:
-    """YAML-like lines of a ROS message; sequences longer than ``max_array`` are elided."""
-    pad = "  " * indent
-    lines = []
-    for name in msg.get_fields_and_field_types():
-        v = getattr(msg, name)
-        if hasattr(v, "get_fields_and_field_types"):
-            lines.append(f"{pad}{name}:")
-            lines += to_lines(v, indent + 1, max_array)
-        elif isinstance(v, (bytes, bytearray, list, tuple)) or hasattr(v, "__len__") and not isinstance(v, str):
-            n = len(v)
-            if n > max_array:
-                lines.append(f"{pad}{name}: '<sequence of {n} elements>'")
-            elif n and hasattr(v[0], "get_fields_and_field_types"):
-                lines.append(f"{pad}{name}:")
-                for item in v:
-                    sub = to_lines(item, indent + 2, max_array)
-                    lines.append(f"{pad}- " + sub[0].lstrip())
-                    lines += sub[1:]
-            else:
-                lines.append(f"{pad}{name}: [{', '.join(_fmt_scalar(x) for x in list(v))}]")
+def to_plain(msg, truncate: int | None = TRUNCATE_LENGTH, no_arr: bool = False) -> dict:
+    """A ROS message as plain data (dicts in field order, lists, scalars): sequences longer than
+    ``truncate`` (None: never) - or every sequence with ``no_arr`` - become a
+    ``'<sequence of N elements>'`` string."""
+    return {name: _plain_value(getattr(msg, name), truncate, no_arr) for name in msg.get_fields_and_field_types()}
+
+
+def select_field(data: dict, field: str):
+    """The value at a dotted ``field`` path (``header.stamp``) of :func:`to_plain`'s output;
+    ValueError naming the fields there when the path does not exist."""
+    cur = data
+    for part in field.split("."):
+        if isinstance(cur, list) and part.isdigit() and int(part) < len(cur):
+            cur = cur[int(part)]
+        elif isinstance(cur, dict) and part in cur:
+            cur = cur[part]
         else:
-            lines.append(f"{pad}{name}: {_fmt_scalar(v)}")
-    return lines
+            have = list(cur) if isinstance(cur, dict) else f"a {type(cur).__name__}"
+            raise ValueError(f"--field {field}: no {part!r} here (have {have})")
+    return cur
 
 
-def feature_summary(msg) -> list[str]:
-    """The summary printed for a FeatureMap (no payload)."""
+def to_yaml(data) -> str:
+    """Valid YAML of plain data, in field order (one message of ``topic echo``)."""
+    import yaml
+
+    return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100, allow_unicode=True)
+
+
+def to_lines(msg, truncate: int | None = TRUNCATE_LENGTH, no_arr: bool = False) -> list[str]:
+    """The YAML lines of a ROS message (:func:`to_plain` then :func:`to_yaml`)."""
+    return to_yaml(to_plain(msg, truncate, no_arr)).splitlines()
+
+
+def feature_summary(msg) -> dict:
+    """The summary printed for a FeatureMap (no payload), as plain data."""
     mr = [int(x) for x in msg.missing_ranges]
-    missing = sum(mr[i + 1] - mr[i] for i in range(0, len(mr) - 1, 2))
-    pairs = [f"[{mr[i]}, {mr[i + 1]})" for i in range(0, min(len(mr), 2 * MAX_ARRAY) - 1, 2)]
-    more = " ..." if len(mr) > 2 * MAX_ARRAY else ""
-    return [
-        f"sender_id: {msg.sender_id}", f"ego_id: {msg.ego_id}", f"seq: {msg.seq}",
-        f"stamp: {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}",
-        f"frame_id: {msg.header.frame_id}",
-        f"shape: {[int(s) for s in msg.shape]}", f"dtype: {msg.dtype}",
-        f"codec: {msg.codec}", f"codec_params: {msg.codec_params}",
-        f"bytes: {len(msg.data)}",
-        f"missing_ranges: {len(mr) // 2} ({missing} bytes) {' '.join(pairs)}{more}".rstrip(),
-    ]
+    pairs = [[mr[i], mr[i + 1]] for i in range(0, len(mr) - 1, 2)]
+    return {
+        "sender_id": str(msg.sender_id), "ego_id": str(msg.ego_id), "seq": int(msg.seq),
+        "stamp": f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}", "frame_id": msg.header.frame_id,
+        "shape": [int(s) for s in msg.shape], "dtype": msg.dtype, "codec": msg.codec,
+        "codec_params": msg.codec_params, "bytes": len(msg.data),
+        "missing_ranges": {"count": len(pairs), "bytes": sum(e - s for s, e in pairs),
+                           "first": pairs[:TRUNCATE_LENGTH // 16]},
+    }
 
 
 def rate_report(recent: list, what: str, window: float) -> str:

@@ -23,7 +23,14 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from v2vlc_core.msg_types import FEATURE_MAP
-from v2vlc_core.runtime.topic_text import feature_summary, rate_report, to_lines
+from v2vlc_core.runtime.topic_text import (
+    TRUNCATE_LENGTH,
+    feature_summary,
+    rate_report,
+    select_field,
+    to_plain,
+    to_yaml,
+)
 from v2vlc_ros.convert import get_message_class
 
 
@@ -67,24 +74,51 @@ def cmd_list(node: Inspector, a) -> int:
     return 0
 
 
+def cmd_info(node: Inspector, a) -> int:
+    type_name, _ = _resolve(node, a.topic, a.timeout)
+    if type_name is None:
+        return 1
+    pubs, subs = node.get_publishers_info_by_topic(a.topic), node.get_subscriptions_info_by_topic(a.topic)
+    print(f"Type: {type_name}\nPublisher count: {len(pubs)}\nSubscription count: {len(subs)}", flush=True)
+    if a.verbose:
+        for kind, infos in (("Publisher", pubs), ("Subscription", subs)):
+            for e in infos:
+                q = e.qos_profile
+                print(f"{kind}: node {e.node_namespace.rstrip('/')}/{e.node_name}, reliability {q.reliability.name}, "
+                      f"durability {q.durability.name}, history {q.history.name} depth {q.depth}", flush=True)
+    return 0
+
+
 def cmd_echo(node: Inspector, a) -> int:
     type_name, cls = _resolve(node, a.topic, a.timeout)
     if cls is None:
         return 1
     got = [0]
 
+    truncate = None if a.full_length else TRUNCATE_LENGTH
+    bad: list[str] = []   # a --field the message does not have: one line, exit 2
+
     def on_msg(msg):
-        lines = feature_summary(msg) if type_name == FEATURE_MAP and not a.full else to_lines(msg)
-        print("\n".join(lines) + "\n---", flush=True)
+        data = feature_summary(msg) if type_name == FEATURE_MAP and not a.full else to_plain(msg, truncate, a.no_arr)
+        if a.field:
+            try:
+                data = select_field(data, a.field)
+            except ValueError as exc:
+                bad.append(str(exc))
+                return
+        print(to_yaml(data) + "---", flush=True)
         got[0] += 1
 
     node.create_subscription(cls, a.topic, on_msg, node.qos_for(a.topic))
     end = time.monotonic() + a.timeout
-    while rclpy.ok() and (a.count <= 0 or got[0] < a.count):
+    while rclpy.ok() and (a.count <= 0 or got[0] < a.count) and not bad:
         if a.count > 0 and time.monotonic() > end:
             print(f"received {got[0]} of {a.count} messages within {a.timeout} s", file=sys.stderr)
             return 1
         rclpy.spin_once(node, timeout_sec=0.1)
+    if bad:
+        print(f"v2vlc topic echo: {bad[0]}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -133,7 +167,7 @@ def run(a) -> int:
     rclpy.init(args=None, domain_id=a.domain)
     node = Inspector()
     try:
-        return {"list": cmd_list, "echo": cmd_echo, "hz": lambda n, x: _rate(n, x, "hz"),
+        return {"list": cmd_list, "info": cmd_info, "echo": cmd_echo, "hz": lambda n, x: _rate(n, x, "hz"),
                 "bw": lambda n, x: _rate(n, x, "bw")}[a.verb](node, a)
     except KeyboardInterrupt:
         return 130
