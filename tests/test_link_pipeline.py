@@ -288,9 +288,32 @@ def test_stats_and_diagnostics_keys():
     pipe.process("bad", b"", b"")
     s = link_stats("0", "ideal", 2, 1.23456, send, pipe)
     assert list(s) == ["vehicle_id", "channel", "peers", "uptime_s", "sent", "bytes_out", "rx", "rejected",
-                       "queue_overflow"]
+                       "queue_overflow", "queue_overflow_by_sender"]
     assert s["uptime_s"] == 1.235 and s["sent"] == {"/x": 1} and s["bytes_out"] == {"/x": 10}
     warn, message, values = diagnostic_summary(s)
     assert warn and message == "channel ideal; rejected 1, overflow 0"
     assert ("sent/x", "1") in values and ("rejected/bad_key", "1") in values
     assert ("rx/1/cav_1/feature/received", "1") in values
+
+
+def test_a_flooding_sender_overflows_only_its_own_queue():
+    """Per-sender queues served in turn: a sender offering 10x its share fills its own queue,
+    drops counted under its id, while the genuine sender's every sample goes through; a sample of
+    one sender id too many is dropped, and an idle sender holds no queue."""
+    from v2vlc_core.link.pipeline import FairInbox
+
+    pipe = ReceivePipeline(params(receive=(f"/*/feature={FEATURE_MAP}",)), OPS)
+    worker = ReceiveWorker(pipe, lambda *a: None, lambda exc: None, queue_size=4)
+    payload = serialize(feature())
+    for i in range(40):   # the flood arrives first
+        worker.offer(("v2v/9/cav_9/feature", payload, att(i), 0))
+    for i in range(4):
+        worker.offer((KEY, payload, att(i), 0))
+    stats = pipe.rx_stats()
+    assert stats["queue_overflow_by_sender"] == {"9": 36} and stats["queue_overflow"] == 36
+    order = [worker.inbox.get(0.1)[0] for _ in range(8)]
+    assert order == ["v2v/9/cav_9/feature", KEY] * 4      # served in turn, not flood first
+    assert worker.inbox.get(0.01) is None and worker.inbox.queues == {}
+    inbox = FairInbox(per_sender=2, max_senders=2)
+    assert inbox.put("a", 1) and inbox.put("b", 2) and not inbox.put("c", 3)
+    assert inbox.get(0.1) == 1 and inbox.put("b", 4) and inbox.put("c", 5)   # a left: room for c

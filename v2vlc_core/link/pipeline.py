@@ -13,11 +13,11 @@ reason, never raised.
 
 from __future__ import annotations
 
+import collections
 import fnmatch
 import heapq
 import json
 import math
-import queue
 import threading
 import time
 from collections import defaultdict
@@ -35,6 +35,7 @@ from v2vlc_core.msg_types import FEATURE_MAP
 
 DTYPE_SIZES = {"float32": 4, "float16": 2, "uint8": 1}
 LATENCY_WINDOW = 200   # per-stream latencies kept for the percentiles
+MAX_COUNTED_SENDERS = 64   # overflow counted per sender id for at most this many ids
 
 
 def topic_to_key(prefix: str, sender: str, topic: str) -> str:
@@ -188,6 +189,7 @@ class ReceivePipeline:
         self.streams: dict[tuple[str, str], Stream] = {}
         self.rejected: dict[str, int] = defaultdict(int)   # by reason, all senders
         self.overflow = 0
+        self.overflow_by_sender: dict[str, int] = defaultdict(int)
 
     def match(self, topic: str) -> str | None:
         """The type name of the first receive pattern ``topic`` matches (None: not received)."""
@@ -203,10 +205,14 @@ class ReceivePipeline:
             if stream is not None:
                 stream.counts[f"rejected_{reason}"] += 1
 
-    def count_overflow(self) -> None:
-        """A sample the full inbox could not take."""
+    def count_overflow(self, sender: str = "?") -> None:
+        """A sample the inbox could not take (its sender's queue full, or too many senders);
+        counted per sender for at most :data:`MAX_COUNTED_SENDERS` ids (the rest together)."""
         with self.lock:
             self.overflow += 1
+            key = sender if sender in self.overflow_by_sender or len(self.overflow_by_sender) < MAX_COUNTED_SENDERS \
+                else "other"
+            self.overflow_by_sender[key] += 1
 
     def _count(self, stream: Stream, **inc: int) -> None:
         with self.lock:
@@ -358,17 +364,63 @@ class ReceivePipeline:
                     d["latency_ms_max"] = float(max(lat))
                     d["latency_ms_last"] = float(lat[-1])
                 rx[f"{sender}{topic}"] = d
-            return {"rx": rx, "rejected": dict(self.rejected), "queue_overflow": self.overflow}
+            return {"rx": rx, "rejected": dict(self.rejected), "queue_overflow": self.overflow,
+                    "queue_overflow_by_sender": dict(self.overflow_by_sender)}
+
+
+class FairInbox:
+    """Per-sender bounded queues served in turn (round robin), so a sender flooding the link fills
+    and overflows its own queue only and the others' samples still get through. At most
+    ``max_senders`` queues exist: a sample of one more sender id is dropped (the ids come from
+    the unvalidated key, so they must not grow state). Thread-safe; ``put`` never blocks."""
+
+    def __init__(self, per_sender: int, max_senders: int = 64):
+        self.per_sender, self.max_senders = int(per_sender), int(max_senders)
+        self.queues: dict[str, collections.deque] = {}
+        self.turn: collections.deque = collections.deque()   # senders with samples, in serving order
+        self.cond = threading.Condition()
+
+    def put(self, sender: str, item) -> bool:
+        """Queue ``item`` of ``sender``; False (dropped) when its queue is full or there are
+        already ``max_senders`` other senders."""
+        with self.cond:
+            q = self.queues.get(sender)
+            if q is None:
+                if len(self.queues) >= self.max_senders:
+                    return False
+                q = self.queues[sender] = collections.deque()
+            if len(q) >= self.per_sender:
+                return False
+            if not q:
+                self.turn.append(sender)
+            q.append(item)
+            self.cond.notify()
+            return True
+
+    def get(self, timeout: float):
+        """The next sample, the senders taking turns; None after ``timeout`` s without one."""
+        with self.cond:
+            if not self.turn and not self.cond.wait_for(lambda: self.turn, timeout):
+                return None
+            sender = self.turn.popleft()
+            q = self.queues[sender]
+            item = q.popleft()
+            if q:
+                self.turn.append(sender)
+            else:
+                del self.queues[sender]   # an idle sender holds no state
+            return item
 
 
 class ReceiveWorker:
-    """A bounded inbox and one thread: each sample through the pipeline, then held until its
-    channel delivery time and handed to ``deliver(topic, data)`` (the node publishes it)."""
+    """A fair bounded inbox (:class:`FairInbox`) and one thread: each sample through the
+    pipeline, then held until its channel delivery time and handed to ``deliver(topic, data)``
+    (the node publishes it)."""
 
     def __init__(self, pipeline: ReceivePipeline, deliver: Callable[[str, bytes], None],
                  on_error: Callable[[Exception], None], queue_size: int = 16):
         self.pipeline, self.deliver, self.on_error = pipeline, deliver, on_error
-        self.inbox: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.inbox = FairInbox(queue_size)
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._work, name="v2v_link_rx", daemon=True)
 
@@ -377,11 +429,14 @@ class ReceiveWorker:
         self.thread.start()
 
     def offer(self, item: tuple) -> None:
-        """``(key, payload, attachment, t_recv_ns)`` from the transport's thread; never blocks."""
+        """``(key, payload, attachment, t_recv_ns[, tx])`` from the transport's thread; never blocks.
+        Queued under the key's sender; a full queue drops it, counted per sender."""
         try:
-            self.inbox.put_nowait(item)
-        except queue.Full:
-            self.pipeline.count_overflow()
+            sender = key_to_sender_topic(self.pipeline.prefix, item[0])[0]
+        except ValueError:
+            sender = "?"   # a malformed key: its own queue, rejected when processed
+        if not self.inbox.put(sender, item):
+            self.pipeline.count_overflow(sender)
 
     def close(self, timeout: float = 2.0) -> None:
         """Stop and join the thread."""
@@ -397,10 +452,7 @@ class ReceiveWorker:
             timeout = 0.05
             if due:
                 timeout = min(timeout, max(0.0, due[0][0] - clock()))
-            try:
-                item = self.inbox.get(timeout=timeout)
-            except queue.Empty:
-                item = None
+            item = self.inbox.get(timeout)
             if item is not None:
                 try:
                     d = self.pipeline.process(*item)
@@ -448,7 +500,8 @@ def link_stats(vehicle_id: str, mode: str, peers: int, uptime_s: float, send: Se
     ``udp``: the datagram path's counters when the link has one."""
     rx = pipeline.rx_stats()
     out = {"vehicle_id": vehicle_id, "channel": mode, "peers": peers, "uptime_s": round(uptime_s, 3),
-           **send.snapshot(), "rx": rx["rx"], "rejected": rx["rejected"], "queue_overflow": rx["queue_overflow"]}
+           **send.snapshot(), "rx": rx["rx"], "rejected": rx["rejected"], "queue_overflow": rx["queue_overflow"],
+           "queue_overflow_by_sender": rx["queue_overflow_by_sender"]}
     if udp is not None:
         out["udp"] = udp
     return out
