@@ -133,3 +133,13 @@ def process_alive(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def netns_ready() -> bool:
+    """Whether vehicles as hosts can run here: root, iproute2 and nftables."""
+    import shutil
+
+    return os.geteuid() == 0 and all(shutil.which(t) for t in ("ip", "tc", "nft"))
+
+
+NETNS_SKIP = "vehicles as hosts need root, iproute2 and nftables (make setup installs them as root)"

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from runtime_util import process_alive
+from runtime_util import NETNS_SKIP, netns_ready, process_alive
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "tests" / "fixtures" / "twin_small" / "test" / "2021_08_16_10_21_13"
@@ -257,13 +257,8 @@ def test_scenario_that_does_not_fit_the_bag(tmp_path, extra, msg):
     assert not (out / "pids.json").exists()
 
 
-def _netns_ready() -> bool:
-    import shutil
 
-    return os.geteuid() == 0 and all(shutil.which(t) for t in ("ip", "tc", "nft"))
-
-
-@pytest.mark.skipif(not _netns_ready(), reason="vehicles as hosts need root, iproute2 and nftables")
+@pytest.mark.skipif(not netns_ready(), reason=NETNS_SKIP)
 def test_vehicles_as_hosts_run_in_their_namespaces_and_sigterm_removes_them(tmp_path):
     from v2vlc_core.radio.medium import namespaces
 

@@ -1,8 +1,6 @@
 """Vehicles as hosts: real network namespaces, veth pairs, tbf rate and nftables loss (needs root,
 iproute2 and nftables, which `make setup` installs as root)."""
 
-import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -10,13 +8,13 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from runtime_util import NETNS_SKIP, netns_ready
 
 from v2vlc_core.radio.medium import NetnsError, RadioLink, RadioMedium, namespaces, remove_stale
 
 PEER = [sys.executable, str(Path(__file__).with_name("radio_peer.py"))]
 REPO = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.skipif(os.geteuid() != 0 or not all(shutil.which(t) for t in ("ip", "tc", "nft")),
-                                reason="needs root with iproute2 and nftables (make setup installs them as root)")
+pytestmark = pytest.mark.skipif(not netns_ready(), reason=NETNS_SKIP)
 
 
 @pytest.fixture(autouse=True)

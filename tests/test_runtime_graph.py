@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 import torch
 from runtime_util import (
+    NETNS_SKIP,
     ROOT,
     Procs,
     free_port,
+    netns_ready,
     process_alive,
     read_json,
     ros_env_or_skip,
@@ -212,13 +214,8 @@ def test_malformed_features_rejected_and_counted_by_running_ego(world, tmp_path)
     assert "EGO_NODE_STATS" in procs.log("ego")
 
 
-def _netns_ready() -> bool:
-    import shutil
 
-    return os.geteuid() == 0 and all(shutil.which(t) for t in ("ip", "tc", "nft"))
-
-
-@pytest.mark.skipif(not _netns_ready(), reason="vehicles as hosts need root, iproute2 and nftables")
+@pytest.mark.skipif(not netns_ready(), reason=NETNS_SKIP)
 def test_vehicles_as_hosts_without_loss_equal_offline_eval(world):
     """Each vehicle in its own network namespace (the V2V link over the emulated radio, one replay
     per vehicle in step): with no loss the boxes are exactly the offline ones, and nothing is left."""
@@ -236,7 +233,7 @@ def test_vehicles_as_hosts_without_loss_equal_offline_eval(world):
 
 
 
-@pytest.mark.skipif(not _netns_ready(), reason="vehicles as hosts need root, iproute2 and nftables")
+@pytest.mark.skipif(not netns_ready(), reason=NETNS_SKIP)
 def test_vehicles_as_hosts_over_a_lossy_radio(world):
     """12 Mbit/s and 10 % datagram loss applied by the kernel: the features cross as best-effort
     datagrams, arrive with lost fragments (missing ranges marked, not retransmitted), are still

@@ -167,23 +167,28 @@ class Reassembler:
         except PacketError as exc:
             self.rejected[exc.reason] += 1
             return False
+        return self.store(f) is None
+
+    def store(self, f: Fragment) -> str | None:
+        """Store an already parsed fragment; None when stored, else why not (``too_large``,
+        ``inconsistent``, ``duplicate``; counted here too)."""
         m = self._msgs.get(f.message_id)
         if m is None:
             if f.total_length > self.max_message_bytes:
                 self.rejected["too_large"] += 1
-                return False
+                return "too_large"
             m = _Partial(f.count, f.total_length, bytearray(f.total_length))
             self._msgs[f.message_id] = m
         elif m.count != f.count or m.total != f.total_length:
             self.rejected["inconsistent"] += 1
-            return False
+            return "inconsistent"
         if f.index in m.spans:
             self.duplicates += 1
-            return False
+            return "duplicate"
         m.buf[f.offset:f.offset + len(f.payload)] = f.payload
         m.spans[f.index] = (f.offset, f.offset + len(f.payload))
         self.accepted += 1
-        return True
+        return None
 
     def pending(self) -> list[int]:
         """Ids of messages with at least one fragment stored and not yet popped."""

@@ -97,6 +97,7 @@ class Collector:
         """Offer one datagram."""
         try:
             key, seq, t_send, frag = parse_datagram(buf)
+            f = parse_fragment(frag)
         except PacketError as exc:
             self.rejected[exc.reason] += 1
             return []
@@ -111,12 +112,9 @@ class Collector:
         if mid not in pending and seq <= self.handed_out.get(key, -1):
             self.rejected["late"] += 1   # its message already went out (complete, or at its deadline)
             return []
-        duplicates = reasm.duplicates
-        if not reasm.add(frag):
-            if reasm.duplicates > duplicates:
-                self.rejected["duplicate"] += 1
-            self.rejected.update(reasm.rejected)
-            reasm.rejected.clear()
+        reason = reasm.store(f)
+        if reason is not None:
+            self.rejected[reason] += 1
             return []
         p = pending.get(mid)
         out = []
@@ -130,7 +128,6 @@ class Collector:
         p.wire += len(buf)
         # complete, or its last fragment is in (one path keeps a sender's datagrams in order:
         # what is still missing was lost, and a straggler would be counted late)
-        f = parse_fragment(frag)
         if reasm.missing_ranges(mid) == [] or f.index == f.count - 1:
             out.append(self._pop(key, mid))
         return out
