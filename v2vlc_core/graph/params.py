@@ -103,7 +103,7 @@ def ros_args(params) -> list[str]:
 
 #: Placeholder of an empty list parameter per item type: ROS cannot type ``[]``, so a node
 #: declares ``[""]`` / ``[-1]`` and drops the placeholder when reading it back.
-EMPTY_ITEM = {str: "", int: -1, float: float("nan")}
+EMPTY_ITEM = {str: "", int: -1}   # the list parameters are string or (non-negative) integer lists
 _ZERO = {str: "", int: 0, float: 0.0, bool: False}
 
 
@@ -146,11 +146,7 @@ def from_declared(cls, values: Mapping, **extra):
 
 
 def _is_placeholder(value, item) -> bool:
-    if item is str:
-        return str(value) == ""
-    if item is int:
-        return int(value) < 0
-    return value != value   # NaN
+    return str(value) == "" if item is str else int(value) < 0
 
 
 @dataclass(frozen=True)
