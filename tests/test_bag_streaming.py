@@ -54,7 +54,8 @@ def _long_bag(path: Path, n_frames: int, seed: int = 0) -> Path:
             w.add_message(ch_pose, log_time=t, publish_time=t, data=enc[VEHICLE_META](
                 {"header": {"stamp": scene_bag._stamp(t), "frame_id": "world"}, "vehicle_id": "1", "is_ego": True,
                  "lidar_pose": [float(i), 0.0, 1.9, 0.0, 0.0, 0.0],
-                 "pose": scene_bag.ros_pose_from_carla([float(i), 0.0, 1.9, 0.0, 0.0, 0.0])}))
+                 "pose": scene_bag.ros_pose_from_carla([float(i), 0.0, 1.9, 0.0, 0.0, 0.0]),
+                 "true_ego_pos": [float(i), 0.0, 0.0, 0.0, 0.0, 0.0]}))
         w.add_metadata("v2vlc_scene", {"scenario": "long", "ego_id": "1", "cav_ids": "[1]",
                                        "timestamps": json.dumps([f"{i:06d}" for i in range(n_frames)]),
                                        "t0_ns": str(T0_NS), "period_ns": str(PERIOD_NS)})

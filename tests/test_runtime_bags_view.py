@@ -146,14 +146,15 @@ def test_recorded_bag_and_live_view_of_the_graph(world):
         msg = cdr.decode(type_name, data)
         seen[topic].add(log_time)
         if topic == "/tf":
-            assert {x.child_frame_id for x in msg.transforms} <= {f"cav_{v}_lidar" for v in [ego, *res["cav_ids"]]}
-            tf_children.update(x.child_frame_id for x in msg.transforms)
+            tf_children.update((x.header.frame_id, x.child_frame_id) for x in msg.transforms)
         elif topic.endswith("/lidar/points"):
             assert msg.header.frame_id == f"cav_{ego}_lidar" and msg.width > 0
     for topic in ("/tf", f"/cav_{ego}/lidar/points", f"/cav_{ego}/detections"):
         assert seen[topic] >= set(stamps), (topic, sorted(seen[topic]))
-    # the CAVs are placed too (their feature messages' poses): the cooperative scene in one view
-    assert tf_children == {f"cav_{v}_lidar" for v in [ego, *res["cav_ids"]]}
+    # the ego under its vehicle frame (REP 105); the CAVs are placed too (their feature messages'
+    # LiDAR poses): the cooperative scene in one view
+    assert tf_children == {("world", f"cav_{ego}_base_link"), (f"cav_{ego}_base_link", f"cav_{ego}_lidar"),
+                           *(("world", f"cav_{v}_lidar") for v in res["cav_ids"])}
 
     # the recorded bag, opened with rosbags (`v2vlc scenes check-bag`): on the scene's time base,
     # every stamped frame under world, boxes and the points of the cars they enclose agree after the

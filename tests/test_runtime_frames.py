@@ -28,9 +28,9 @@ def _hdr(ns, frame="f"):
     return {"stamp": {"sec": ns // S, "nanosec": ns % S}, "frame_id": frame}
 
 
-def _pose_msg(cdr, ns, vid="3", pose6=(10.0, 20.0, 1.5, 0.0, 30.0, 0.0)):
+def _pose_msg(cdr, ns, vid="3", pose6=(10.0, 20.0, 1.5, 0.0, 30.0, 0.0), body6=(9.0, 20.0, 0.0, 0.0, 30.0, 0.0)):
     return cdr.encode(VEHICLE_META, {"header": _hdr(ns, "world"), "vehicle_id": vid, "lidar_pose": list(pose6),
-                                     "pose": ros_pose_from_carla(pose6)})
+                                     "pose": ros_pose_from_carla(pose6), "true_ego_pos": list(body6)})
 
 
 def test_stamps_of_every_graph_type():
@@ -54,18 +54,25 @@ def test_tf_from_the_poses_of_vehicle_meta_and_feature_map():
     cdr = Cdr()
     tf_of = TfFromPoses(cdr)
     pose6 = (10.0, 20.0, 1.5, 0.0, 30.0, 0.0)
-    tf = cdr.decode(TF_MESSAGE, tf_of(VEHICLE_META, _pose_msg(cdr, 7 * S, "3", pose6)))
-    (x,) = tf.transforms
-    ros = ros_pose_from_carla(pose6)
-    assert (x.header.frame_id, x.child_frame_id) == ("world", "cav_3_lidar")
-    assert x.header.stamp.sec == 7 and x.transform.translation.y == ros["position"]["y"] == -20.0
+    body6 = (10.0 - np.cos(np.radians(30)), 20.0 - np.sin(np.radians(30)), 0.0, 0.0, 30.0, 0.0)
+    tf = cdr.decode(TF_MESSAGE, tf_of(VEHICLE_META, _pose_msg(cdr, 7 * S, "3", pose6, body6)))
+    x, mount = tf.transforms
+    ros = ros_pose_from_carla(body6)
+    assert (x.header.frame_id, x.child_frame_id) == ("world", "cav_3_base_link")
+    assert (mount.header.frame_id, mount.child_frame_id) == ("cav_3_base_link", "cav_3_lidar")
+    assert x.header.stamp.sec == mount.header.stamp.sec == 7
+    assert x.transform.translation.y == ros["position"]["y"] == -body6[1]
     assert [getattr(x.transform.rotation, k) for k in "xyzw"] == [ros["orientation"][k] for k in "xyzw"]
+    # the LiDAR 1 m ahead (along the 30 deg heading: same yaw) and 1.5 m above the vehicle's origin
+    t = mount.transform.translation
+    assert np.allclose([t.x, t.y, t.z], [1.0, 0.0, 1.5], atol=1e-9)
+    assert np.isclose(mount.transform.rotation.w, 1.0)
     feat = cdr.encode(FEATURE_MAP, {"header": _hdr(8 * S, "cav_1_lidar"), "sender_id": "4",
                                     "sender_pose": ros_pose_from_carla(pose6)})
     (y,) = cdr.decode(TF_MESSAGE, tf_of(FEATURE_MAP, feat)).transforms
     assert y.child_frame_id == "cav_4_lidar" and y.header.stamp.sec == 8
     assert tf_of(MARKERS, b"") is None and TfFromPoses.carries_pose(FEATURE_MAP)
-    assert not TfFromPoses.carries_pose(POINTCLOUD2)
+    assert TfFromPoses.carries_pose(VEHICLE_META) and not TfFromPoses.carries_pose(POINTCLOUD2)
 
 
 def test_qos_yaml_is_rosbag2s_format():
@@ -118,9 +125,9 @@ def test_live_view_serves_cdr_and_tf_to_a_websocket_client():
         got = asyncio.run(client())
     finally:
         view.close()
-    assert got["/tf"].transforms[0].child_frame_id == "cav_3_lidar"
+    assert [x.child_frame_id for x in got["/tf"].transforms] == ["cav_3_base_link", "cav_3_lidar"]
     assert got["/cav_3/pose"].vehicle_id == "3" and len(got["/cav_3/markers"].markers) == 1
-    assert np.isclose(got["/tf"].transforms[0].transform.translation.x, 10.0)
+    assert np.isclose(got["/tf"].transforms[0].transform.translation.x, 9.0)   # the vehicle's origin
 
 
 def test_scene_clock_keeps_the_replays_time_base():

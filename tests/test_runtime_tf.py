@@ -78,28 +78,31 @@ def test_replay_publishes_tf_of_every_scan_and_latched_tf_static(world, tmp_path
     stamps = [T0_NS + i * PERIOD_NS for i in range(FRAMES)]
     for d in doms:
         got = read_json(tmp_path / f"{d}.json")
-        mine = {f"cav_{v}_lidar" for v, dv in domain_of.items() if dv == d}
+        mine = {f"cav_{v}_{f}" for v, dv in domain_of.items() if dv == d for f in ("base_link", "lidar")}
         tf = {}
         for msg in got["tf"]:
             # one message per scan: all of the domain's vehicles, at one stamp
             assert {x["child"] for x in msg} == mine and len({x["stamp_ns"] for x in msg}) == 1, msg
             for x in msg:
-                assert x["parent"] == "world"
+                assert x["parent"] == ("world" if x["child"].endswith("_base_link")
+                                       else x["child"].replace("_lidar", "_base_link"))
                 tf[(x["stamp_ns"], x["child"])] = x
         assert sorted({s for s, _ in tf}) == stamps
         for topic, clouds in got["clouds"].items():
             vehicle = topic.split("/")[1].removeprefix("cav_")
             assert [m["stamp_ns"] for m in clouds] == stamps and all(m["points"] > 0 for m in clouds)
             for m in clouds:
-                x = tf[(m["stamp_ns"], m["frame_id"])]   # the scan's frame, at the scan's stamp
                 assert m["frame_id"] == f"cav_{vehicle}_lidar"
-                pose6 = sc.read(int(vehicle), sc.timestamps[(m["stamp_ns"] - T0_NS) // PERIOD_NS]).lidar_pose
-                ros = ros_pose_from_carla(pose6)   # the scene's ground-truth pose, in ROS frames
-                assert x["translation"] == [ros["position"][k] for k in "xyz"]
-                assert x["rotation"] == [ros["orientation"][k] for k in "xyzw"]
-                # REP 103: the CARLA pose mirrored in y (S T S), as the clouds are
-                np.testing.assert_allclose(_matrix(x["translation"], x["rotation"]),
-                                           MIRROR4 @ pose_to_matrix(pose6) @ MIRROR4, atol=1e-9)
+                mount = tf[(m["stamp_ns"], m["frame_id"])]   # the scan's frame, at the scan's stamp
+                base = tf[(m["stamp_ns"], mount["parent"])]
+                fr = sc.read(int(vehicle), sc.timestamps[(m["stamp_ns"] - T0_NS) // PERIOD_NS])
+                ros = ros_pose_from_carla(fr.true_ego_pos)   # the scene's vehicle pose, in ROS frames
+                assert base["translation"] == [ros["position"][k] for k in "xyz"]
+                assert base["rotation"] == [ros["orientation"][k] for k in "xyzw"]
+                # REP 103: world -> base_link -> lidar is the CARLA LiDAR pose mirrored in y (S T S),
+                # as the clouds are
+                chain = _matrix(base["translation"], base["rotation"]) @ _matrix(mount["translation"], mount["rotation"])
+                np.testing.assert_allclose(chain, MIRROR4 @ pose_to_matrix(fr.lidar_pose) @ MIRROR4, atol=1e-9)
         (static,) = got["tf_static"]
         assert static == [{"stamp_ns": stamps[0], "parent": "world", "child": "map",
                            "translation": [0.0, 0.0, 0.0], "rotation": [0.0, 0.0, 0.0, 1.0]}]

@@ -13,6 +13,7 @@ from v2vlc_core.geometry.poses import pose_to_matrix
 from v2vlc_core.msg_types import CLOCK, DETECTIONS, POINTCLOUD2, TF_MESSAGE, VEHICLE_META
 from v2vlc_core.scenes.bag import (
     msg_definition,
+    open_scene_bag,
     read_scene_bag,
     ros_boxes,
     ros_pose_from_carla,
@@ -38,8 +39,10 @@ def scene(tmp_path_factory):
             veh = {100 + m: {"location": [m * 4.0 + k, 3.0 * j, 0.1], "center": [0, 0, 0.8],
                              "extent": [2.2, 0.95, 0.8], "angle": [0.5, 33.0 * m, -1.0],
                              "speed": 5.0} for m in range(3)}
-            write_cav_frame(d, cav, ts, pts, {"lidar_pose": [v + 0.1 * k for v in pose],
-                                              "vehicles": veh})
+            meta = {"lidar_pose": [v + 0.1 * k for v in pose], "vehicles": veh}
+            if cav >= 0:   # vehicles have a body pose; the road-side unit (-1) has only its LiDAR's
+                meta["true_ego_pos"] = [pose[0] - 0.5 + 0.1 * k, pose[1], 0.0, 0.0, pose[4] + 1.0, 0.0]
+            write_cav_frame(d, cav, ts, pts, meta)
     write_data_protocol(d, {"town": "unit"})
     out = d.parent / "scene.mcap"
     assert cli_main(["scenes", "to-bag", str(d), "--out", str(out)]) == 0
@@ -72,6 +75,13 @@ def _matrix_from_ros_pose(pose: dict) -> np.ndarray:
     p = pose["position"]
     m[:3, 3] = (p["x"], p["y"], p["z"])
     return m
+
+
+def _pose_of(transform) -> dict:
+    """A decoded geometry_msgs/Transform as the pose dict ``_matrix_from_ros_pose`` takes."""
+    t, q = transform.translation, transform.rotation
+    return {"position": {"x": t.x, "y": t.y, "z": t.z},
+            "orientation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w}}
 
 
 def test_ros_pose_is_y_mirrored_carla_pose():
@@ -146,7 +156,7 @@ def test_rosbags_and_mcap_ros2_read_the_same(scene):
             via_mcap[(ch.topic, m.log_time)] = msg
     assert via_rosbags.keys() == via_mcap.keys() and len(via_mcap) == 34
     t0 = 1_600_000_000 * 10**9
-    ros_ref = ref_pts = None
+    n_tf = ref_pts = None
     for (topic, t), a in via_rosbags.items():
         b = via_mcap[(topic, t)]
         ts = sc.timestamps[(t - t0) // 100_000_000]
@@ -156,12 +166,20 @@ def test_rosbags_and_mcap_ros2_read_the_same(scene):
             continue
         if topic in ("/tf", "/clock"):
             assert (a.clock.sec * 10**9 + a.clock.nanosec == t) if topic == "/clock" else \
-                [x.child_frame_id for x in a.transforms] == [f"cav_{c}_lidar" for c in sc.cav_ids]
-            if topic == "/tf":   # world -> cav_<id>_lidar is the ROS pose
-                for x in a.transforms:
-                    ros_ref = ros_pose_from_carla(sc.read(int(x.child_frame_id[4:-6]), ts).lidar_pose)
-                    assert x.header.frame_id == "world" and x.transform.rotation.w == ros_ref["orientation"]["w"]
-                    assert x.transform.translation.y == ros_ref["position"]["y"]
+                [(x.header.frame_id, x.child_frame_id) for x in a.transforms] == [
+                    pair for c in sc.cav_ids for pair in (("world", f"cav_{c}_base_link"),
+                                                          (f"cav_{c}_base_link", f"cav_{c}_lidar"))]
+            if topic == "/tf":   # world -> base_link is true_ego_pos; the chain to the LiDAR its pose
+                mirror = np.diag([1.0, -1.0, 1.0, 1.0])
+                n_tf = len(a.transforms)
+                for base, lidar in zip(a.transforms[::2], a.transforms[1::2]):
+                    fr = sc.read(int(base.child_frame_id[4:-10]), ts)
+                    m_base, m_lidar = (_matrix_from_ros_pose(_pose_of(x.transform)) for x in (base, lidar))
+                    body = fr.yaml.get("true_ego_pos", fr.lidar_pose)   # none: base_link is the LiDAR
+                    assert np.allclose(m_base, mirror @ pose_to_matrix(body) @ mirror, atol=1e-9)
+                    assert np.allclose(m_base @ m_lidar, mirror @ pose_to_matrix(fr.lidar_pose) @ mirror, atol=1e-9)
+                    mounted = 1.8 < m_lidar[2, 3] < 4.1 and not np.allclose(m_lidar, np.eye(4))
+                    assert mounted == ("true_ego_pos" in fr.yaml)
             continue
         cav = int(topic.split("/")[1][4:])
         ref = sc.read(cav, ts)
@@ -183,13 +201,50 @@ def test_rosbags_and_mcap_ros2_read_the_same(scene):
             assert [d.yaw for d in a.detections] == [d.yaw for d in b.detections]
             want = ros_boxes(labels_to_boxes(ref.vehicles, np.linalg.inv(pose_to_matrix(ref.lidar_pose)))[0])
             assert np.array_equal([[d.center.y, d.yaw] for d in a.detections], want[:, [1, 6]].reshape(-1, 2))
-    assert ros_ref is not None and ref_pts is not None
+    assert n_tf is not None and ref_pts is not None
 
 
 def test_not_a_scene_bag(tmp_path):
     (tmp_path / "x.mcap").write_bytes(b"not an mcap file")
     with pytest.raises(BagFormatError, match="x.mcap"):
         read_scene_bag(tmp_path / "x.mcap")
+
+
+def test_a_bag_of_another_message_definition_is_refused(scene, tmp_path):
+    """A bag whose VehicleMeta lacks a field of this version's (written before it) is one clear
+    error, not messages that decode wrong in the nodes; a comment-only difference is accepted."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    sc, bag_path = scene
+
+    def rewrite(out, edit):
+        with open(bag_path, "rb") as f:
+            reader = make_reader(f)
+            summary, meta = reader.get_summary(), list(reader.iter_metadata())
+            with open(out, "wb") as g:
+                w = Writer(g)
+                w.start(profile="ros2", library="test")
+                sid = {i: w.register_schema(schema.name, schema.encoding, edit(schema.name, bytes(schema.data)))
+                       for i, schema in summary.schemas.items()}
+                cid = {i: w.register_channel(ch.topic, ch.message_encoding, sid[ch.schema_id], dict(ch.metadata))
+                       for i, ch in summary.channels.items()}
+                for _s, ch, m in reader.iter_messages():
+                    w.add_message(cid[ch.id], log_time=m.log_time, publish_time=m.publish_time, data=m.data)
+                for md in meta:
+                    w.add_metadata(md.name, dict(md.metadata))
+                w.finish()
+        return out
+
+    def drop_field(name, data):   # the VehicleMeta of a version without true_ego_pos
+        return data.replace(b"float64[6] true_ego_pos\n", b"") if name == VEHICLE_META else data
+
+    def add_comment(name, data):
+        return b"# a comment of another version\n" + data if name == VEHICLE_META else data
+
+    with pytest.raises(BagFormatError, match="another definition of v2vlc_msgs/msg/VehicleMeta.*to-bag"):
+        open_scene_bag(rewrite(tmp_path / "old.mcap", drop_field))
+    assert open_scene_bag(rewrite(tmp_path / "commented.mcap", add_comment)).cav_ids == sc.cav_ids
 
 
 def test_stats_and_show_commands(scene, tmp_path, capsys):

@@ -4,12 +4,15 @@ upstream's TFMessage: the same type name and RIHS01 type hash; and the TF the re
 
 import json
 
+import numpy as np
 import pytest
 from runtime_util import ROOT
 
+from v2vlc_core.geometry.poses import pose_to_matrix
 from v2vlc_core.msg_types import TF_MESSAGE, VEHICLE_META
 from v2vlc_core.runtime.frames import Cdr, ReplayTf, static_transforms
 from v2vlc_core.scenes.bag import msg_definition, ros_pose_from_carla, type_hash
+from v2vlc_core.scenes.bag_check import transform_matrix
 
 OURS = ROOT / "ros2_ws" / "src" / "tf2_msgs" / "msg" / "TFMessage.msg"
 
@@ -51,7 +54,8 @@ def test_built_tf2_msgs_has_upstreams_type_hash():
 def _pose(cdr, vid, ns, pose6):
     return cdr.encode(VEHICLE_META, {"header": {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9},
                                                 "frame_id": "world"},
-                                     "vehicle_id": vid, "lidar_pose": list(pose6), "pose": ros_pose_from_carla(pose6)})
+                                     "vehicle_id": vid, "lidar_pose": list(pose6), "pose": ros_pose_from_carla(pose6),
+                                     "true_ego_pos": [*pose6[:2], 0.0, *pose6[3:]]})   # the LiDAR straight above
 
 
 def test_replay_tf_groups_the_scan_poses_by_domain():
@@ -64,13 +68,21 @@ def test_replay_tf_groups_the_scan_poses_by_domain():
     items.append(("/cav_1/lidar/points", "sensor_msgs/msg/PointCloud2", b"\x00\x01\x00\x00"))
     out = {d: cdr.decode(TF_MESSAGE, data).transforms for d, data in tf.frame(items).items()}
     assert {d: [x.child_frame_id for x in xs] for d, xs in out.items()} == {
-        40: ["cav_1_lidar", "cav_2_lidar"], 41: ["cav_3_lidar"]}   # vehicle 9 is not replayed
+        40: ["cav_1_base_link", "cav_1_lidar", "cav_2_base_link", "cav_2_lidar"],
+        41: ["cav_3_base_link", "cav_3_lidar"]}   # vehicle 9 is not replayed
     for xs in out.values():
-        for x in xs:
-            ros = ros_pose_from_carla(poses[x.child_frame_id.split("_")[1]])
-            assert x.header.frame_id == "world" and x.header.stamp.sec == 5 and x.header.stamp.nanosec == 7
-            assert [getattr(x.transform.translation, k) for k in "xyz"] == [ros["position"][k] for k in "xyz"]
-            assert [getattr(x.transform.rotation, k) for k in "xyzw"] == [ros["orientation"][k] for k in "xyzw"]
+        for base, mount in zip(xs[::2], xs[1::2]):
+            pose6 = poses[base.child_frame_id.split("_")[1]]
+            ros = ros_pose_from_carla([*pose6[:2], 0.0, *pose6[3:]])
+            assert base.header.frame_id == "world" and mount.header.frame_id == base.child_frame_id
+            for x in (base, mount):
+                assert x.header.stamp.sec == 5 and x.header.stamp.nanosec == 7
+            assert [getattr(base.transform.translation, k) for k in "xyz"] == [ros["position"][k] for k in "xyz"]
+            assert [getattr(base.transform.rotation, k) for k in "xyzw"] == [ros["orientation"][k] for k in "xyzw"]
+            # the chain world -> base_link -> lidar is the LiDAR's pose
+            chain = transform_matrix(base.transform) @ transform_matrix(mount.transform)
+            mirror = np.diag([1.0, -1.0, 1.0, 1.0])
+            assert np.allclose(chain, mirror @ pose_to_matrix(pose6) @ mirror, atol=1e-9)
     assert tf.frame(items[-1:]) == {}
     (st,) = cdr.decode(TF_MESSAGE, tf.static(ns)).transforms
     assert (st.header.frame_id, st.child_frame_id, st.header.stamp.sec) == ("world", "map", 5)

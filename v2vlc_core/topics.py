@@ -1,6 +1,7 @@
 """The ROS names of a vehicle, the one place they are built: its topics ``/cav_<id>/<name>`` (the
-scene bag, the nodes and the supervisor's plan), its LiDAR frame ``cav_<id>_lidar`` and the
-frames' common parent :data:`WORLD_FRAME` (with :data:`MAP_FRAME` under it); the graph-wide
+scene bag, the nodes and the supervisor's plan), its frames - the vehicle ``cav_<id>_base_link``
+(REP 105) and under it its LiDAR ``cav_<id>_lidar`` - and their common parent :data:`WORLD_FRAME`
+(with :data:`MAP_FRAME` under it); the graph-wide
 ``/tf``, ``/tf_static``, ``/clock`` and ``/diagnostics``.
 
 Every frame is ROS REP 103 right-handed (x forward, y left, z up): the CARLA (left-handed) data is
@@ -34,6 +35,11 @@ def vehicle_of(topic: str) -> str | None:
     """``/cav_<id>/...`` -> ``"<id>"``; None for a topic outside the vehicles' namespaces."""
     first = topic.strip("/").split("/")[0]
     return first[len(_PREFIX):] if first.startswith(_PREFIX) else None
+
+
+def base_frame(vehicle_id) -> str:
+    """The frame id of a vehicle's body (OPV2V ``true_ego_pos``): the parent of its LiDAR frame."""
+    return f"{_PREFIX}{vehicle_id}_base_link"
 
 
 def lidar_frame(vehicle_id) -> str:

@@ -12,3 +12,7 @@ bool is_ego
 float64[6] lidar_pose
 # The same pose converted to ROS (right-handed, y mirrored) for viewers such as Foxglove.
 geometry_msgs/Pose pose
+# The vehicle's own pose as stored in OPV2V (`true_ego_pos`, the same convention as lidar_pose):
+# the origin of its `cav_<id>_base_link` frame, the parent of its LiDAR frame on /tf (the
+# LiDAR pose where a scene has no true_ego_pos).
+float64[6] true_ego_pos

@@ -2,23 +2,31 @@
 view need to put every message on the scene timeline and every frame under ``world``.
 
 Messages arrive as CDR bytes (raw subscriptions) and are decoded with mcap-ros2-support from the
-ros2msg schema texts of ``scenes.bag``; a transform is ``scenes.bag.tf_transform`` (the one
-``world -> cav_<id>_lidar`` rule of the scene bags). The bag replay publishes ``/tf`` and
-``/tf_static`` into every vehicle domain (:class:`ReplayTf`: each vehicle's transform from its scan
-pose, the fixed :func:`static_transforms`), which the recorder records as it arrives; the live
-view builds ``/tf`` from the poses it receives (:class:`TfFromPoses`: the ego's VehicleMeta, the
-CAVs' FeatureMap ``sender_pose`` - a CAV's own /tf stays in its domain, its pose crosses over V2V).
+ros2msg schema texts of ``scenes.bag``; a vehicle's transforms are ``scenes.bag.vehicle_transforms``
+(the one ``world -> cav_<id>_base_link -> cav_<id>_lidar`` rule of the scene bags). The bag replay
+publishes ``/tf`` and ``/tf_static`` into every vehicle domain (:class:`ReplayTf`: each vehicle's
+transforms from its VehicleMeta, the fixed :func:`static_transforms`), which the recorder records
+as it arrives; the live view builds ``/tf`` from the poses it receives (:class:`TfFromPoses`: the
+ego's VehicleMeta; a CAV's FeatureMap ``sender_pose``, ``world -> cav_<id>_lidar`` - a CAV's own
+/tf stays in its domain, and only its LiDAR pose crosses over V2V).
 """
 
 from __future__ import annotations
 
 from ..msg_types import FEATURE_MAP, TF_MESSAGE, VEHICLE_META
-from ..scenes.bag import cdr_header_stamp_ns, msg_definition, static_transforms, tf_transform
+from ..scenes.bag import (
+    cdr_header_stamp_ns,
+    msg_definition,
+    static_transforms,
+    tf_transform,
+    vehicle_transforms,
+)
 from ..topics import is_sensor_topic, lidar_frame, vehicle_of
 
 _HEADER_TYPES = {"Header", "std_msgs/Header", "std_msgs/msg/Header"}
-# type -> (id field, pose field) of the messages that carry a vehicle's ROS LiDAR pose
-POSE_FIELDS = {VEHICLE_META: ("vehicle_id", "pose"), FEATURE_MAP: ("sender_id", "sender_pose")}
+# the messages that carry a vehicle's pose: VehicleMeta (CARLA LiDAR and vehicle poses), and
+# type -> (id field, ROS LiDAR pose field) of those with only the LiDAR's
+POSE_FIELDS = {FEATURE_MAP: ("sender_id", "sender_pose")}
 
 
 class Cdr:
@@ -127,8 +135,9 @@ def pose_dict(pose) -> dict:
 
 
 class TfFromPoses:
-    """``tf(type_name, cdr) -> TFMessage CDR | None``: the ``world -> cav_<id>_lidar`` transform of
-    a message that carries a vehicle's pose (:data:`POSE_FIELDS`), stamped like the message."""
+    """``tf(type_name, cdr) -> TFMessage CDR | None``: the transforms of a message that carries a
+    vehicle's pose, stamped like the message: a VehicleMeta's ``world -> cav_<id>_base_link ->
+    cav_<id>_lidar``, a FeatureMap's ``world -> cav_<id>_lidar`` (:data:`POSE_FIELDS`)."""
 
     def __init__(self, cdr: Cdr | None = None) -> None:
         self.cdr = cdr or Cdr()
@@ -136,10 +145,12 @@ class TfFromPoses:
     @staticmethod
     def carries_pose(type_name: str) -> bool:
         """Whether messages of ``type_name`` give a transform."""
-        return type_name in POSE_FIELDS
+        return type_name == VEHICLE_META or type_name in POSE_FIELDS
 
     def transforms(self, type_name: str, msg) -> list[dict]:
         """The transforms of a decoded message ([] for a type without a pose)."""
+        if type_name == VEHICLE_META:
+            return vehicle_transforms(_ns(msg.header.stamp), msg.vehicle_id, msg.lidar_pose, msg.true_ego_pos)
         if type_name not in POSE_FIELDS:
             return []
         id_field, pose_field = POSE_FIELDS[type_name]
@@ -147,7 +158,7 @@ class TfFromPoses:
                              pose_dict(getattr(msg, pose_field)))]
 
     def __call__(self, type_name: str, data: bytes) -> bytes | None:
-        if type_name not in POSE_FIELDS:
+        if not self.carries_pose(type_name):
             return None
         return self.cdr.encode(TF_MESSAGE, {"transforms": self.transforms(type_name, self.cdr.decode(type_name, data))})
 
@@ -165,8 +176,9 @@ class ReplayTf:
 
     def frame(self, items) -> dict[int, bytes]:
         """One replayed frame's ``/tf`` per domain: of ``items`` ``[(topic, type name, cdr)]``, the
-        ``world -> cav_<id>_lidar`` transform of each replayed vehicle's VehicleMeta (its scan pose,
-        stamped with the scan stamp), all of a domain's vehicles in one message; {} without poses."""
+        ``world -> cav_<id>_base_link -> cav_<id>_lidar`` transforms of each replayed vehicle's
+        VehicleMeta (stamped with the scan stamp), all of a domain's vehicles in one message; {}
+        without poses."""
         out: dict[int, list] = {}
         for topic, type_name, data in items:
             vehicle = vehicle_of(topic)

@@ -11,10 +11,12 @@ line of 80 `=` and `MSG: pkg/msg/Name`, messages `cdr`), per CAV `<id>`:
   mirrored (fields x, y, z, intensity float32, little endian), frame_id `cav_<id>_lidar`.
 - `/cav_<id>/pose` v2vlc_msgs/msg/VehicleMeta: `lidar_pose` the exact OPV2V 6-tuple (CARLA,
   left-handed, degrees) and `pose` the same pose in ROS convention (right-handed): the world is
-  mirrored in y, so position (x, -y, z) and rotation S R S with S = diag(1, -1, 1).
+  mirrored in y, so position (x, -y, z) and rotation S R S with S = diag(1, -1, 1);
+  `true_ego_pos` the vehicle's own OPV2V pose (its base_link).
 - `/cav_<id>/ground_truth` v2vlc_msgs/msg/Detection3DArray: that CAV's labelled vehicles as boxes
   in its LiDAR frame (y and yaw mirrored, like the points), `object_id` the actor id, score 1.
-and for all: `/tf` tf2_msgs/msg/TFMessage (`world -> cav_<id>_lidar` of every CAV, from `pose`),
+and for all: `/tf` tf2_msgs/msg/TFMessage (of every CAV `world -> cav_<id>_base_link ->
+cav_<id>_lidar`, :func:`vehicle_transforms`),
 `/tf_static` once at the first frame (`world -> map`, latched QoS)
 and `/clock` rosgraph_msgs/msg/Clock (the stamp: nodes with use_sim_time follow a replay), so a
 viewer places the vehicles together on the scene timeline.
@@ -39,7 +41,7 @@ import yaml
 
 from .. import topics as names
 from ..errors import BagFormatError
-from ..geometry.poses import pose_to_matrix
+from ..geometry.poses import pose_to_matrix, x1_to_x2
 from ..msg_types import CLOCK, DETECTIONS, POINTCLOUD2, TF_MESSAGE, VEHICLE_META
 from .cooperative import labels_to_boxes
 
@@ -192,7 +194,12 @@ def mirror_y(xyz) -> np.ndarray:
 
 def ros_pose_from_carla(pose6) -> dict:
     """OPV2V/CARLA pose (left-handed) -> ROS geometry_msgs/Pose dict (right-handed, y mirrored)."""
-    m = pose_to_matrix(pose6)
+    return ros_pose_from_matrix(pose_to_matrix(pose6))
+
+
+def ros_pose_from_matrix(m) -> dict:
+    """A CARLA (left-handed) 4x4 rigid transform -> the ROS geometry_msgs/Pose dict of it
+    (right-handed, y mirrored: S M S)."""
     q = _quat_from_matrix(MIRROR_Y @ m[:3, :3] @ MIRROR_Y)
     x, y, z = (float(v) for v in mirror_y(m[:3, 3]))
     return {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}
@@ -259,11 +266,11 @@ def _gt_msg(vehicles: dict, lidar_pose, stamp_ns: int, cav_id: int) -> dict:
             "missing_vehicle_ids": []}
 
 
-def tf_transform(stamp_ns: int, child_frame: str, ros_pose: dict) -> dict:
-    """A geometry_msgs/TransformStamped dict ``world -> child_frame`` of a ROS pose dict (as
-    :func:`ros_pose_from_carla` gives): the pose of the child frame in the world."""
+def tf_transform(stamp_ns: int, child_frame: str, ros_pose: dict, parent: str = names.WORLD_FRAME) -> dict:
+    """A geometry_msgs/TransformStamped dict ``parent -> child_frame`` of a ROS pose dict (as
+    :func:`ros_pose_from_carla` gives): the pose of the child frame in the parent's."""
     p, q = ros_pose["position"], ros_pose["orientation"]
-    return {"header": {"stamp": _stamp(stamp_ns), "frame_id": names.WORLD_FRAME},
+    return {"header": {"stamp": _stamp(stamp_ns), "frame_id": parent},
             "child_frame_id": child_frame,
             "transform": {"translation": {k: float(p[k]) for k in "xyz"},
                           "rotation": {k: float(q[k]) for k in "xyzw"}}}
@@ -277,8 +284,20 @@ IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
 def static_transforms(stamp_ns: int) -> list[dict]:
     """The fixed transforms of the frame convention (``/tf_static``), stamped ``stamp_ns``:
     ``world -> map``, the identity (the scene's world is the town map; ``topics.MAP_FRAME``). No
-    other frame is fixed: a vehicle has only its LiDAR frame, whose pose changes every scan."""
+    vehicle frame is fixed: OPV2V gives a LiDAR pose and a vehicle pose at every scan and nothing
+    in the format fixes their offset, so both go on ``/tf`` (:func:`vehicle_transforms`)."""
     return [tf_transform(stamp_ns, names.MAP_FRAME, IDENTITY_POSE)]
+
+
+def vehicle_transforms(stamp_ns: int, vehicle_id, lidar_pose, true_ego_pos) -> list[dict]:
+    """A vehicle's two transforms at a scan (the one rule of vehicle frames on ``/tf``):
+    ``world -> cav_<id>_base_link`` (its OPV2V ``true_ego_pos``) and ``cav_<id>_base_link ->
+    cav_<id>_lidar`` (the LiDAR pose in the vehicle's frame), so that the chain gives exactly the
+    ``lidar_pose`` the core uses. Poses are CARLA 6-tuples; the transforms are ROS (REP 103)."""
+    base = tf_transform(stamp_ns, names.base_frame(vehicle_id), ros_pose_from_carla(true_ego_pos))
+    lidar = tf_transform(stamp_ns, names.lidar_frame(vehicle_id),
+                         ros_pose_from_matrix(x1_to_x2(lidar_pose, true_ego_pos)), parent=names.base_frame(vehicle_id))
+    return [base, lidar]
 
 
 def _frame_messages(fr_of: dict, stamp: int, ego: int) -> list:
@@ -290,12 +309,13 @@ def _frame_messages(fr_of: dict, stamp: int, ego: int) -> list:
         out += [(names.vehicle_topic(cav, names.POSE), VEHICLE_META,
                  {"header": {"stamp": _stamp(stamp), "frame_id": names.WORLD_FRAME},
                   "vehicle_id": str(cav), "is_ego": cav == ego,
-                  "lidar_pose": [float(v) for v in fr.lidar_pose], "pose": pose}),
+                  "lidar_pose": [float(v) for v in fr.lidar_pose], "pose": pose,
+                  "true_ego_pos": [float(v) for v in fr.true_ego_pos]}),
                 (names.vehicle_topic(cav, names.GROUND_TRUTH), DETECTIONS,
                  _gt_msg(fr.vehicles, fr.lidar_pose, stamp, cav)),
                 (names.vehicle_topic(cav, names.POINTS), POINTCLOUD2,
                  _cloud_msg(fr.points, stamp, names.lidar_frame(cav)))]
-        tf.append(tf_transform(stamp, names.lidar_frame(cav), pose))
+        tf += vehicle_transforms(stamp, cav, fr.lidar_pose, fr.true_ego_pos)
     out += [(names.TF, TF_MESSAGE, {"transforms": tf}), (names.CLOCK, CLOCK, {"clock": _stamp(stamp)})]
     return out
 
@@ -507,6 +527,27 @@ def bag_error(path, err: Exception) -> BagFormatError:
     return BagFormatError(f"{path}: cannot read MCAP bag ({type(err).__name__}: {err})")
 
 
+def _fields(definition: str) -> list[str]:
+    """A ros2msg schema text without comments and blank lines: what decides its layout."""
+    return [ln.split("#", 1)[0].strip() for ln in definition.splitlines() if ln.split("#", 1)[0].strip()]
+
+
+def check_schemas(path, schemas) -> None:
+    """BagFormatError when a bag's schema of one of the project's own types (``v2vlc_msgs/``)
+    differs from the installed definition: written by another version, its messages would not
+    decode as the nodes' types. ``schemas``: the MCAP summary's {id: Schema}."""
+    for schema in schemas.values():
+        if not schema.name.startswith("v2vlc_msgs/"):
+            continue
+        try:
+            current = msg_definition(schema.name)
+        except (BagFormatError, ValueError):
+            raise BagFormatError(f"{path}: message type {schema.name} is not one of this version's") from None
+        if _fields(bytes(schema.data).decode("utf-8", "replace")) != _fields(current):
+            raise BagFormatError(f"{path}: written with another definition of {schema.name} than this "
+                                 "version's; write the bag again (`v2vlc scenes to-bag`)")
+
+
 def open_scene_bag(path) -> SceneBag:
     """A scene bag's description without its messages (``frames`` empty): name, ego, CAVs,
     timestamps, metadata and ``message_counts`` (topic -> messages, from the summary). Reads only
@@ -518,6 +559,7 @@ def open_scene_bag(path) -> SceneBag:
             meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     except Exception as err:
         raise bag_error(path, err) from None
+    check_schemas(path, summary.schemas)
     if "v2vlc_scene" not in meta:
         raise BagFormatError(f"{path}: no 'v2vlc_scene' metadata record; not a scene bag")
     info = meta["v2vlc_scene"]

@@ -46,6 +46,17 @@ class CavFrame:
     vehicles: dict = field(default_factory=dict)
     yaml: dict = field(default_factory=dict)
 
+    @property
+    def true_ego_pos(self) -> np.ndarray:
+        """The vehicle's own pose `(6,)` (the yaml's `true_ego_pos`, same convention as
+        `lidar_pose`); the LiDAR pose when the yaml has none, or a malformed one."""
+        value = self.yaml.get("true_ego_pos")
+        try:
+            pose = np.array(value, dtype=np.float64).reshape(6)
+        except (TypeError, ValueError):
+            return np.asarray(self.lidar_pose, dtype=np.float64)
+        return pose if np.isfinite(pose).all() else np.asarray(self.lidar_pose, dtype=np.float64)
+
 
 def format_timestamp(ts) -> str:
     """`69` or `"000069"` -> `"000069"` (CARLA frame ids are written `%06d`)."""

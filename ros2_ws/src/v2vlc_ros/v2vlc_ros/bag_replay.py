@@ -3,7 +3,7 @@
 One rclpy ``Context`` per vehicle domain (``rclpy.init(context=..., domain_id=D)``), each with its own
 node, so vehicle ``k``'s topics (``/cav_<k>/...``: lidar/points, pose, ground_truth) appear only in
 domain ``domains[i]`` of ``vehicles[i] == k``, published as the bag's CDR bytes (raw). Every domain
-also gets ``/tf`` (per frame, first: ``world -> cav_<k>_lidar`` of its vehicles' scan poses) and,
+also gets ``/tf`` (per frame, first: ``world -> cav_<k>_base_link -> cav_<k>_lidar`` of its vehicles' poses) and,
 latched, ``/tf_static``, from ``v2vlc_core.runtime.frames.ReplayTf``. The plan is
 ``v2vlc_core.runtime.replay``: frames (the bag's distinct ``log_time`` values; pose, ground truth,
 then the clouds), streamed one at a time, vehicles and domains, pacing, the re-stamped passes of

@@ -3,9 +3,10 @@
 
 Raw subscriptions; every message is handed as CDR bytes to ``v2vlc_core.viz.live.LiveView``
 (foxglove-sdk), which serves it on a channel of its topic with its ros2msg schema, on the scene's
-time base, and builds ``/tf`` (``world -> cav_<id>_lidar``) from the messages that carry a pose:
-the ego's VehicleMeta, and the CAVs' FeatureMaps of ``tf_topics`` (their ``sender_pose``; the
-features themselves are not served).
+time base, and builds ``/tf`` from the messages that carry a pose:
+the ego's VehicleMeta (``world -> cav_<id>_base_link -> cav_<id>_lidar``), and the CAVs' FeatureMaps
+of ``tf_topics`` (their ``sender_pose``, ``world -> cav_<id>_lidar``: only the LiDAR pose crosses
+the V2V link; the features themselves are not served).
 
 Parameters (``v2vlc_core.graph.params.FoxgloveParams``): ``port`` (8765; 0: any), ``host``,
 ``topics`` and ``tf_topics`` (``"/topic=pkg/msg/Type"``), ``wait_subscribed`` (``ready`` only once

@@ -12,7 +12,7 @@ and its scene bag line up; a message stamped off the replay's clock (the links' 
 diagnostics) or not at all is logged at the clock's time (``runtime.frames.SceneClock``); one
 that arrives before the first replayed message is held and logged at the first frame's stamp. ``/tf``
 and ``/tf_static`` (latched) of the domain are always recorded, as the replay publishes them (the
-``world -> cav_<id>_lidar`` transform of every scan), so every frame id in the bag resolves to world.
+``world -> cav_<id>_base_link -> cav_<id>_lidar`` transforms of every scan), so every frame id in the bag resolves to world.
 
 Parameters: ``out`` (the .mcap path), ``topics`` (``"/topic=pkg/msg/Type"`` entries),
 ``status_out`` (JSON status file: ``ready`` once every topic the replay does not publish
