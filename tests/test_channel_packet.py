@@ -110,10 +110,55 @@ def test_header_layout():
     frags = fragment(b"abcdefgh", 0xDEADBEEF, mtu=HEADER_SIZE + 5)
     assert len(frags) == 2 and HEADER_SIZE == 26
     magic, ver, flags, mid, idx, cnt, off, total, plen = struct.unpack_from("<2sBBIHHIIH", frags[1])
-    assert (magic, ver, flags, mid, idx, cnt, off, total, plen) == (b"VF", 1, 0, 0xDEADBEEF, 1, 2, 5, 8, 3)
+    # flags 1: FLAG_LAST, the final fragment sent
+    assert (magic, ver, flags, mid, idx, cnt, off, total, plen) == (b"VF", 1, 1, 0xDEADBEEF, 1, 2, 5, 8, 3)
     assert frags[1][HEADER_SIZE:] == b"fgh"
     f = parse_fragment(frags[0])
     assert (f.message_id, f.index, f.count, f.offset, f.total_length, f.payload) == (0xDEADBEEF, 0, 2, 0, 8, b"abcde")
+    assert not f.last and parse_fragment(frags[1]).last
+
+
+@pytest.mark.parametrize("envelope", [(0, 0), (1, 1), (12, 3), (5, 0), (0, 20), (200, 200)])
+def test_envelope_copies_order_and_reassembly(envelope):
+    msg, chunk = message(40, 1), 5   # 8 fragments of 5 bytes
+    frags = fragment(msg, 7, HEADER_SIZE + chunk, envelope, copies=2)
+    parsed = [parse_fragment(b) for b in frags]
+    order = [f.index for f in parsed]
+    head = {i for i in range(8) if i * chunk < envelope[0]}
+    tail = {i for i in range(8) if (i + 1) * chunk > 40 - envelope[1]} - head
+    # the tail's copies first, every fragment once in order, the head's copies last
+    assert order == sorted(tail) + list(range(8)) + sorted(head)
+    assert [f.last for f in parsed] == [False] * (len(order) - 1) + [True]
+    # one copy of every fragment is enough, whichever one arrived
+    for keep in (slice(None, len(tail) + 8), slice(len(tail), None)):
+        r = Reassembler()
+        for b in frags[keep]:
+            r.add(b)
+        got = r.pop(7)
+        assert got.complete and got.payload == msg
+    assert fragment(msg, 7, HEADER_SIZE + chunk, envelope, copies=1) == [
+        b for b in frags[len(tail):len(tail) + 8][:-1]] + [fragment(msg, 7, HEADER_SIZE + chunk)[-1]]
+    with pytest.raises(PacketError, match="copies"):
+        fragment(msg, 7, HEADER_SIZE + chunk, envelope, copies=3)
+
+
+def test_envelope_copies_make_a_message_lost_whole_rarely():
+    """A message whose envelope fragment is lost cannot be parsed: with a second copy that needs
+    both lost (~per^2 instead of ~per per envelope fragment), at 1-2 more datagrams of 63."""
+    from v2vlc_core.channel.link import PacketStream
+    from v2vlc_core.channel.spec import ChannelSpec
+
+    msg, envelope = message(73_856, 2), (128, 60)
+    lost_whole = {}
+    for copies in (1, 2):
+        stream = PacketStream(ChannelSpec(mode="packet", per=0.1, envelope_copies=copies), np.random.default_rng(5))
+        bad = 0
+        for i in range(400):
+            tx = stream.transmit(msg, i, envelope)
+            bad += any(s < envelope[0] or e > len(msg) - envelope[1] for s, e in tx.missing)
+            assert tx.n_fragments == 63 and tx.wire_bytes == sum(len(b) for b in fragment(msg, i, 1200, envelope, copies))
+        lost_whole[copies] = bad / 400
+    assert 0.14 < lost_whole[1] < 0.26 and lost_whole[2] < 0.05
 
 
 @pytest.mark.parametrize("size", [0, 1, 1174, 1175, 10_000])

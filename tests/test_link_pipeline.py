@@ -25,6 +25,7 @@ from v2vlc_core.link.pipeline import (
     key_to_sender_topic,
     link_stats,
     make_attachment,
+    message_envelope,
     parse_attachment,
     parse_topic_spec,
     topic_to_key,
@@ -229,6 +230,24 @@ def test_packet_partial_marks_missing_ranges_or_drops():
     pipe, out = _partial_run("drop")
     rx = pipe.rx_stats()["rx"]["1/cav_1/feature"]
     assert "partial" not in rx and all(d is None or deserialize(d, FEATURE_MAP).missing_ranges == [] for _, d in out)
+
+
+def test_message_envelope_is_what_surrounds_the_data():
+    m = feature(3)
+    payload = serialize(m)
+    head, tail = message_envelope(OPS, payload, FEATURE_MAP)
+    assert head == data_offset(m) and tail == len(TRAILER) and head + len(m.data) + tail == len(payload)
+    assert message_envelope(OPS, payload, FEATURE_MAP, m) == (head, tail)
+    assert message_envelope(OPS, payload, "std_msgs/msg/String") == (len(payload), 0)   # all envelope
+    assert message_envelope(OPS, payload[:-3], FEATURE_MAP) == (len(payload) - 3, 0)   # unparsable: as it is
+    # with the copies (the default) fewer messages lose their header at the same loss rate
+    lost = {}
+    for copies in (1, 2):
+        pipe = ReceivePipeline(params(mode="packet", per=0.2, mtu=126, seed=1, envelope_copies=copies), OPS)
+        for i in range(100):
+            pipe.process(KEY, serialize(feature(i)), att(i))
+        lost[copies] = pipe.rx_stats()["rx"]["1/cav_1/feature"].get("lost_header", 0)
+    assert lost[2] < lost[1] / 2
 
 
 def test_backlog_drop_counted():

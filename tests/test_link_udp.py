@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from test_link_pipeline import KEY, OPS, TOPIC, Clock, deserialize, feature, params, serialize
 
-from v2vlc_core.channel.packet import HEADER_SIZE, PacketError
+from v2vlc_core.channel.packet import HEADER_SIZE, PacketError, parse_fragment
 from v2vlc_core.link.pipeline import FEATURE_MAP, ReceivePipeline
 from v2vlc_core.link.udp import PREFIX, Collector, UdpReceiver, UdpSender, datagrams, parse_datagram
 
@@ -40,8 +40,38 @@ def test_complete_message_then_late_fragments_rejected():
         out += c.add(ds[i], now=0.0)
     assert len(out) == 1 and out[0].tx.complete and out[0].tx.payload == PAYLOAD
     assert (out[0].key, out[0].seq, out[0].t_send_ns, out[0].tx.n_fragments) == (KEY, 3, 9, len(ds))
-    assert c.add(ds[0], now=0.1) == [] and c.rejected["late"] == 1   # its message already went out
+    # its message already went out whole: a copy, redundant (not a straggler of a partial one)
+    assert c.add(ds[0], now=0.1) == [] and c.redundant == 1 and c.rejected["late"] == 0
     assert c.expire(5.0) == []
+
+
+def test_envelope_copies_stand_in_and_the_gap_ends_a_message_early():
+    """With copies=2 a lost envelope fragment is replaced by its copy; a message whose final
+    datagrams were lost goes out ``gap_s`` after its latest datagram, not at the deadline."""
+    env = (700, 300)
+    ds = datagrams(KEY, 0, 5, PAYLOAD, MTU, env, copies=2)
+    idx = [parse_fragment(parse_datagram(d)[3]).index for d in ds]
+    n_tail = idx.index(0)   # the tail's copies come first
+    count = max(idx) + 1
+    chunk = len(parse_fragment(parse_datagram(ds[n_tail])[3]).payload)
+    assert idx[n_tail:n_tail + count] == list(range(count))
+    assert idx[n_tail + count:] == [i for i in range(count) if i * chunk < env[0]]
+    assert idx[:n_tail] == [i for i in range(count) if (i + 1) * chunk > len(PAYLOAD) - env[1]]
+    c = Collector(deadline_s=10.0, gap_s=0.03)
+    out = []
+    for i, d in enumerate(ds):
+        if i != n_tail:   # the original of fragment 0 (the message's header) is lost
+            out += c.add(d, now=0.001 * i)
+    (r,) = out
+    assert r.tx.complete and r.tx.payload == PAYLOAD and r.tx.n_fragments == count
+    ds1 = datagrams(KEY, 1, 5, PAYLOAD, MTU, env, copies=2)
+    for i, d in enumerate(ds1[:-1]):
+        if i != n_tail + 5:   # a data fragment and the final datagram lost
+            assert c.add(d, now=1.0 + 0.001 * i) == []
+    t_latest = 1.0 + 0.001 * (len(ds1) - 2)
+    assert c.expire(t_latest + 0.02) == []
+    (r1,) = c.expire(t_latest + 0.031)
+    assert r1.seq == 1 and r1.tx.n_lost == 1 and len(r1.tx.missing) == 1
 
 
 def test_the_last_fragment_or_the_next_message_ends_a_message_without_waiting():
@@ -67,8 +97,8 @@ def test_lost_fragments_go_out_at_the_deadline_with_their_ranges():
     for i, d in enumerate(ds):
         if i not in lost:
             assert c.add(d, now=0.0) == []
-    c.add(ds[0], now=0.01)
-    assert c.rejected["duplicate"] == 1
+    c.add(ds[0], now=0.01)   # a repeat (as an envelope copy would be): stored once, no rejection
+    assert c.rejected["duplicate"] == 0 and c.streams[KEY][0].duplicates == 1
     assert c.expire(0.2) == []
     (r,) = c.expire(0.3)
     assert r.tx.n_lost == len(lost) and not r.tx.complete

@@ -246,5 +246,8 @@ def test_vehicles_as_hosts_over_a_lossy_radio(world):
     ego_link = res["links"][res["ego_id"]]
     rx = [d for name, d in ego_link["rx"].items() if name.endswith("/feature")]
     assert len(rx) == 2 and ego_link["udp"]["datagrams_in"] > 0
+    # only the envelope fragments (header, trailer) are sent twice: a few datagrams per message
+    sent = sum(d["fragments"] for d in rx)
+    assert sent < ego_link["udp"]["datagrams_in"] + sum(d["fragments_lost"] for d in rx) < 1.1 * sent
     assert sum(d.get("fragments_lost", 0) for d in rx) > 0 and sum(d.get("partial", 0) for d in rx) > 0
     assert any(len(fr["fused_ids"]) > 1 for fr in res["frames"])   # partial features are fused

@@ -34,6 +34,7 @@ from v2vlc_core.channel.packet import (
     Reassembler,
     TokenBucket,
     fragment,
+    parse_fragment,
 )
 from v2vlc_core.channel.spec import DRAW_P, LOSSY, ChannelSpec
 
@@ -70,14 +71,17 @@ class PacketStream:
 
     def __init__(self, cfg: ChannelSpec, rng: np.random.Generator):
         self.mtu = int(cfg.mtu)
+        self.copies = int(cfg.envelope_copies)
         self.model = loss_model(cfg, rng)
         # always "mark": the link decides itself whether a partial message is delivered
         self.reassembler = Reassembler(policy="mark")
 
-    def transmit(self, payload: bytes, message_id: int) -> Transmission:
-        """Send one serialized message through fragmentation, loss and reassembly."""
+    def transmit(self, payload: bytes, message_id: int, envelope: tuple[int, int] = (0, 0)) -> Transmission:
+        """Send one serialized message through fragmentation (its ``envelope``'s fragments sent
+        ``envelope_copies`` times: ``packet.fragment``), loss and reassembly. Every datagram sent
+        draws a loss and costs air time; ``n_lost`` counts the fragments that never arrived."""
         mid = int(message_id) & 0xFFFFFFFF
-        frags = fragment(payload, mid, self.mtu)
+        frags = fragment(payload, mid, self.mtu, envelope, self.copies)
         lost = self.model.lost(len(frags))
         for buf, gone in zip(frags, lost):
             if not gone:
@@ -86,8 +90,10 @@ class PacketStream:
         n = len(payload)
         wire = sum(len(b) for b in frags)
         if got is None:   # not one fragment arrived: the receiver never heard of the message
-            return Transmission(n, len(frags), len(frags), wire, None, [(0, n)] if n else [])
-        return Transmission(n, len(frags), int(lost.sum()), wire, got.payload, list(got.missing))
+            count = parse_fragment(frags[0]).count
+            return Transmission(n, count, count, wire, None, [(0, n)] if n else [])
+        return Transmission(n, got.n_fragments, got.n_fragments - got.n_received, wire, got.payload,
+                            list(got.missing))
 
 
 class LinkScheduler:

@@ -52,8 +52,9 @@ def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.
     """The link's packet channel offline, with its own code (``channel.link.PacketStream``:
     fragmentation, Bernoulli / Gilbert-Elliott fragment loss, reassembly): each CAV feature is
     encoded with ``codec``, sent as one message behind :data:`FEATURE_HEADER_BYTES` of header, and
-    decoded from what arrived; a message whose header bytes were lost is lost whole (the ego
-    cannot read it; the same for the trailer). Returns ``(received (A,C,H,W), share lost (A,), lost mask (A,C,H,W))``; the
+    decoded from what arrived; the header and trailer are its envelope (sent ``envelope_copies``
+    times, as the link sends them), and a message whose envelope bytes were lost is lost whole
+    (the ego cannot read it). Returns ``(received (A,C,H,W), share lost (A,), lost mask (A,C,H,W))``; the
     ego rows are untouched. ``codec`` must keep elements at fixed offsets (raw, fp16, int8).
     ``pers``: per agent a Bernoulli fragment loss probability instead of ``spec.per`` (training)."""
     import dataclasses
@@ -68,7 +69,8 @@ def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.
     for i, arr in _cav_rows(features, record_len):
         payload, params = encode_tensor(arr, codec)
         sp = spec if pers is None else dataclasses.replace(spec, per=float(pers[i]))
-        tx = PacketStream(sp, rng).transmit(bytes(FEATURE_HEADER_BYTES) + payload + bytes(FEATURE_TRAILER_BYTES), i)
+        tx = PacketStream(sp, rng).transmit(bytes(FEATURE_HEADER_BYTES) + payload + bytes(FEATURE_TRAILER_BYTES), i,
+                                            envelope=(FEATURE_HEADER_BYTES, FEATURE_TRAILER_BYTES))
         h, end = FEATURE_HEADER_BYTES, FEATURE_HEADER_BYTES + len(payload)
         if tx.payload is None or any(s < h or e > end for s, e in tx.missing):
             out[i], lost[i] = 0.0, True

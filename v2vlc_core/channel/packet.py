@@ -11,7 +11,7 @@ offset field        type  meaning
 ====== ============ ===== =========================================================
 0      magic        2s    ``b"VF"``
 2      version      u8    1
-3      flags        u8    0 (reserved)
+3      flags        u8    bit 0 ``FLAG_LAST``: the final fragment sent of the message; others 0
 4      message_id   u32   sender-chosen id of the message (e.g. a sequence number)
 8      index        u16   fragment index, 0 .. count-1
 10     count        u16   number of fragments of the message (>= 1)
@@ -22,6 +22,12 @@ offset field        type  meaning
 ====== ============ ===== =========================================================
 
 So one message is at most 65535 fragments and 4 GiB; a fragment is at most ``mtu`` bytes.
+
+Envelope copies: the bytes of a message that a receiver cannot do without (a FeatureMap's fields
+before and after its data: ids, shape, codec, pose, digests) are its envelope. With ``copies=2``
+the fragments holding envelope bytes are sent twice - the tail's copies first, the head's last,
+away from their originals so that one burst rarely takes both - so a message is lost whole only
+when both copies of one envelope fragment are lost; a lost data fragment only erases its bytes.
 """
 
 from __future__ import annotations
@@ -34,7 +40,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from v2vlc_core.channel.wire import CRC as _CRC
-from v2vlc_core.channel.wire import DEFAULT_MTU, HEADER_SIZE, MAGIC, MAX_FRAGMENTS, VERSION  # noqa: F401
+from v2vlc_core.channel.wire import (  # noqa: F401
+    DEFAULT_MTU,
+    FLAG_LAST,
+    HEADER_SIZE,
+    MAGIC,
+    MAX_FRAGMENTS,
+    VERSION,
+)
 from v2vlc_core.channel.wire import HEAD as _HEAD
 from v2vlc_core.errors import V2VLCError
 
@@ -59,13 +72,35 @@ class Fragment:
     offset: int
     total_length: int
     payload: bytes
+    flags: int = 0
+
+    @property
+    def last(self) -> bool:
+        """The final fragment its sender sends of the message (:data:`FLAG_LAST`)."""
+        return bool(self.flags & FLAG_LAST)
 
 
-def fragment(message: bytes, message_id: int, mtu: int = DEFAULT_MTU) -> list[bytes]:
-    """Cut a serialized message into fragments of at most ``mtu`` bytes (header included).
+def envelope_indices(count: int, chunk: int, total: int, envelope: tuple[int, int]) -> tuple[list, list]:
+    """(head, tail): the indices of the fragments (``chunk`` payload bytes each) that hold the
+    first ``envelope[0]`` / the last ``envelope[1]`` bytes of a ``total``-byte message."""
+    head_bytes, tail_bytes = (max(0, int(v)) for v in envelope)
+    head = list(range(min(count, math.ceil(min(head_bytes, total) / chunk)))) if head_bytes else []
+    tail = list(range(max(0, (total - tail_bytes) // chunk), count)) if tail_bytes else []
+    if total == 0 and (head_bytes or tail_bytes):
+        head = [0]
+    return head, [i for i in tail if i not in head]
 
-    An empty message gives one fragment with no payload. Raises :class:`PacketError` when
-    ``mtu`` leaves no room for payload, or the message needs more than 65535 fragments.
+
+def fragment(message: bytes, message_id: int, mtu: int = DEFAULT_MTU, envelope: tuple[int, int] = (0, 0),
+             copies: int = 1) -> list[bytes]:
+    """Cut a serialized message into fragments of at most ``mtu`` bytes (header included), in
+    send order; the last one carries :data:`FLAG_LAST`.
+
+    With ``copies=2`` the fragments of the message's ``envelope`` (its first ``envelope[0]`` and
+    last ``envelope[1]`` bytes, see the module doc) are sent a second time: the tail's copies
+    before the message, the head's after it. An empty message gives one fragment with no
+    payload. Raises :class:`PacketError` when ``mtu`` leaves no room for payload, the message
+    needs more than 65535 fragments, or ``copies`` is not 1 or 2.
     """
     message = bytes(message)
     if not isinstance(mtu, (int, np.integer)) or mtu <= HEADER_SIZE:
@@ -80,11 +115,18 @@ def fragment(message: bytes, message_id: int, mtu: int = DEFAULT_MTU) -> list[by
     if count > MAX_FRAGMENTS:
         raise PacketError(f"packet: {total} bytes at mtu {mtu} need {count} fragments (max {MAX_FRAGMENTS})",
                           "too_large")
+    if copies not in (1, 2):
+        raise PacketError(f"packet: copies must be 1 or 2, got {copies!r}", "bad_param")
+    order = list(range(count))
+    if copies == 2:
+        head, tail = envelope_indices(count, chunk, total, envelope)
+        order = tail + order + head
     out = []
-    for i in range(count):
+    for n, i in enumerate(order):
         off = i * chunk
         body = message[off:off + chunk]
-        head = _HEAD.pack(MAGIC, VERSION, 0, int(message_id), i, count, off, total, len(body))
+        flags = FLAG_LAST if n == len(order) - 1 else 0
+        head = _HEAD.pack(MAGIC, VERSION, flags, int(message_id), i, count, off, total, len(body))
         out.append(head + _CRC.pack(zlib.crc32(body, zlib.crc32(head))) + body)
     return out
 
@@ -96,7 +138,7 @@ def parse_fragment(buf: bytes) -> Fragment:
     buf = bytes(buf)
     if len(buf) < HEADER_SIZE:
         raise PacketError(f"packet: fragment of {len(buf)} bytes is shorter than the header", "short")
-    magic, version, _flags, mid, index, count, off, total, plen = _HEAD.unpack_from(buf, 0)
+    magic, version, flags, mid, index, count, off, total, plen = _HEAD.unpack_from(buf, 0)
     if magic != MAGIC:
         raise PacketError(f"packet: bad magic {magic!r}", "bad_magic")
     if version != VERSION:
@@ -112,7 +154,7 @@ def parse_fragment(buf: bytes) -> Fragment:
         raise PacketError(f"packet: fragment index {index} of count {count}", "bad_index")
     if off + plen > total:
         raise PacketError(f"packet: bytes [{off}, {off + plen}) beyond message length {total}", "bad_range")
-    return Fragment(mid, index, count, off, total, body)
+    return Fragment(mid, index, count, off, total, body, flags)
 
 
 # --------------------------------------------------------------------------- reassembly

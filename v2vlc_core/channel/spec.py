@@ -8,8 +8,9 @@ Modes:
 * ``lossy`` / ``ch_lossy`` - the paper's corruption of the shared feature (``corruption``):
   every element, or ``floor(p*C)`` whole channels, replaced by uniform noise over
   ``value_range``. Offline on the model's non-ego features, on the link on the decoded tensor.
-* ``packet``   - the link only: the serialized message is cut into ``mtu``-byte fragments lost
-  per ``loss_model`` and reassembled (``packet``, ``link``).
+* ``packet``   - the serialized message is cut into ``mtu``-byte fragments lost per
+  ``loss_model`` and reassembled (``packet``, ``link``); ``envelope_copies: 2`` sends the
+  fragments of its envelope (what a receiver cannot parse it without) twice.
 
 p: a loss probability in [0, 1] or :data:`DRAW_P` (None), which draws p ~ U[0, 1] per CAV
 feature (offline) or per message (link) - the paper's test. Scenario files, ``--channel`` and the
@@ -128,6 +129,7 @@ class ChannelSpec:
     ge_h: float = 0.0                    # P(fragment survives | bad)
     mtu: int = DEFAULT_MTU               # bytes per fragment, the core's header included
     partial: str = "deliver"             # "deliver" (missing_ranges marked) | "drop"
+    envelope_copies: int = 2             # 1 | 2: the fragments of a message's envelope sent twice
     # timing
     delay_ms: float = 0.0
     bandwidth_mbps: float = 0.0          # 0 = unlimited
@@ -150,6 +152,8 @@ class ChannelSpec:
             raise ChannelConfigError(f"{where}.loss_model must be one of {LOSS_MODELS}, got {self.loss_model!r}")
         if self.partial not in PARTIAL_OPTIONS:
             raise ChannelConfigError(f"{where}.partial must be one of {PARTIAL_OPTIONS}, got {self.partial!r}")
+        if self.envelope_copies not in (1, 2):
+            raise ChannelConfigError(f"{where}.envelope_copies must be 1 or 2, got {self.envelope_copies!r}")
         if not HEADER_SIZE < self.mtu <= MTU_MAX:
             raise ChannelConfigError(f"{where}.mtu must be in ({HEADER_SIZE}, {MTU_MAX}] bytes (fragment "
                                      f"header included), got {self.mtu}")

@@ -167,6 +167,7 @@ class LinkParams:
     udp_listen: str = ""               # "ADDRESS:PORT": channel topics arrive as datagrams (radio path)
     udp_send: tuple[str, ...] = ()     # "ADDRESS:PORT"s the forwarded channel topics go to as datagrams
     udp_deadline_s: float = 0.25       # a datagram message goes out this long after its first fragment
+    udp_gap_s: float = 0.03            # ... or once no fragment of it came for this long (the rest was lost)
     #: the channel model on the receiving side, the link's parameter names (``channel`` = mode);
     #: empty: the link's own defaults (ideal). See :func:`channel_parameters`.
     channel: Mapping = field(default_factory=dict, metadata={FLATTEN: True})

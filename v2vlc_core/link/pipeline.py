@@ -112,6 +112,7 @@ class LinkConfig:
     udp_listen: str             # "ADDRESS:PORT": receive channel topics as datagrams here ("" = no)
     udp_send: tuple             # "ADDRESS:PORT"s: send forwarded channel topics as datagrams there
     udp_deadline_s: float       # a datagram message goes out this long after its first fragment
+    udp_gap_s: float            # ... or this long after its latest one (the rest was lost)
 
     @classmethod
     def from_values(cls, vehicle_id, values: dict, channel: dict) -> LinkConfig:
@@ -135,14 +136,15 @@ class LinkConfig:
                 parse_endpoint(e)
             except ValueError as exc:
                 raise ChannelConfigError(f"udp_listen / udp_send: {exc}") from None
-        if not float(v["udp_deadline_s"]) > 0:
-            raise ChannelConfigError(f"udp_deadline_s must be > 0, got {v['udp_deadline_s']}")
+        for name in ("udp_deadline_s", "udp_gap_s"):
+            if not float(v[name]) > 0:
+                raise ChannelConfigError(f"{name} must be > 0, got {v[name]}")
         return cls(vid, str(v["key_prefix"]).strip("/"),
                    tuple(parse_topic_spec(s) for s in v["forward"] if s), tuple(receive),
                    tuple(e for e in v["listen"] if e), tuple(e for e in v["connect"] if e),
                    frozenset(t for t in v["channel_types"] if t), ChannelSpec.from_values(channel),
                    float(v["diag_period"]), str(v["stats_out"]), int(v["queue_size"]),
-                   str(v["udp_listen"]), udp_send, float(v["udp_deadline_s"]))
+                   str(v["udp_listen"]), udp_send, float(v["udp_deadline_s"]), float(v["udp_gap_s"]))
 
 
 @dataclass
@@ -154,6 +156,21 @@ class MessageOps:
     data_offset: Callable[[Any], int]            # byte offset of msg.data[0] in serialize(msg)
     decode_feature: Callable[[Any], np.ndarray]  # FeatureMap -> (C, H, W)
     encode_feature: Callable[[Any, np.ndarray], None]
+
+
+def message_envelope(ops: MessageOps, payload: bytes, type_name: str, msg=None) -> tuple[int, int]:
+    """(head, tail): the bytes of a serialized message before and after its feature data - what a
+    receiver cannot parse it without (``packet.fragment`` sends them ``envelope_copies`` times).
+    A FeatureMap's fields around ``data``; any other message (or one that does not parse) is all
+    envelope. ``msg``: the payload already deserialized."""
+    if type_name == FEATURE_MAP:
+        try:
+            msg = ops.deserialize(payload, type_name) if msg is None else msg
+            off = ops.data_offset(msg)
+        except Exception:  # noqa: BLE001 - a message that does not parse is sent as it is
+            return len(payload), 0
+        return off, len(payload) - off - len(msg.data)
+    return len(payload), 0
 
 
 class Stream:
@@ -325,7 +342,7 @@ class ReceivePipeline:
             self.ops.encode_feature(msg, corrupt_feature(self.ops.decode_feature(msg), self.cfg, msg.sender_id,
                                                          st.sec, st.nanosec))
             return self.ops.serialize(msg), len(payload)
-        tx = stream.packet.transmit(payload, seq)
+        tx = stream.packet.transmit(payload, seq, message_envelope(self.ops, payload, type_name, msg))
         self._count(stream, fragments=tx.n_fragments, fragments_lost=tx.n_lost)
         if tx.complete:
             return payload, tx.wire_bytes

@@ -8,11 +8,13 @@ Zenoh's UDP transport.
 
 Datagram layout (little-endian): ``"VL"``, version u8, key length u8, seq u64, send time u64 (ns,
 sender's wall clock), the key (``<prefix>/<sender>/<topic>`` as the Zenoh keys, UTF-8), then one
-fragment (its own header and crc32). The receiver (:class:`Collector`) hands a message out once all
-its fragments are in, once its last fragment or the sender's next message arrives, or
-``deadline_s`` after its first fragment - with the missing byte ranges
-(:class:`~v2vlc_core.channel.link.Transmission`), and bounds what it holds: streams, messages per
-stream, message size, bytes held together.
+fragment (its own header and crc32; the fragments of the message's envelope sent twice with
+``copies=2``, ``channel.packet.fragment``). The receiver (:class:`Collector`) hands a message out
+once all its fragments are in, once the final datagram its sender sent of it (``FLAG_LAST``) or
+the sender's next message arrives, once no datagram of it came for ``gap_s`` (a sender sends a
+message's datagrams back to back: the rest was lost), or ``deadline_s`` after its first fragment -
+with the missing byte ranges (:class:`~v2vlc_core.channel.link.Transmission`), and bounds what it
+holds: streams, messages per stream, message size, bytes held together.
 """
 
 from __future__ import annotations
@@ -43,13 +45,15 @@ class Received:
     tx: Transmission
 
 
-def datagrams(key: str, seq: int, t_send_ns: int, payload: bytes, mtu: int) -> list[bytes]:
-    """The datagrams of one message, each at most ``mtu`` bytes."""
+def datagrams(key: str, seq: int, t_send_ns: int, payload: bytes, mtu: int, envelope: tuple[int, int] = (0, 0),
+              copies: int = 1) -> list[bytes]:
+    """The datagrams of one message in send order, each at most ``mtu`` bytes (``envelope`` and
+    ``copies``: ``channel.packet.fragment``)."""
     k = key.encode()
     if len(k) > MAX_KEY_BYTES:
         raise PacketError(f"udp: key of {len(k)} bytes (max {MAX_KEY_BYTES})", "bad_key")
     head = PREFIX.pack(MAGIC, VERSION, len(k), int(seq), int(t_send_ns)) + k
-    return [head + f for f in fragment(payload, int(seq) & 0xFFFFFFFF, mtu - len(head))]
+    return [head + f for f in fragment(payload, int(seq) & 0xFFFFFFFF, mtu - len(head), envelope, copies)]
 
 
 def parse_datagram(buf: bytes) -> tuple[str, int, int, bytes]:
@@ -72,6 +76,7 @@ def parse_datagram(buf: bytes) -> tuple[str, int, int, bytes]:
 class _Pending:
     def __init__(self, seq: int, t_send: int, first: float, mtu_hint: int, size: int):
         self.seq, self.t_send, self.first, self.mtu_hint, self.size = seq, t_send, first, mtu_hint, size
+        self.latest = first   # when its latest datagram came
         self.wire = 0
 
 
@@ -79,7 +84,7 @@ class Collector:
     """Reassembles the messages of every stream (one key) from datagrams in any order.
 
     ``add(datagram, now)`` returns the messages it completed; ``expire(now)`` those whose
-    ``deadline_s`` passed (with their missing ranges). At most ``max_streams`` keys and
+    ``deadline_s`` passed or that got no datagram for ``gap_s`` (with their missing ranges). At most ``max_streams`` keys and
     ``max_pending`` messages per key are held (the oldest goes out early; a new key takes the
     place of the longest-idle key with nothing pending, so junk keys cannot lock a sender out),
     messages of at most
@@ -89,13 +94,17 @@ class Collector:
     """
 
     def __init__(self, deadline_s: float = 0.25, max_streams: int = 64, max_pending: int = 4,
-                 max_message_bytes: int = 16 * 1024 * 1024, max_held_bytes: int = 64 * 1024 * 1024):
+                 max_message_bytes: int = 16 * 1024 * 1024, max_held_bytes: int = 64 * 1024 * 1024,
+                 gap_s: float | None = None):
         self.deadline_s = float(deadline_s)
+        self.gap_s = self.deadline_s if gap_s is None else float(gap_s)
         self.max_streams, self.max_pending = int(max_streams), int(max_pending)
         self.max_message_bytes, self.max_held_bytes = int(max_message_bytes), int(max_held_bytes)
         self.streams: dict[str, tuple[Reassembler, dict[int, _Pending]]] = {}
         self.handed_out: dict[str, int] = {}   # per key: the highest seq handed out
         self.last_seen: dict[str, float] = {}  # per key: when its last datagram came
+        self.completed: dict[str, int] = {}   # per key: the latest seq handed out complete
+        self.redundant = 0   # envelope copies that came after their message went out complete
         self.evicted = 0   # idle streams forgotten to make room for a new key
         self.held = 0   # declared bytes of the pending messages
         self.rejected: Counter = Counter()
@@ -121,13 +130,20 @@ class Collector:
             self.rejected["inconsistent"] += 1
             return []
         if mid not in pending and seq <= self.handed_out.get(key, -1):
-            self.rejected["late"] += 1   # its message already went out (complete, or at its deadline)
+            if seq == self.completed.get(key):   # an envelope copy of a message that went out whole
+                self.redundant += 1
+            else:
+                self.rejected["late"] += 1   # its message already went out (incomplete)
             return []
         if mid not in pending and f.total_length <= self.max_message_bytes \
                 and self.held + f.total_length > self.max_held_bytes:
             self.rejected["over_budget"] += 1
             return []
         reason = reasm.store(f)
+        if reason == "duplicate" and mid in pending:   # an envelope copy: expected, and may end it
+            p = pending[mid]
+            p.wire, p.latest = p.wire + len(buf), now
+            return [self._pop(key, mid)] if f.last else []
         if reason is not None:
             self.rejected[reason] += 1
             return []
@@ -141,10 +157,11 @@ class Collector:
             self.held += f.total_length
             while len(pending) > self.max_pending:   # a flood of new ids: the oldest goes out now
                 out.append(self._pop(key, min(pending, key=lambda m: pending[m].first)))
-        p.wire += len(buf)
-        # complete, or its last fragment is in (one path keeps a sender's datagrams in order:
-        # what is still missing was lost, and a straggler would be counted late)
-        if reasm.missing_ranges(mid) == [] or f.index == f.count - 1:
+        p.wire, p.latest = p.wire + len(buf), now
+        # complete, or the final datagram sent of it is in (one path keeps a sender's datagrams
+        # in order: what is still missing was lost, and a straggler would be counted late); an
+        # envelope copy that completes it is then counted as a duplicate of nothing
+        if reasm.missing_ranges(mid) == [] or f.last:
             out.append(self._pop(key, mid))
         return out
 
@@ -156,14 +173,15 @@ class Collector:
         key = min(idle, key=lambda k: self.last_seen.get(k, 0.0))
         del self.streams[key]
         self.handed_out.pop(key, None)
+        self.completed.pop(key, None)
         self.last_seen.pop(key, None)
         self.evicted += 1
         return True
 
     def expire(self, now: float) -> list[Received]:
-        """The messages whose deadline has passed, incomplete."""
+        """The messages whose deadline has passed, or whose datagrams stopped ``gap_s`` ago, incomplete."""
         due = [(key, mid) for key, (_, pending) in self.streams.items()
-               for mid, p in pending.items() if now - p.first >= self.deadline_s]
+               for mid, p in pending.items() if now - p.first >= self.deadline_s or now - p.latest >= self.gap_s]
         return [self._pop(key, mid) for key, mid in due]
 
     def _pop(self, key: str, mid: int) -> Received:
@@ -173,6 +191,8 @@ class Collector:
         self.held -= p.size
         self.handed_out[key] = max(self.handed_out.get(key, -1), p.seq)
         lost = got.n_fragments - got.n_received
+        if not lost:
+            self.completed[key] = p.seq
         return Received(key, p.seq, p.t_send, Transmission(len(got.payload), got.n_fragments, lost,
                                                            p.wire + lost * p.mtu_hint, got.payload,
                                                            list(got.missing)))
@@ -190,17 +210,18 @@ class UdpSender:
     """Sends each message's datagrams to every destination (best effort: a full socket buffer
     or an unreachable peer drops datagrams, counted in ``send_errors``)."""
 
-    def __init__(self, destinations, mtu: int):
+    def __init__(self, destinations, mtu: int, copies: int = 1):
         self.destinations = [parse_endpoint(d) for d in destinations]
-        self.mtu = int(mtu)
+        self.mtu, self.copies = int(mtu), int(copies)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
         self.send_errors = 0
 
-    def send(self, key: str, seq: int, t_send_ns: int, payload: bytes) -> int:
-        """Send one message; returns the bytes put on the wire."""
+    def send(self, key: str, seq: int, t_send_ns: int, payload: bytes, envelope: tuple[int, int] = (0, 0)) -> int:
+        """Send one message (its ``envelope``'s fragments ``copies`` times); returns the bytes put
+        on the wire."""
         wire = 0
-        for d in datagrams(key, seq, t_send_ns, payload, self.mtu):
+        for d in datagrams(key, seq, t_send_ns, payload, self.mtu, envelope, self.copies):
             for dest in self.destinations:
                 try:
                     self.sock.sendto(d, dest)
@@ -218,8 +239,8 @@ class UdpReceiver:
     hands out goes to ``on_message(received, t_recv_ns)``."""
 
     def __init__(self, endpoint: str, on_message: Callable[[Received, int], None], deadline_s: float = 0.25,
-                 poll_s: float = 0.01):
-        self.collector = Collector(deadline_s)
+                 poll_s: float = 0.005, gap_s: float | None = None):
+        self.collector = Collector(deadline_s, gap_s=gap_s)
         self.on_message, self.poll_s = on_message, float(poll_s)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)

@@ -45,7 +45,8 @@ class ZenohBridge:
     def __init__(self, node, params: LinkConfig, send: SendCounters, message_class: Callable[[str], type],
                  on_sample: Callable[[tuple], None], on_bad_sample: Callable[[], None], datagrams=None):
         self.node, self.params, self.send = node, params, send
-        # the radio path (link.udp.UdpSender): channel topics go out as best-effort datagrams
+        # the radio path: ``datagrams(key, seq, t_ns, cdr, type_name)`` sends a channel topic's
+        # message as best-effort datagrams (link.udp.UdpSender)
         self.datagrams = datagrams
         self.message_class = message_class
         self.on_sample, self.on_bad_sample = on_sample, on_bad_sample
@@ -93,7 +94,7 @@ class ZenohBridge:
         seq, t_ns = self.send.next_seq(topic), time.time_ns()
         if self.datagrams is not None and type_name in self.params.channel_types:
             key = topic_to_key(self.params.key_prefix, self.params.vehicle_id, topic)
-            self.datagrams.send(key, seq, t_ns, data)
+            self.datagrams(key, seq, t_ns, data, type_name)
         else:
             self.z_pubs[topic].put(data, attachment=make_attachment(type_name, seq, t_ns, self.params.vehicle_id))
         self.send.count(topic, len(data))

@@ -48,6 +48,7 @@ from v2vlc_core.link.pipeline import (
     SendCounters,
     diagnostic_summary,
     link_stats,
+    message_envelope,
 )
 from v2vlc_core.link.udp import UdpReceiver, UdpSender
 from v2vlc_core.runtime.status import StatusFile
@@ -98,16 +99,23 @@ class V2VLink(Node):
         self.stats_file = StatusFile(p.stats_out)
         self.started = time.monotonic()
         self.closed = False
+        # the received types, and the forwarded channel types (the sender parses its own messages
+        # to find their envelope: link.pipeline.message_envelope)
         self.types = {tn: get_message_class(tn) for _, tn in p.receive}
+        self.types.update({tn: get_message_class(tn) for tn in p.channel_types if tn not in self.types})
         ops = MessageOps(lambda payload, tn: deserialize_message(payload, self.types[tn]), serialize_message,
                          data_offset, decode_feature, encode_feature)
         self.pipeline = ReceivePipeline(p, ops)
         self.send = SendCounters()
         self.worker = ReceiveWorker(self.pipeline, self._deliver, self._on_error, p.queue_size)
-        self.udp_out = UdpSender(p.udp_send, p.channel.mtu) if p.udp_send else None
+        self.udp_out = UdpSender(p.udp_send, p.channel.mtu, p.channel.envelope_copies) if p.udp_send else None
+        send_datagrams = None if self.udp_out is None else (
+            lambda key, seq, t_ns, data, type_name: self.udp_out.send(
+                key, seq, t_ns, data, message_envelope(ops, data, type_name)))
         self.bridge = ZenohBridge(self, p, self.send, get_message_class, self.worker.offer,
-                                  lambda: self.pipeline.reject("callback_error"), self.udp_out)
-        self.udp_in = UdpReceiver(p.udp_listen, self._on_datagram_message, p.udp_deadline_s) if p.udp_listen else None
+                                  lambda: self.pipeline.reject("callback_error"), send_datagrams)
+        self.udp_in = (UdpReceiver(p.udp_listen, self._on_datagram_message, p.udp_deadline_s, gap_s=p.udp_gap_s)
+                       if p.udp_listen else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.diag_timer = self.create_timer(p.diag_period, self._publish_diagnostics)
         self.worker.start()
@@ -135,6 +143,7 @@ class V2VLink(Node):
         if self.udp_in is not None or self.udp_out is not None:
             udp = {"datagrams_in": self.udp_in.datagrams if self.udp_in else 0,
                    "rejected": dict(self.udp_in.collector.rejected) if self.udp_in else {},
+                   "redundant_copies": self.udp_in.collector.redundant if self.udp_in else 0,
                    "send_errors": self.udp_out.send_errors if self.udp_out else 0}
         return link_stats(self.params.vehicle_id, self.params.channel.mode,
                           0 if self.closed else self.bridge.peers(), time.monotonic() - self.started,
