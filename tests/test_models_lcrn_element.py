@@ -177,8 +177,8 @@ def test_cavs_judged_almost_all_lost_are_not_fused_offline_or_live():
     clean[2] += 50.0  # CAV 2 looks all lost to the repair below
     real = model.lcrn.repair_parts
 
-    def judged(x):  # the real repair, with kept = 0.01 for a map whose mean is huge
-        parts = real(x)
+    def judged(x, erased=None):  # the real repair, with kept = 0.01 for a map whose mean is huge
+        parts = real(x, erased)
         lost = (x.mean(dim=(1, 2, 3)) > 20.0).view(-1, 1, 1, 1)
         kept = torch.where(lost, torch.full_like(parts["kept"], 0.01), parts["kept"])
         return parts | {"kept": kept, "log_scale": -torch.log(kept.mean(1, keepdim=True))}
@@ -224,3 +224,62 @@ def test_init_from_copies_every_matching_tensor(tmp_path):
     assert all(torch.equal(after[k], before[k]) for k in after if k.startswith("lcrn."))  # new: own init
     with pytest.raises(ConfigError, match="no checkpoint"):
         init_weights_from(target, tmp_path / "missing.pt")
+
+
+def test_known_erasures_are_lost_for_sure():
+    """With the receiver's erasures the element-aware LCRN calls them lost (kept ~0) in every
+    stage and rebuilds them; an empty mask changes nothing; the BCE of a known erasure is ~0."""
+    net = _build(0, 6, kernel_size=3, base_channels=4, levels=2, stages=2)
+    x = _clean(2, 6, 8, 8, seed=2) * 3
+    erased = torch.rand(x.shape, generator=torch.Generator().manual_seed(3)) < 0.3
+    received = x.masked_fill(erased, 0.0)   # what the packet channel delivers: lost bytes are 0
+    with torch.no_grad():
+        known = net.repair_parts(received, erased)
+        guessed = net.repair_parts(received)
+        empty = net.repair_parts(received, torch.zeros_like(erased))
+    assert (known["kept"][erased] < 1e-6).all()
+    assert not torch.allclose(known["repaired"], guessed["repaired"])
+    for key in ("repaired", "kept", "log_scale"):
+        assert torch.equal(empty[key], guessed[key])
+    for logits in known["lost_logits_stages"]:
+        assert lost_mask_bce(logits[erased], erased[erased]) < 1e-6
+    repaired, log_scale = net(received, erased)
+    assert torch.equal(repaired, known["repaired"]) and torch.equal(log_scale, known["log_scale"])
+
+
+def test_known_erasures_reach_the_repair_offline_and_live_only_with_the_option():
+    from runtime_util import fuse_frame
+
+    from v2vlc_core.channel.spec import ChannelSpec
+    from v2vlc_core.runtime.ego import EgoProcessor
+
+    for name, uses_mask in (("cpu_v2vam_elcrn_known", True), ("cpu_v2vam_elcrn", False)):
+        model, cfg = tiny_model(name)
+        assert cfg.lcrn.known_erasures == uses_mask
+        c, h, w = cfg.feature_shape
+        clean = _clean(3, c, h, w, seed=8)
+        spec = ChannelSpec(mode="packet", per=0.3, mtu=400)
+        with torch.no_grad():
+            out = model.forward_features(clean, torch.tensor([3]),
+                                         channel_step(cfg, "packet", generator=torch.Generator().manual_seed(1),
+                                                      packet=spec))
+            erased = out["erased"]
+            assert torch.equal(erased, out["lost_mask"]) and erased[1:].any() and not erased[0].any()
+            blind = model.fuse(out["received"], out["record_len"])[0]
+            told = model.fuse(out["received"], out["record_len"], erased)[0]
+            live = fuse_frame(EgoProcessor(model, cfg), out["received"][:1],
+                              [("3", out["received"][1], ~erased[1]), ("7", out["received"][2], ~erased[2])])
+        assert torch.allclose(blind, told) != uses_mask
+        torch.testing.assert_close(model.head(told)[0], out["cls"])   # forward_features passes the mask
+        torch.testing.assert_close(torch.as_tensor(live.scores), torch.as_tensor(model.decode(out)[0][1]))
+
+
+def test_known_erasures_need_the_element_design():
+    import pytest
+
+    from v2vlc_core.errors import ConfigError
+
+    raw = load_config("cpu_v2vam_lcrn").to_dict()
+    raw["lcrn"]["known_erasures"] = True
+    with pytest.raises(ConfigError, match="known_erasures"):
+        config_from_dict(raw, where="test")

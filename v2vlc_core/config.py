@@ -177,11 +177,17 @@ class LCRNConfig:
     # "element": ours - a per-element lost/kept prediction, kept elements pass, lost ones are
     # filled from kept neighbours (models/lcrn.py)
     design: str = "kernel"
+    # the element-aware LCRN also takes the receiver's KNOWN erasures (the packet channel's missing
+    # ranges, decoded to elements): they are lost for sure (kept = 0), whatever the values say;
+    # under Lossy the receiver knows none, so nothing changes there
+    known_erasures: bool = False
 
     def validate(self, where):
         _check(self.kernel_size >= 1 and self.kernel_size % 2 == 1, where, "kernel_size", "must be odd")
         _check(self.base_channels >= 1, where, "base_channels", "must be >= 1")
         _check(self.design in LCRN_DESIGNS, where, "design", f"must be one of {LCRN_DESIGNS}")
+        _check(not self.known_erasures or self.design == "element", where, "known_erasures",
+               "needs design: element (the kernel LCRN has no per-element kept mask)")
 
 
 @dataclass

@@ -103,7 +103,8 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
             per CAV feature, ``ideal_share`` of them intact, fragments of ``channel.mtu`` bytes.
     Returns:
         ``step(clean (A, C, H, W), record_len (B,)) -> {"received", "p_used", "lost_mask"}``
-        (``corrupt_shared``'s three results under those names).
+        (``corrupt_shared``'s three results under those names); the packet mode adds
+        ``"erased"``, the lost mask as the receiver knows it (under Lossy it knows nothing).
     """
     vr = cfg.channel.value_range
     value_range = vr if vr == "auto" else tuple(vr)
@@ -119,7 +120,8 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
                     pers = pers.masked_fill(torch.rand(clean.shape[0], generator=generator) < ideal_share, 0.0)
             received, share, lost = packet_loss(clean, record_len, spec, np.random.default_rng(seed), codec,
                                                 None if pers is None else pers.tolist())
-            return {"received": received, "p_used": share, "lost_mask": lost}
+            # the receiver knows which bytes never arrived (missing_ranges): its erasures
+            return {"received": received, "p_used": share, "lost_mask": lost, "erased": lost}
         sent = codec_round_trip(clean, record_len, codec)
         received, p_used, lost = corrupt_shared(sent, record_len, mode, p=p, value_range=value_range,
                                                 generator=generator, ideal_share=ideal_share)

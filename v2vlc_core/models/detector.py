@@ -99,8 +99,9 @@ class CooperativeDetector(nn.Module):
         # standard one, so the channel's noise draws and the codec see the same layout everywhere
         return self.shrink(self.backbone(bev)).contiguous()
 
-    def fuse(self, features: torch.Tensor, record_len: torch.Tensor):
-        """(A, C, H, W) received features -> (fused (B, C, H, W), aux).
+    def fuse(self, features: torch.Tensor, record_len: torch.Tensor, erased: torch.Tensor | None = None):
+        """(A, C, H, W) received features -> (fused (B, C, H, W), aux). ``erased`` (A, C, H, W)
+        bool: the elements the receiver knows were lost (:meth:`repair`).
 
         aux: ``repaired`` (N_cav, C, H, W) and ``log_scale`` (N_cav, 1, H, W) or None when LCRN
         is on (``uncertainty`` is the same log-scale, the contract's name), else empty.
@@ -110,7 +111,7 @@ class CooperativeDetector(nn.Module):
         uncertainty = None
         if self.lcrn is not None:
             cav = torch.nonzero(non_ego_mask(record_len)).reshape(-1)
-            aux = self.repair_parts(features[cav])
+            aux = self.repair_parts(features[cav], None if erased is None else erased[cav])
             features = features.index_copy(0, cav, aux["repaired"])
             aux["uncertainty"] = aux["log_scale"]
             uncertainty = self.fusion_uncertainty(aux["log_scale"])
@@ -140,19 +141,26 @@ class CooperativeDetector(nn.Module):
         record_len = torch.bincount(sample_index(record_len)[keep], minlength=record_len.numel())
         return features[keep], record_len, (None if uncertainty is None else uncertainty[keep_cav])
 
-    def repair(self, cav_features: torch.Tensor):
+    def known_erasures(self, erased: torch.Tensor | None) -> torch.Tensor | None:
+        """What the LCRN is told of the receiver's known erasures (N, C, H, W): ``erased`` with
+        ``lcrn.known_erasures`` on, else None (the rule in one place: offline and the runtime)."""
+        return erased if self.cfg.lcrn.known_erasures and erased is not None else None
+
+    def repair(self, cav_features: torch.Tensor, erased: torch.Tensor | None = None):
         """LCRN repair of received CAV features (N, C, H, W) -> (repaired, log-scale (N, 1, H, W)
-        or None); without LCRN the features as they are and None."""
+        or None); without LCRN the features as they are and None. ``erased`` (N, C, H, W) bool:
+        the elements whose bytes never arrived (used with ``lcrn.known_erasures``)."""
         if self.lcrn is None:
             return cav_features, None
-        return self.lcrn(cav_features)
+        known = self.known_erasures(erased)   # None unless the element-aware LCRN takes them
+        return self.lcrn(cav_features) if known is None else self.lcrn(cav_features, known)
 
-    def repair_parts(self, cav_features: torch.Tensor) -> dict:
+    def repair_parts(self, cav_features: torch.Tensor, erased: torch.Tensor | None = None) -> dict:
         """LCRN outputs of received CAV features: ``repaired``, ``log_scale`` and, for the
         element-aware LCRN with CAVs present, ``lost_logits`` and ``kept`` (see models/repair/lcrn.py)."""
         if isinstance(self.lcrn, ElementLCRN) and cav_features.shape[0] > 0:
-            return self.lcrn.repair_parts(cav_features)
-        repaired, log_scale = self.repair(cav_features)
+            return self.lcrn.repair_parts(cav_features, self.known_erasures(erased))
+        repaired, log_scale = self.repair(cav_features, erased)
         return {"repaired": repaired, "log_scale": log_scale}
 
     def fusion_uncertainty(self, log_scale):
@@ -199,7 +207,7 @@ class CooperativeDetector(nn.Module):
             clean, record_len = ego_only_features(clean, record_len)
         sent = {"received": clean} if channel is None else channel(clean, record_len)
         rl_dev = record_len.to(dev)
-        fused, aux = self.fuse(sent["received"], rl_dev)
+        fused, aux = self.fuse(sent["received"], rl_dev, sent.get("erased"))
         cls, reg = self.head(fused)
         out = {"cls": cls, "reg": reg, "record_len": rl_dev, "clean": clean, **sent,
                "cav_index": torch.nonzero(non_ego_mask(rl_dev)).reshape(-1)}

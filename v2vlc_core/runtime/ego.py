@@ -30,9 +30,9 @@ Agent order (bit-identity with offline): ``build_cooperative_frame`` stacks the 
 the in-range CAVs in the scenario's CAV order (vehicles by ascending id, road-side units last);
 :func:`sort_cav_ids` reproduces it for id strings and is the default of both classes.
 
-Erasures: elements whose bytes were lost (``valid_mask`` False) are set to 0 before LCRN. This
-goes beyond the paper (whose channel replaces values, the receiver not knowing where); an
-erasure-aware LCRN taking the mask may come later.
+Erasures: elements whose bytes were lost (``valid_mask`` False) are set to 0 before LCRN (and, with
+``lcrn.known_erasures``, given to it as known erasures). This goes beyond the paper, whose
+channel replaces values, the receiver not knowing where.
 """
 
 from __future__ import annotations
@@ -329,6 +329,7 @@ class Detections:
 @dataclass
 class _CavPart:
     received: torch.Tensor | None = None    # (C, H, W) as received, erasures 0 (fused at finish: baselines)
+    erased: torch.Tensor | None = None      # (C, H, W) bool: its known erasures (with ``received``)
     repaired: torch.Tensor | None = None    # (1, C, H, W) after LCRN (the received feature without it)
     log_scale: torch.Tensor | None = None   # (1, 1, H, W) LCRN log-scale, or None
     term: torch.Tensor | None = None        # V2VAM's A_inter term of this CAV
@@ -425,16 +426,19 @@ class EgoProcessor:
             raise RuntimeInputError(f"EgoProcessor: {what} has shape {tuple(t.shape)}, expected {want}")
         return t.to(dtype=torch.float32)
 
-    def _checked_cav(self, cid: str, feat, mask) -> torch.Tensor:
+    def _checked_cav(self, cid: str, feat, mask) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(feature with its erasures set to 0, erased mask (C, H, W) or None)."""
         dev = self.model.anchors.device
         feat = self._check(feat, f"feature of CAV {cid!r}", 3).to(dev)
+        erased = None
         if mask is not None:
             mask = torch.as_tensor(mask, dtype=torch.bool, device=dev)
             if tuple(mask.shape) != self.shape:
                 raise RuntimeInputError(f"EgoProcessor: mask of CAV {cid!r} has shape "
                                         f"{tuple(mask.shape)}, expected {self.shape}")
             feat = torch.where(mask, feat, torch.zeros((), dtype=feat.dtype, device=dev))  # erasures -> 0
-        return feat
+            erased = ~mask
+        return feat, erased
 
     # -- one frame, step by step (the ego node: each step as soon as its input arrives) ------
     def new_frame(self) -> FrameFusion:
@@ -465,15 +469,15 @@ class EgoProcessor:
         its LCRN repair, and its A_inter term once the ego feature is there (V2VAM), now or in
         a worker; a baseline fusion keeps it for :meth:`finish`."""
         cid = str(cav_id)
-        feat = self._checked_cav(cid, feature, valid_mask)
+        feat, erased = self._checked_cav(cid, feature, valid_mask)
         with frame.lock:
             if cid in frame.cavs:
                 raise RuntimeInputError(f"EgoProcessor: CAV {cid!r} given twice")
             part = frame.cavs[cid] = _CavPart(seq=len(frame.cavs))
         if self.incremental:
-            self._submit(frame, self._cav_step, frame, part, feat)
+            self._submit(frame, self._cav_step, frame, part, feat, erased)
         else:   # CooperativeDetector.fuse repairs and fuses the stacked agents at finish
-            part.received = feat
+            part.received, part.erased = feat, erased
 
     @torch.no_grad()
     def _ego_step(self, frame: FrameFusion) -> None:
@@ -488,9 +492,9 @@ class EgoProcessor:
             self._attend(frame, p)
 
     @torch.no_grad()
-    def _cav_step(self, frame: FrameFusion, part: _CavPart, feat: torch.Tensor) -> None:
+    def _cav_step(self, frame: FrameFusion, part: _CavPart, feat: torch.Tensor, erased: torch.Tensor | None) -> None:
         t0 = time.perf_counter()
-        repaired, log_scale = self.model.repair(feat.unsqueeze(0))
+        repaired, log_scale = self.model.repair(feat.unsqueeze(0), None if erased is None else erased.unsqueeze(0))
         part.repair_ms = (time.perf_counter() - t0) * 1e3
         with frame.lock:   # the repair and the ego's presence are judged under one lock: one owner
             part.repaired, part.log_scale = repaired, log_scale
@@ -559,7 +563,11 @@ class EgoProcessor:
         """A baseline fusion: ``CooperativeDetector.fuse`` on the ego and the received CAV
         features stacked (LCRN, the usable-CAV rule, fusion) -> (fused, keep)."""
         stacked = torch.cat([frame.ego] + [p.received.unsqueeze(0) for p in parts], dim=0)
-        fused, aux = self.model.fuse(stacked, torch.tensor([stacked.shape[0]], dtype=torch.long))
+        erased = None
+        if any(p.erased is not None for p in parts):
+            none = torch.zeros(stacked.shape[1:], dtype=torch.bool, device=stacked.device)
+            erased = torch.stack([none] + [none if p.erased is None else p.erased for p in parts])
+        fused, aux = self.model.fuse(stacked, torch.tensor([stacked.shape[0]], dtype=torch.long), erased)
         log_scale = aux.get("log_scale")
         keep = self.model.usable_cavs(log_scale).tolist() if log_scale is not None else [True] * len(parts)
         return fused, keep

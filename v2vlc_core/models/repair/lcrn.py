@@ -321,6 +321,7 @@ class ElementLCRN(nn.Module):
     """
 
     min_kept_share = 1e-3
+    known_logit = 20.0   # |kept logit| of a known erasure
 
     def __init__(self, channels: int, kernel_size: int = 5, base_channels: int = 32, levels: int = 3,
                  predict_uncertainty: bool = True, hidden: int = 16, context: int = 8, stages: int = 2):
@@ -343,12 +344,18 @@ class ElementLCRN(nn.Module):
         nn.init.zeros_(self.fill_head.weight)
         nn.init.zeros_(self.fill_head.bias)
 
-    def repair_parts(self, x: torch.Tensor) -> dict:
+    def repair_parts(self, x: torch.Tensor, erased: torch.Tensor | None = None) -> dict:
         """All outputs for damaged features x (N, C, H, W): ``repaired``, ``kept`` (N, C, H, W)
         probabilities of the last stage, ``lost_logits`` (N, C, H, W) (minus its kept logits),
-        ``lost_logits_stages`` (every stage's), ``log_scale`` (N, 1, H, W) or None."""
+        ``lost_logits_stages`` (every stage's), ``log_scale`` (N, 1, H, W) or None. ``erased``
+        (N, C, H, W) bool: elements the receiver knows were lost (their bytes never arrived):
+        every stage's kept probability is 0 there, and the fill rebuilds them."""
         if x.dim() != 4 or x.shape[1] != self.channels:
             raise RepairInputError(f"ElementLCRN: expected input (N, {self.channels}, H, W), got {tuple(x.shape)}")
+        if erased is not None:
+            if tuple(erased.shape) != tuple(x.shape):
+                raise RepairInputError(f"ElementLCRN: erased mask {tuple(erased.shape)} does not match {tuple(x.shape)}")
+            erased = erased.to(torch.bool)
         top = x.detach().amax(dim=(1, 2, 3), keepdim=True).clamp_min(1e-6)
         # the shared feature is a ReLU output, exactly 0 at half its elements, while the channel's
         # noise is continuous and never exactly 0: [x == 0] marks an element as intact for sure
@@ -357,8 +364,12 @@ class ElementLCRN(nn.Module):
         lost_stages = []
         for stage in self.stages:
             kept_logits, h = stage(inp, own)
+            if erased is not None:   # known: lost for sure (the BCE sees a confident logit)
+                kept_logits = kept_logits.masked_fill(erased, -self.known_logit)
             lost_stages.append(-kept_logits)
             kept = torch.sigmoid(kept_logits)
+            if erased is not None:   # exactly 0: no ~1e-9 gradients through the sigmoid (denormals: 10x slower)
+                kept = kept.masked_fill(erased, 0.0)
             inp = torch.cat([kept * x, kept], 1)
         kept_part = kept * x
         fill = F.relu(apply_kernels(kept_part, self.kernel_head(h), self.kernel_size) + self.fill_head(h))
@@ -370,12 +381,13 @@ class ElementLCRN(nn.Module):
         return {"repaired": repaired, "kept": kept, "lost_logits": lost_stages[-1],
                 "lost_logits_stages": tuple(lost_stages), "log_scale": log_scale}
 
-    def forward(self, x: torch.Tensor):
-        """Repair damaged features x (N, C, H, W) -> (repaired (N, C, H, W), log_scale (N, 1, H, W) or None)."""
+    def forward(self, x: torch.Tensor, erased: torch.Tensor | None = None):
+        """Repair damaged features x (N, C, H, W) (``erased``: :meth:`repair_parts`) ->
+        (repaired (N, C, H, W), log_scale (N, 1, H, W) or None)."""
         if x.dim() == 4 and x.shape[0] == 0:
             empty = x.new_zeros((0, 1) + tuple(x.shape[2:])) if self.predict_uncertainty else None
             return x, empty
-        parts = self.repair_parts(x)
+        parts = self.repair_parts(x, erased)
         return parts["repaired"], parts["log_scale"]
 
 
