@@ -174,7 +174,8 @@ class _SpyModel(torch.nn.Module):
     def seen(self):
         return self.fusion.seen
 
-    def fuse(self, features, record_len):
+    def fuse(self, features, record_len, erased=None):
+        self.erased = erased
         return self.fusion(features, record_len), {}
 
     def head(self, fused):
@@ -199,6 +200,8 @@ def test_stacking_order_and_erasures(setup):
     expect3 = f3.clone()
     expect3[~mask] = 0
     assert torch.equal(feats[2], expect3)
+    # the known erasures go along (the model decides whether its repair uses them)
+    assert not spy.erased[:2].any() and torch.equal(spy.erased[2], ~mask)
     # default order: the offline scene order (vehicles ascending, road-side units last)
     det = fuse_frame(EgoProcessor(spy, cfg), own[0], [("-1", f3, None), ("12", f7, None), ("3", f7, None)])
     assert det.fused_ids == ["3", "12", "-1"]
