@@ -119,8 +119,8 @@ def fragment(message: bytes, message_id: int, mtu: int = DEFAULT_MTU, envelope: 
         raise PacketError(f"packet: copies must be 1 or 2, got {copies!r}", "bad_param")
     order = list(range(count))
     if copies == 2:
-        head, tail = envelope_indices(count, chunk, total, envelope)
-        order = tail + order + head
+        head_idx, tail_idx = envelope_indices(count, chunk, total, envelope)
+        order = tail_idx + order + head_idx
     out = []
     for n, i in enumerate(order):
         off = i * chunk

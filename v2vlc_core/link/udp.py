@@ -84,8 +84,8 @@ class Collector:
     """Reassembles the messages of every stream (one key) from datagrams in any order.
 
     ``add(datagram, now)`` returns the messages it completed; ``expire(now)`` those whose
-    ``deadline_s`` passed or that got no datagram for ``gap_s`` (with their missing ranges). At most ``max_streams`` keys and
-    ``max_pending`` messages per key are held (the oldest goes out early; a new key takes the
+    ``deadline_s`` passed or that got no datagram for ``gap_s`` (with their missing ranges). At
+    most ``max_streams`` keys and ``max_pending`` messages per key are held (the oldest goes out early; a new key takes the
     place of the longest-idle key with nothing pending, so junk keys cannot lock a sender out),
     messages of at most
     ``max_message_bytes`` and of at most ``max_held_bytes`` together (their declared lengths are
@@ -159,8 +159,8 @@ class Collector:
                 out.append(self._pop(key, min(pending, key=lambda m: pending[m].first)))
         p.wire, p.latest = p.wire + len(buf), now
         # complete, or the final datagram sent of it is in (one path keeps a sender's datagrams
-        # in order: what is still missing was lost, and a straggler would be counted late); an
-        # envelope copy that completes it is then counted as a duplicate of nothing
+        # in order: what is still missing was lost, and a straggler would be counted late); the
+        # copies that come after it went out complete are counted in ``redundant``
         if reasm.missing_ranges(mid) == [] or f.last:
             out.append(self._pop(key, mid))
         return out
