@@ -188,7 +188,10 @@ def test_vehicles_as_hosts(tmp_path):
     assert [r.params.domains for r in reps] == [(4,), (5,), (6,)]
     assert {r.params.sync_dir for r in reps} == {str(tmp_path / "replay_sync")} and {r.params.sync_count for r in reps} == {3}
     assert {r.params.rate for r in reps} == {1.0}
-    assert reps[0].params.timings_out and not reps[1].params.timings_out
+    # every replay writes its publish times: the ego's for the e2e latency, a CAV's to compare
+    assert [r.params.timings_out for r in reps] == [str(tmp_path / "replay_timings.json"),
+                                                    str(tmp_path / "replay_timings_2.json"),
+                                                    str(tmp_path / "replay_timings_3.json")]
     assert reps[0].params.barrier_counts == ("/cav_1/pose=3", "/cav_1/lidar/points=2", "/tf=1", "/cav_1/ground_truth=1")
     assert reps[1].params.barrier_counts == ()
     assert all(r.params.pace_topic == "" for r in reps)   # no pacing across hosts

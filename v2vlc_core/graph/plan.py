@@ -199,6 +199,10 @@ class GraphPlan:
     def replay_timings(self) -> Path:
         return self.out / "replay_timings.json"
 
+    def vehicle_replay_timings(self, vehicle: str) -> Path:
+        """On hosts: a CAV's own replay's per-frame publish times (how far it is from the ego's)."""
+        return self.out / f"replay_timings_{vehicle}.json"
+
     # ------------------------------------------------------------------ processes
     def _on(self, v: str) -> dict:
         """ProcessSpec keywords that put a process on vehicle ``v``'s host."""
@@ -302,7 +306,8 @@ class GraphPlan:
             vehicles=(v,), domains=(self.domains[v],), sync_dir=str(self.out / "replay_sync"),
             sync_count=len(self.vehicles),
             barrier_counts=ego_barrier if v == ego else (),
-            timings_out=str(self.replay_timings) if v == ego else "", **common), **self._on(v))
+            timings_out=str(self.replay_timings if v == ego else self.vehicle_replay_timings(v)), **common),
+            **self._on(v))
             for v in self.vehicles]
 
     def link_channel(self) -> dict:
