@@ -19,6 +19,7 @@ from v2vlc_core.scenes.bag import (
     ros_pose_from_carla,
     type_hash,
 )
+from v2vlc_core.scenes.bag_check import transform_matrix
 from v2vlc_core.scenes.cooperative import labels_to_boxes
 from v2vlc_core.scenes.opv2v import Scenario, write_cav_frame, write_data_protocol
 from v2vlc_core.topics import vehicle_of
@@ -75,13 +76,6 @@ def _matrix_from_ros_pose(pose: dict) -> np.ndarray:
     p = pose["position"]
     m[:3, 3] = (p["x"], p["y"], p["z"])
     return m
-
-
-def _pose_of(transform) -> dict:
-    """A decoded geometry_msgs/Transform as the pose dict ``_matrix_from_ros_pose`` takes."""
-    t, q = transform.translation, transform.rotation
-    return {"position": {"x": t.x, "y": t.y, "z": t.z},
-            "orientation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w}}
 
 
 def test_ros_pose_is_y_mirrored_carla_pose():
@@ -174,7 +168,7 @@ def test_rosbags_and_mcap_ros2_read_the_same(scene):
                 n_tf = len(a.transforms)
                 for base, lidar in zip(a.transforms[::2], a.transforms[1::2]):
                     fr = sc.read(int(base.child_frame_id[4:-10]), ts)
-                    m_base, m_lidar = (_matrix_from_ros_pose(_pose_of(x.transform)) for x in (base, lidar))
+                    m_base, m_lidar = (transform_matrix(x.transform) for x in (base, lidar))
                     body = fr.yaml.get("true_ego_pos", fr.lidar_pose)   # none: base_link is the LiDAR
                     assert np.allclose(m_base, mirror @ pose_to_matrix(body) @ mirror, atol=1e-9)
                     assert np.allclose(m_base @ m_lidar, mirror @ pose_to_matrix(fr.lidar_pose) @ mirror, atol=1e-9)

@@ -24,8 +24,8 @@ from ..scenes.bag import (
 from ..topics import is_sensor_topic, lidar_frame, vehicle_of
 
 _HEADER_TYPES = {"Header", "std_msgs/Header", "std_msgs/msg/Header"}
-# the messages that carry a vehicle's pose: VehicleMeta (CARLA LiDAR and vehicle poses), and
-# type -> (id field, ROS LiDAR pose field) of those with only the LiDAR's
+# type -> (id field, ROS LiDAR pose field) of the messages that carry only a vehicle's LiDAR
+# pose; a VehicleMeta carries both its poses and gives both transforms (vehicle_transforms)
 POSE_FIELDS = {FEATURE_MAP: ("sender_id", "sender_pose")}
 
 
@@ -161,8 +161,6 @@ class TfFromPoses:
         if not self.carries_pose(type_name):
             return None
         return self.cdr.encode(TF_MESSAGE, {"transforms": self.transforms(type_name, self.cdr.decode(type_name, data))})
-
-
 
 
 class ReplayTf:

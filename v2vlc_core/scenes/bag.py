@@ -78,6 +78,11 @@ QOS_YAML = qos_yaml([DEFAULT_QOS])
 STATIC_QOS_YAML = qos_yaml([{**DEFAULT_QOS, "depth": 1, "durability": "transient_local"}])
 
 
+def offered_qos_yaml(topic: str) -> str:
+    """The ``offered_qos_profiles`` a scene bag writes for ``topic``: latched for /tf_static."""
+    return STATIC_QOS_YAML if topic == names.TF_STATIC else QOS_YAML
+
+
 def msg_search_paths() -> list:
     """Folders `<root>/<pkg>/msg/*.msg` are looked up in: this repo's msgs/ (as v2vlc_msgs), then
     the share/ folders of the Python prefix and of AMENT_PREFIX_PATH."""
@@ -363,7 +368,7 @@ def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd")
                 frame.append((names.TF_STATIC, TF_MESSAGE, {"transforms": static_transforms(stamp)}))
             for topic, t, msg in frame:
                 if topic not in channels:
-                    meta = {"offered_qos_profiles": STATIC_QOS_YAML if topic == names.TF_STATIC else QOS_YAML}
+                    meta = {"offered_qos_profiles": offered_qos_yaml(topic)}
                     if hashes[t]:
                         meta["topic_type_hash"] = hashes[t]
                     channels[topic] = w.register_channel(topic, "cdr", schema_ids[t], meta)
@@ -381,7 +386,7 @@ def scene_to_bag(scenario_dir, out_path, ego_id=None, compression: str = "zstd")
             "data_protocol": yaml.safe_dump(sc.protocol, sort_keys=False) if sc.protocol else ""})
         w.add_metadata("rosbag2", {"serialized_metadata": rosbag2_metadata(
             out_path.name, topics, counts, hashes, start, dur, n_msgs,
-            qos={tp: STATIC_QOS_YAML if tp == names.TF_STATIC else QOS_YAML for tp in topics})})
+            qos={tp: offered_qos_yaml(tp) for tp in topics})})
         w.finish()
     return {"path": str(out_path), "messages": n_msgs, "topics": len(topics),
             "frames": len(sc.timestamps), "cavs": len(sc.cav_ids),
