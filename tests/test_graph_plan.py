@@ -92,8 +92,10 @@ def test_processes_and_parameters(tmp_path):
     assert cav_link.connect == ("tcp/127.0.0.1:7447",) and cav_link.channel == {}
     assert cav_link.forward == ("/cav_1/feature=v2vlc_msgs/msg/FeatureMap",)
     assert ego_link.diag_period == 0.25 and ego_link.stats_out == str(tmp_path / "link_2.json")
+    assert ego_link.hops_out == str(tmp_path / "hops_v2v_link_2.jsonl")
     assert specs[3].params == CavParams(vehicle_id="1", ego_id="2", checkpoint="/m.pt", codec="fp16", threads=2,
-                                        status_out=str(tmp_path / "cav_1.status.json"))
+                                        status_out=str(tmp_path / "cav_1.status.json"),
+                                        hops_out=str(tmp_path / "hops_cav_node_1.jsonl"))
     ego = specs[5].params
     assert ego == EgoParams(vehicle_id="2", checkpoint="/m.pt", cav_ids=("1", "3"), deadline_s=0.1, strict=True,
                             give_up_s=10.0, threads=2, results_out=str(tmp_path / "ego_results.jsonl"),
@@ -198,7 +200,7 @@ def test_vehicles_as_hosts(tmp_path):
     assert reps[2].command("PY")[:4] == ["ip", "netns", "exec", "ns3"]
 
 
-def test_features_travel_as_datagrams_between_hosts(tmp_path):
+def test_messages_travel_as_datagrams_between_hosts(tmp_path):
     from dataclasses import replace
 
     from v2vlc_core.graph.plan import Hosts
@@ -209,4 +211,7 @@ def test_features_travel_as_datagrams_between_hosts(tmp_path):
     hosts = Hosts({v: () for v in "12"}, {"1": "10.77.0.1", "2": "10.77.0.2"})
     links = {s.name: s.params for s in replace(plan, hosts=hosts).nodes() if isinstance(s.params, LinkParams)}
     assert links["v2v_link_1"].udp_listen == "10.77.0.1:7448"
-    assert links["v2v_link_2"].udp_send == ("10.77.0.1:7448",)
+    assert links["v2v_link_2"].udp_send == ("10.77.0.1:7448",)   # the features, to the ego
+    # the ego's pose, to each CAV's own radio address (not over Zenoh's TCP)
+    assert links["v2v_link_1"].udp_send == ("10.77.0.2:7448",)
+    assert links["v2v_link_2"].udp_listen == "10.77.0.2:7448"

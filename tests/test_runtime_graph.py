@@ -131,6 +131,13 @@ def test_ideal_strict_graph_equals_offline_eval(world):
         g = res["cooperation_gain"][k]
         assert g["value"] == pytest.approx(res["ap"][k] - alone[k], abs=1e-6) and g["lo"] <= g["value"] <= g["hi"]
     assert "cooperation gain AP@0.5" in log
+    # where the time went: every hop of a CAV feature's path and of the ego's own, measured
+    from v2vlc_core.runtime.hops import CAV_SEGMENTS, EGO_SEGMENTS
+
+    assert list(res["hops_ms"]["cav"]) == [n for n, _, _ in CAV_SEGMENTS]
+    assert list(res["hops_ms"]["ego"]) == [n for n, _, _ in EGO_SEGMENTS]
+    assert all(v["n"] == 6 for v in res["hops_ms"]["cav"].values())   # 3 frames x 2 CAVs
+    assert res["hops_ms"]["cav"]["encode"]["p50"] > 0 and "where the time goes (p50 ms)" in log
     # the recorder wrote a readable ros2 MCAP with every detection message
     from mcap.reader import make_reader
 
@@ -251,3 +258,9 @@ def test_vehicles_as_hosts_over_a_lossy_radio(world):
     assert sent < ego_link["udp"]["datagrams_in"] + sum(d["fragments_lost"] for d in rx) < 1.1 * sent
     assert sum(d.get("fragments_lost", 0) for d in rx) > 0 and sum(d.get("partial", 0) for d in rx) > 0
     assert any(len(fr["fused_ids"]) > 1 for fr in res["frames"])   # partial features are fused
+    # the ego's pose crossed the radio as datagrams too (not Zenoh's TCP), each sent twice
+    for cav in res["cav_ids"]:
+        link = res["links"][cav]
+        assert link["udp"]["datagrams_in"] > 0
+        assert sum(d["delivered"] for name, d in link["rx"].items() if name.endswith("/pose")) >= 2
+    assert "air" in res["hops_ms"]["cav"]

@@ -168,6 +168,7 @@ class LinkParams:
     udp_send: tuple[str, ...] = ()     # "ADDRESS:PORT"s the forwarded channel topics go to as datagrams
     udp_deadline_s: float = 0.25       # a datagram message goes out this long after its first fragment
     udp_gap_s: float = 0.03            # ... or once no fragment of it came for this long (the rest was lost)
+    hops_out: str = ""                 # per-frame hop marks (runtime.hops), "": none
     #: the channel model on the receiving side, the link's parameter names (``channel`` = mode);
     #: empty: the link's own defaults (ideal). See :func:`channel_parameters`.
     channel: Mapping = field(default_factory=dict, metadata={FLATTEN: True})
@@ -195,6 +196,7 @@ class CavParams:
     max_pending: int = 16
     threads: int = 1
     status_out: str = ""
+    hops_out: str = ""                 # per-frame hop marks (runtime.hops), "": none
     private_key: str = ""              # signs the features (security.auth); "": unsigned
 
 

@@ -13,9 +13,10 @@ Graph (vehicle ids from the bag; ego E, CAVs k):
   Zenoh:      the ego link listens on tcp/127.0.0.1:<port>; every CAV link connects to it (star);
               keys ``v2v/<sender>/<topic>``.
 
-With :class:`Hosts` the features leave Zenoh: each CAV link sends them as best-effort UDP
-datagrams (one fragment each, ``link.udp``) to the ego's radio address, port <port> + 1, where the
-ego link reassembles them with their missing ranges; poses and the connection stay on Zenoh.
+With :class:`Hosts` the messages leave Zenoh: each CAV link sends its features as best-effort
+UDP datagrams (one fragment each, ``link.udp``) to the ego's radio address, port <port> + 1, where
+the ego link reassembles them with their missing ranges, and the ego link sends its pose the same
+way to each CAV's radio address (same port); Zenoh's sessions stay for discovery.
 
 With :class:`Hosts` (``v2vlc up --netns``) every vehicle's processes run in its own network
 namespace (``v2vlc_core.radio.medium``): the ego link listens on the ego's radio address, and each
@@ -199,6 +200,11 @@ class GraphPlan:
     def replay_timings(self) -> Path:
         return self.out / "replay_timings.json"
 
+    def hop_logs(self) -> dict[str, Path]:
+        """process name -> its hop marks (``runtime.hops``): every link and CAV node."""
+        names = [f"v2v_link_{v}" for v in self.vehicles] + [f"cav_node_{v}" for v in self.cavs]
+        return {n: self.out / f"hops_{n}.jsonl" for n in names}
+
     def vehicle_replay_timings(self, vehicle: str) -> Path:
         """On hosts: a CAV's own replay's per-frame publish times (how far it is from the ego's)."""
         return self.out / f"replay_timings_{vehicle}.json"
@@ -214,11 +220,17 @@ class GraphPlan:
     def _link(self, v: str) -> LinkParams:
         address = "127.0.0.1" if self.hosts is None else self.hosts.address[self.ego]
         endpoint = (f"tcp/{address}:{self.port}",)
-        common = dict(vehicle_id=v, diag_period=0.25, stats_out=str(self.link_stats()[v]))
+        common = dict(vehicle_id=v, diag_period=0.25, stats_out=str(self.link_stats()[v]),
+                      hops_out=str(self.hop_logs()[f"v2v_link_{v}"]))
         if self.hosts is not None:
-            # on the radio, features travel as best-effort datagrams (link.udp), the rest over Zenoh
-            radio = f"{address}:{self.port + 1}"
-            common.update({"udp_listen": radio} if v == self.ego else {"udp_send": (radio,)})
+            # on the radio every forwarded message travels as best-effort datagrams (link.udp): the
+            # features to the ego, the ego's pose to each CAV (a one-fragment message is all envelope:
+            # it goes out twice, channel.packet.fragment). Over Zenoh's TCP the pose was late by a retransmission
+            # timeout (>= 200 ms) whenever a segment was lost, and the CAV's scan waited for it.
+            # Zenoh's sessions stay for discovery (the supervisor waits for their peers).
+            radio = lambda u: f"{self.hosts.address[u]}:{self.port + 1}"   # noqa: E731
+            common.update(udp_listen=radio(v),
+                          udp_send=tuple(radio(c) for c in self.cavs) if v == self.ego else (radio(self.ego),))
         if v == self.ego:
             return LinkParams(forward=(f"{vehicle_topic(v, POSE)}={VEHICLE_META}",),
                               receive=tuple(f"{vehicle_topic(c, FEATURE)}={FEATURE_MAP}" for c in self.cavs),
@@ -234,7 +246,7 @@ class GraphPlan:
         specs = [ProcessSpec(f"v2v_link_{v}", self.domains[v], self._link(v), **self._on(v)) for v in self.vehicles]
         specs += [ProcessSpec(f"cav_node_{v}", self.domains[v], CavParams(
             vehicle_id=v, ego_id=ego, checkpoint=sc["checkpoint"], codec=sc["codec"],
-            status_out=str(status[f"cav_node_{v}"]), threads=threads,
+            status_out=str(status[f"cav_node_{v}"]), hops_out=str(self.hop_logs()[f"cav_node_{v}"]), threads=threads,
             private_key=str(private_key_path(keys, v)) if keys else ""), **self._on(v)) for v in self.cavs]
         specs.append(ProcessSpec(f"ego_node_{ego}", self.domains[ego], EgoParams(
             vehicle_id=ego, cav_ids=tuple(self.cavs), checkpoint=sc["checkpoint"],

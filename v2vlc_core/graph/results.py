@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..runtime.hops import hops_line
 from ..runtime.status import percentiles
-from ..topics import GROUND_TRUTH
+from ..topics import FEATURE, GROUND_TRUTH, vehicle_topic
 
 
 class ResultsTail:
@@ -207,6 +208,22 @@ def latency(extra: list[dict]) -> tuple[dict, dict]:
     return per_stage, percentiles(e2e)
 
 
+def run_hops(plan, results: list[dict], sent: dict) -> dict:
+    """Where the frames' time went (``runtime.hops.hop_segments``): the nodes' hop marks joined
+    with the ego's records and the replays' publish times (a CAV without its own replay - one
+    host - was published by the ego's replay, at the ego's time)."""
+    from ..runtime.hops import hop_segments, read_marks
+    from .plan import read_json
+
+    ego_sent = {s: d["t_pub_ns"] for s, d in sent.items()}
+    replay_sent = {plan.ego: ego_sent}
+    for c in plan.cavs:
+        own = read_json(plan.vehicle_replay_timings(c))
+        replay_sent[c] = {d["stamp_ns"]: d["t_pub_ns"] for d in own} if own else ego_sent
+    return hop_segments(results, replay_sent, read_marks(plan.hop_logs().values()),
+                        lambda c: vehicle_topic(str(c), FEATURE))
+
+
 # ---------------------------------------------------------------------------- summary
 
 def summarise_run(sc: Mapping, plan, bag, results: list[dict], codes: dict, t_run: float,
@@ -222,6 +239,7 @@ def summarise_run(sc: Mapping, plan, bag, results: list[dict], codes: dict, t_ru
 
     cfg = cfg if cfg is not None else read_checkpoint(sc["checkpoint"])["config_obj"]
     sent = {d["stamp_ns"]: d for d in (read_json(plan.replay_timings) or [])}
+    hops = run_hops(plan, results, sent)
     have_gt = has_ground_truth(bag)
     gts = ground_truth(sc, bag, int(plan.ego), cfg, plan.pass_frames) if have_gt else {}
     run = join_frames(results, bag, int(plan.ego), gts, sent, plan.pass_frames)
@@ -236,7 +254,8 @@ def summarise_run(sc: Mapping, plan, bag, results: list[dict], codes: dict, t_ru
             "deadline_s": sc["deadline_s"], "ego_id": plan.ego, "cav_ids": plan.cavs,
             "domains": plan.domains, "frames_expected": plan.n_frames, "loop": plan.loop,
             "frames_out": len(run.frames),
-            "ap": ap, **(coop or {}), "latency_ms": per_stage, "end_to_end_ms": e2e, "run_s": round(t_run, 3),
+            "ap": ap, **(coop or {}), "latency_ms": per_stage, "end_to_end_ms": e2e, "hops_ms": hops,
+            "run_s": round(t_run, 3),
             "record": sc["record"], "nodes": {name: read_json(p) for name, p in plan.node_status().items()},
             "links": {v: read_json(p) for v, p in plan.link_stats().items()}, "exit_codes": codes,
             "process_exits": [e.as_dict() for e in exits],
@@ -266,5 +285,7 @@ def summary_lines(summary: dict, json_path) -> list[str]:
     e2e = summary["end_to_end_ms"]
     if e2e["n"]:
         lines.append(f"end-to-end latency p50 {e2e['p50']:.1f} ms, p99 {e2e['p99']:.1f} ms")
+    if (line := hops_line(summary.get("hops_ms") or {})) is not None:
+        lines.append(line)
     lines.append(f"wrote {json_path} and {summary['record']}")
     return lines

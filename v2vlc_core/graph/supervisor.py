@@ -114,6 +114,8 @@ class Supervisor:
         self.bag = open_bag(self.sc, self.out)
         self.plan = make_plan(self.sc, [str(c) for c in self.bag.cav_ids], str(self.bag.ego_id),
                               len(self.bag.timestamps))
+        for log in self.plan.hop_logs().values():   # appended by the nodes: not an earlier run's marks
+            log.unlink(missing_ok=True)
         self.cfg = read_checkpoint(self.sc["checkpoint"])["config_obj"]
         return self.plan
 

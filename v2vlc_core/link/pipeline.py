@@ -32,6 +32,8 @@ from v2vlc_core.channel.spec import FEATURE_MODES, IDEAL, PACKET, ChannelConfigE
 from v2vlc_core.graph.params import LinkParams, declaration
 from v2vlc_core.link.udp import parse_endpoint
 from v2vlc_core.msg_types import FEATURE_MAP
+from v2vlc_core.runtime.hops import HopLog
+from v2vlc_core.scenes.bag import cdr_header_stamp_ns
 
 DTYPE_SIZES = {"float32": 4, "float16": 2, "uint8": 1}
 LATENCY_WINDOW = 200   # per-stream latencies kept for the percentiles
@@ -113,6 +115,7 @@ class LinkConfig:
     udp_send: tuple             # "ADDRESS:PORT"s: send forwarded channel topics as datagrams there
     udp_deadline_s: float       # a datagram message goes out this long after its first fragment
     udp_gap_s: float            # ... or this long after its latest one (the rest was lost)
+    hops_out: str = ""          # the link's hop marks (runtime.hops), "" = none
 
     @classmethod
     def from_values(cls, vehicle_id, values: dict, channel: dict) -> LinkConfig:
@@ -144,7 +147,8 @@ class LinkConfig:
                    tuple(e for e in v["listen"] if e), tuple(e for e in v["connect"] if e),
                    frozenset(t for t in v["channel_types"] if t), ChannelSpec.from_values(channel),
                    float(v["diag_period"]), str(v["stats_out"]), int(v["queue_size"]),
-                   str(v["udp_listen"]), udp_send, float(v["udp_deadline_s"]), float(v["udp_gap_s"]))
+                   str(v["udp_listen"]), udp_send, float(v["udp_deadline_s"]), float(v["udp_gap_s"]),
+                   str(v["hops_out"]))
 
 
 @dataclass
@@ -193,14 +197,16 @@ class Delivery:
     data: bytes
     stream: Stream
     t_send: int   # sender's wall clock (ns), 0 when unknown
+    t_recv: int = 0   # when it came out of the transport here (wall clock ns), 0 when unknown
 
 
 class ReceivePipeline:
     """Validation, the channel and the counters of the link's receive side (thread-safe counters)."""
 
     def __init__(self, params: LinkConfig, ops: MessageOps, clock: Callable[[], float] = time.monotonic,
-                 wall_ns: Callable[[], int] = time.time_ns):
+                 wall_ns: Callable[[], int] = time.time_ns, hops: HopLog | None = None):
         self.cfg = params.channel
+        self.hops = hops if hops is not None else HopLog("")
         self.prefix = params.key_prefix
         self.receive = list(params.receive)
         self.channel_types = params.channel_types
@@ -298,7 +304,7 @@ class ReceivePipeline:
         if deliver_at is None:
             self._count(stream, lost=1, lost_backlog=1)
             return None
-        return Delivery(deliver_at, topic, data, stream, t_send)
+        return Delivery(deliver_at, topic, data, stream, t_send, int(t_recv_ns))
 
     def _validate(self, stream: Stream, sender: str, type_name: str, payload: bytes, att_raw: bytes,
                   partial: bool = False):
@@ -366,8 +372,14 @@ class ReceivePipeline:
         return self.ops.serialize(msg)
 
     def delivered(self, d: Delivery) -> None:
-        """Count a published delivery and its latency (sender's send time to now)."""
-        lat = (self.wall_ns() - d.t_send) / 1e6 if d.t_send else float("nan")
+        """Count a published delivery and its latency (sender's send time to now); its hop marks
+        (out of the transport, republished) when it is a channel topic."""
+        now = self.wall_ns()
+        lat = (now - d.t_send) / 1e6 if d.t_send else float("nan")
+        if d.t_recv:
+            stamp = cdr_header_stamp_ns(d.data)
+            self.hops.mark("link_in", d.topic, stamp, d.t_recv)
+            self.hops.mark("link_pub", d.topic, stamp, now)
         with self.lock:
             d.stream.counts["delivered"] += 1
             d.stream.latency_ms.append(lat)

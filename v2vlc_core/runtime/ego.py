@@ -296,6 +296,20 @@ class FrameGatherer:
         out.sort(key=lambda r: r.stamp_ns)
         return out
 
+    def next_due(self) -> float | None:
+        """The earliest time (``now_s`` clock) at which a held frame becomes ready or is dropped
+        by time alone (deadline, give-up, orphan timeout); None when nothing is waiting on the
+        clock. The node arms its one timer for it instead of polling."""
+        due = []
+        for fr in self._pending.values():
+            if fr.ego_arrival is None:
+                due.append(fr.first_arrival + self.orphan_s)
+            elif not self.strict:
+                due.append(fr.ego_arrival + self.deadline_s)
+            elif self.give_up_s is not None:
+                due.append(fr.ego_arrival + self.give_up_s)
+        return min(due) if due else None
+
     @property
     def pending(self) -> list[int]:
         """Stamps currently held (sorted)."""

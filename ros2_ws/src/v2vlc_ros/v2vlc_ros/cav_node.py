@@ -15,7 +15,8 @@ forwards to the ego. Scans wait (bounded, ``max_pending``) for their poses; the 
 Parameters: ``vehicle_id``, ``ego_id``, ``checkpoint``, ``codec`` (raw | fp16 | int8 | zlib+...),
 ``points_topic`` / ``pose_topic`` / ``ego_pose_topic`` / ``feature_topic`` (defaults above),
 ``max_pending`` (16), ``threads`` (torch threads, 1), ``private_key`` (this vehicle's key from
-``v2vlc keys make``: every feature is signed, ``security.auth``; empty: unsigned), ``status_out`` (JSON status/stats file,
+``v2vlc keys make``: every feature is signed, ``security.auth``; empty: unsigned), ``hops_out``
+(per-frame hop marks, ``runtime.hops``: scan received, computing, published), ``status_out`` (JSON status/stats file,
 rewritten while running; ``ready`` is true once the ego-pose input has a publisher (the link)
 and the feature output a subscriber). Prints ``CAV_NODE_STATS <json>`` at shutdown.
 
@@ -36,6 +37,7 @@ from sensor_msgs.msg import PointCloud2
 from v2vlc_msgs.msg import FeatureMap, VehicleMeta
 
 from v2vlc_core.graph.params import CavParams
+from v2vlc_core.runtime.hops import HopLog
 from v2vlc_core.runtime.status import StatusFile, percentiles
 from v2vlc_core.scenes.bag import decode_cloud
 from v2vlc_core.topics import FEATURE, POINTS, POSE, lidar_frame, vehicle_topic
@@ -61,6 +63,7 @@ class CavNode(Node):
         feature_topic = str(dp("feature_topic", vehicle_topic(self.vid, FEATURE)).value)
         self.max_pending = p.max_pending
         self.status = StatusFile(p.status_out)
+        self.hops = HopLog(p.hops_out)
 
         import torch
 
@@ -122,6 +125,9 @@ class CavNode(Node):
             return
         msg, t_rx = self.scans.pop(s)
         own, ego = self.own_pose[s], self.ego_pose[s]
+        feature_topic = self.topics["feature"]
+        self.hops.mark("scan_rx", feature_topic, s, t_rx)
+        self.hops.mark("compute_start", feature_topic, s)
         t0 = time.perf_counter()
         try:
             pts = decode_cloud(msg, f"scan {s}")
@@ -136,6 +142,7 @@ class CavNode(Node):
         t_sign = time.perf_counter()
         self.pub.publish(out)
         t2 = time.perf_counter()
+        self.hops.mark("feature_pub", feature_topic, s)
         self.timings["message_ms"].append((t_sign - t1) * 1e3)   # the message, with its signature if signed
         self.seq += 1
         self.counts["published"] += 1
@@ -167,6 +174,7 @@ class CavNode(Node):
 
 
 def _on_exit(node) -> None:
+    node.hops.close()
     node.status.final("CAV_NODE_STATS", node.stats())
 
 

@@ -62,6 +62,8 @@ from v2vlc_core.topics import DETECTIONS, FEATURE, MARKERS, POINTS, POSE, lidar_
 from v2vlc_ros.convert import detections_msg, diagnostics_msg, feature_fields, markers_msg, stamp_ns
 from v2vlc_ros.node_util import FEATURE_QOS, QOS, declare_params, run_node
 
+IDLE_TIMER_S = 0.1   # the timer's period when no frame waits on the clock
+
 
 class EgoNode(Node):
     """See the module docstring."""
@@ -118,7 +120,9 @@ class EgoNode(Node):
                      self.create_subscription(VehicleMeta, pose_topic, self._on_pose, QOS)]
         self.feature_subs = [self.create_subscription(FeatureMap, vehicle_topic(c, FEATURE),
                                                       self._on_feature, FEATURE_QOS) for c in self.cav_ids]
-        self.timer = self.create_timer(0.005, self._poll)
+        # one timer, armed for the next frame due by time alone (FrameGatherer.next_due): a 5 ms
+        # polling timer cost this node ~17 % of a core in rclpy's executor on this 2-core machine
+        self.timer = self.create_timer(IDLE_TIMER_S, self._poll)
         self.status_timer = self.create_timer(0.2, lambda: self.status.write(self.stats()))
         log.info(f"ego_node {self.vid}: expects {gather.expected}, deadline {p.deadline_s} s, strict {p.strict}, "
                  f"feature {tuple(cfg.feature_shape)}, out {det_topic}, warmed up in {warm:.2f} s")
@@ -141,6 +145,10 @@ class EgoNode(Node):
     # ------------------------------------------------------------------ outputs
     def _poll(self) -> None:
         self.session.poll(time.monotonic(), self._publish)
+        due = self.session.gather.next_due()
+        wait_s = IDLE_TIMER_S if due is None else min(IDLE_TIMER_S, max(0.0005, due - time.monotonic()))
+        self.timer.timer_period_ns = int(wait_s * 1e9)
+        self.timer.reset()
 
     def _publish(self, frame) -> None:
         """Detections, markers, then (after the session's record and ego-only control) the

@@ -22,6 +22,8 @@ import zenoh
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from v2vlc_core.link.pipeline import LinkConfig, SendCounters, make_attachment, topic_to_key
+from v2vlc_core.runtime.hops import HopLog
+from v2vlc_core.scenes.bag import cdr_header_stamp_ns
 
 QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -40,12 +42,15 @@ class ZenohBridge:
     """Session, forwarding (ROS -> Zenoh) and republishing (Zenoh -> ROS) of one link node.
 
     ``on_sample(item)`` gets ``(key, payload, attachment, t_recv_ns)`` of every received sample;
-    ``on_bad_sample()`` is called when a sample cannot even be read."""
+    ``on_bad_sample()`` is called when a sample cannot even be read; ``hops`` gets the send
+    side's marks of every forwarded message (reached the link, handed to the transport)."""
 
     def __init__(self, node, params: LinkConfig, send: SendCounters, message_class: Callable[[str], type],
-                 on_sample: Callable[[tuple], None], on_bad_sample: Callable[[], None], datagrams=None):
+                 on_sample: Callable[[tuple], None], on_bad_sample: Callable[[], None], datagrams=None,
+                 hops: HopLog | None = None):
         self.node, self.params, self.send = node, params, send
-        # the radio path: ``datagrams(key, seq, t_ns, cdr, type_name)`` sends a channel topic's
+        self.hops = hops if hops is not None else HopLog("")
+        # the radio path: ``datagrams(key, seq, t_ns, cdr, type_name)`` sends a forwarded topic's
         # message as best-effort datagrams (link.udp.UdpSender)
         self.datagrams = datagrams
         self.message_class = message_class
@@ -92,12 +97,15 @@ class ZenohBridge:
 
     def _forward(self, topic: str, type_name: str, data: bytes) -> None:
         seq, t_ns = self.send.next_seq(topic), time.time_ns()
-        if self.datagrams is not None and type_name in self.params.channel_types:
+        if self.datagrams is not None:   # on the radio every forwarded topic is datagrams
             key = topic_to_key(self.params.key_prefix, self.params.vehicle_id, topic)
             self.datagrams(key, seq, t_ns, data, type_name)
         else:
             self.z_pubs[topic].put(data, attachment=make_attachment(type_name, seq, t_ns, self.params.vehicle_id))
         self.send.count(topic, len(data))
+        stamp = cdr_header_stamp_ns(data)
+        self.hops.mark("link_rx", topic, stamp, t_ns)
+        self.hops.mark("link_sent", topic, stamp)
 
     # ------------------------------------------------------------------ receive side
     def _on_sample(self, sample) -> None:

@@ -63,7 +63,9 @@ class Recorder(Node):
         if not self.out or not specs:
             raise ValueError("recorder: parameters out and topics are required")
         self.file = open(self.out, "wb")
-        self.writer = Writer(self.file, compression=CompressionType.ZSTD)
+        # LZ4 chunks: a live recorder beside the vehicle's nodes. zstd (level 3) took 13 ms of CPU
+        # per 867 kB scan here (ratio 0.72), LZ4 2.6 ms (0.86)
+        self.writer = Writer(self.file, compression=CompressionType.LZ4)
         self.writer.start(profile="ros2", library="v2vlc recorder")
         self.cdr = Cdr()
         self.stamp_of, self.clock = StampReader(self.cdr), SceneClock()

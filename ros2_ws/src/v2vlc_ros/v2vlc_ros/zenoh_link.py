@@ -51,6 +51,7 @@ from v2vlc_core.link.pipeline import (
     message_envelope,
 )
 from v2vlc_core.link.udp import UdpReceiver, UdpSender
+from v2vlc_core.runtime.hops import HopLog
 from v2vlc_core.runtime.status import StatusFile
 from v2vlc_ros.convert import decode_feature, encode_feature, get_message_class
 from v2vlc_ros.link_bridge import ZenohBridge
@@ -105,7 +106,8 @@ class V2VLink(Node):
         self.types.update({tn: get_message_class(tn) for tn in p.channel_types if tn not in self.types})
         ops = MessageOps(lambda payload, tn: deserialize_message(payload, self.types[tn]), serialize_message,
                          data_offset, decode_feature, encode_feature)
-        self.pipeline = ReceivePipeline(p, ops)
+        self.hops = HopLog(p.hops_out)
+        self.pipeline = ReceivePipeline(p, ops, hops=self.hops)
         self.send = SendCounters()
         self.worker = ReceiveWorker(self.pipeline, self._deliver, self._on_error, p.queue_size)
         self.udp_out = UdpSender(p.udp_send, p.channel.mtu, p.channel.envelope_copies) if p.udp_send else None
@@ -113,7 +115,7 @@ class V2VLink(Node):
             lambda key, seq, t_ns, data, type_name: self.udp_out.send(
                 key, seq, t_ns, data, message_envelope(ops, data, type_name)))
         self.bridge = ZenohBridge(self, p, self.send, get_message_class, self.worker.offer,
-                                  lambda: self.pipeline.reject("callback_error"), send_datagrams)
+                                  lambda: self.pipeline.reject("callback_error"), send_datagrams, self.hops)
         self.udp_in = (UdpReceiver(p.udp_listen, self._on_datagram_message, p.udp_deadline_s, gap_s=p.udp_gap_s)
                        if p.udp_listen else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -173,6 +175,7 @@ class V2VLink(Node):
         self.bridge.close()
         if self.udp_out is not None:
             self.udp_out.close()
+        self.hops.close()
         self.stats_file.final("V2V_LINK_STATS", self.stats())
 
 
