@@ -126,8 +126,8 @@ def test_normal_run(tmp_path):
     res = json.loads((out / "result.json").read_text())
     assert list(res) == ["scenario", "bag", "checkpoint", "method", "channel", "strict", "deadline_s", "ego_id",
                          "cav_ids", "domains", "frames_expected", "loop", "frames_out", "ap", "ap_ego_only",
-                         "cooperation_gain", "definition", "latency_ms", "end_to_end_ms", "run_s", "record", "nodes",
-                         "links", "exit_codes", "process_exits", "ended_by", "frames"]
+                         "cooperation_gain", "definition", "latency_ms", "end_to_end_ms", "hops_ms", "run_s", "record",
+                         "nodes", "links", "exit_codes", "process_exits", "ended_by", "frames"]
     assert res["frames_out"] == res["frames_expected"] == 3 and res["bag"] == str(out / "scene.mcap")
     assert len(res["cav_ids"]) == 2 and list(res["domains"].values()) == [11, 12, 13]
     assert res["exit_codes"] == {n: 0 for n in res["exit_codes"]} and len(res["exit_codes"]) == 8
