@@ -13,13 +13,19 @@ from typing import ClassVar
 import pytest
 
 from v2vlc_core.graph.plan import ProcessSpec, ReadyCheck
-from v2vlc_core.graph.processes import ProcessGroup, wait_ready
+from v2vlc_core.graph.processes import SPARE_DELAY_S, ProcessGroup, Watch, wait_ready
 
 FAKE = '''
 import json, os, signal, subprocess, sys, time
 args = dict(a.partition(":=")[::2] for a in sys.argv[1:] if ":=" in a)
 mode = args["mode"].strip("'")
 print("domain", os.environ["ROS_DOMAIN_ID"], "node", args["__node"], flush=True)
+trigger = args.get("standby_trigger", "").strip("'")
+if trigger:   # a warm spare: waits, then goes on as the node
+    print("standby", flush=True)
+    while not os.path.exists(trigger):
+        time.sleep(0.01)
+    print("taking over", flush=True)
 if "sigint" in mode:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 if "sigterm" in mode:
@@ -46,6 +52,7 @@ class FakeParams:
     mode: str
     status: str
     delay: float = 0.0
+    standby_trigger: str = ""
 
 
 def _alive(pid: int) -> bool:
@@ -124,4 +131,51 @@ def test_command_line(tmp_path):
     spec = _spec(tmp_path, "n", "plain", delay=1)
     assert spec.module == "fake_node"
     assert spec.command() == [sys.executable, "-m", "fake_node", "--ros-args", "-r", "__node:=n", "-p",
-                              "mode:='plain'", "-p", f"status:='{tmp_path / 'n.json'}'", "-p", "delay:=1.0"]
+                              "mode:='plain'", "-p", f"status:='{tmp_path / 'n.json'}'", "-p", "delay:=1.0",
+                              "-p", "standby_trigger:=''"]
+
+
+def test_a_warm_spare_takes_the_place_of_a_dead_process(group, tmp_path):
+    """The spare waits (no status written) until the restart tells it to go on; it then is the
+    process, the next spare comes SPARE_DELAY_S later, and stop_all stops spares too."""
+    spec = _spec(tmp_path, "cav", "plain")
+    live = group.start(spec)
+    spare = group.start_spare(spec)
+    assert json.loads((tmp_path / "pids.json").read_text()) == {"cav": live.p.pid, "cav~spare": spare.proc.p.pid}
+    wait_ready(group, [ReadyCheck("cav", tmp_path / "cav.json")], 20.0, lambda s: None)
+    deadline = time.monotonic() + 20
+    while "standby" not in spare.proc.log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    (tmp_path / "cav.json").unlink()
+    watch = Watch(group, restartable=lambda p: True, expected=lambda p: False)
+    os.kill(live.p.pid, signal.SIGKILL)
+    live.p.wait(timeout=5)
+    (ex,) = watch.poll(0)
+    assert ex.action == "restart" and ex.from_spare and "its warm spare takes over" in ex.line()
+    assert watch.poll(0, now=time.monotonic() + 1.0) == []   # past the back-off: the spare is told
+    (now,) = group.procs
+    assert now.p.pid == spare.proc.p.pid and now.from_spare and now.starts == 2 and group.spares == {}
+    wait_ready(group, [ReadyCheck("cav", tmp_path / "cav.json")], 20.0, lambda s: None)
+    assert "taking over" in now.log.read_text() and now.log.name == "cav.spare1.log"
+    watch.poll(0, now=time.monotonic() + 1.0 + SPARE_DELAY_S)   # the next spare
+    assert group.has_spare("cav") and group.spares["cav"].proc.log.name == "cav.spare2.log"
+    pids = [now.p.pid, group.spares["cav"].proc.p.pid]
+    group.stop_all(steps=((signal.SIGINT, 5.0),))
+    assert not any(_alive(pid) for pid in pids)
+
+
+def test_a_dead_spare_means_a_cold_restart(group, tmp_path):
+    spec = _spec(tmp_path, "cav", "plain")
+    live = group.start(spec)
+    spare = group.start_spare(spec)
+    os.kill(spare.proc.p.pid, signal.SIGKILL)
+    spare.proc.p.wait(timeout=5)
+    assert not group.has_spare("cav")
+    os.kill(live.p.pid, signal.SIGKILL)
+    live.p.wait(timeout=5)
+    watch = Watch(group, restartable=lambda p: True, expected=lambda p: False)
+    (ex,) = watch.poll(0)
+    assert not ex.from_spare
+    watch.poll(0, now=time.monotonic() + 1.0)
+    (now,) = group.procs
+    assert not now.from_spare and now.p.pid not in (live.p.pid, spare.proc.p.pid) and now.log.name == "cav.log"

@@ -2,7 +2,7 @@
 SIGKILLed after the ego has published >= 30 frames is restarted by the supervisor and its
 features are fused again within 1 s of it being back: from the moment the supervisor saw its
 restarted process ready (``ready_after_s`` after the restart it records: the node's start-up,
-model loading included, ~6 s here). Its restarted seqs (0, 1, ... again, under a new epoch) are
+model loading included, ~6 s here), or, with a warm spare (``spares``), from the restart. Its restarted seqs (0, 1, ... again, under a new epoch) are
 never taken for replays: the ego rejects nothing."""
 
 import json
@@ -42,7 +42,11 @@ def _frames_out(path) -> int:
         return 0
 
 
-def test_cav_node_killed_after_many_frames_rejoins_within_1_s(world):
+@pytest.mark.parametrize("spares", [False, True], ids=["cold_start", "warm_spare"])
+def test_cav_node_killed_after_many_frames_rejoins_within_1_s(world, spares):
+    """Cold start: the supervisor starts the node again (Python, torch, the model: seconds), and
+    the rejoin is measured from its being ready. With ``spares`` its warm spare (model loaded,
+    waiting) takes its place at the restart, and the rejoin is measured from the restart itself."""
     from v2vlc_core.cli.up import load_scenario
 
     tmp, doms = world["tmp"], unique_domains(2)
@@ -51,9 +55,9 @@ def test_cav_node_killed_after_many_frames_rejoins_within_1_s(world):
     # non-strict: the scans go on at 5 Hz while the CAV is away (the ego waits 0.5 s for it at most)
     yml.write_text(json.dumps({"bag": str(world["bag"]), "checkpoint": str(world["ckpt"]), "strict": False,
                                "deadline_s": 0.5, "rate": 0.5, "domains": doms, "zenoh_port": free_port(),
-                               "keys": str(tmp / "keys")}))
+                               "keys": str(tmp / "keys"), "spares": spares}))
     sc = load_scenario(yml)
-    out = tmp / "run"
+    out = tmp / f"run_{'spare' if spares else 'cold'}"
     out.mkdir()
     sc.update(json=str(out / "result.json"), record=str(out / "ego.mcap"), out_dir=str(out), progress=True, loop=loop)
     (out / "resolved.json").write_text(json.dumps(sc))
@@ -83,7 +87,12 @@ def test_cav_node_killed_after_many_frames_rejoins_within_1_s(world):
     # the supervisor measures the rejoin from the ready moment it has seen, else from the restart (it
     # polls the status file, so it may see the fused frame first): from ready in both cases
     (line,) = [ln for ln in log.splitlines() if f"{name} rejoined:" in ln]
-    since_ready = ex["rejoined_after_s"] - (0.0 if line.endswith("after it was ready") else ex["ready_after_s"])
+    since_ready = ex["rejoined_after_s"] - (0.0 if "after it was ready (" in line else ex["ready_after_s"])
+    assert ex["from_spare"] is spares and ("by its warm spare" in line) is spares, line
+    if spares:   # the spare had done its start-up: ready and fused again soon after the restart
+        assert "its warm spare takes over" in log
+        assert ex["rejoined_after_restart_s"] <= 3.0 and ex["ready_after_s"] <= 3.0, (ex, line)
+        assert (out / "logs" / f"{name}.spare1.log").is_file()
     # the issue's 1 s is a figure this prints and docs report (0.0-1.0 s measured here on a quiet
     # machine); the test holds the behaviour: fused again within a few frames of being ready
     assert since_ready <= 3.0, (ex, line)
@@ -94,5 +103,17 @@ def test_cav_node_killed_after_many_frames_rejoins_within_1_s(world):
     cav = name.rsplit("_", 1)[1]
     after = recs[ex["rejoin_frame"] + 4:]   # and it stays (its first frames after a start are slower)
     assert sum(cav in r["fused_ids"] for r in after) >= 0.95 * len(after), [r["fused_ids"] for r in after]
-    print(f"restart -> ready {ex['ready_after_s']:.2f} s, ready -> fused again {since_ready:+.2f} s "
+    assert not [n for n, pid in read_json(out / "pids.json").items() if _alive(pid)]   # spares too
+    print(f"{'warm spare' if spares else 'cold start'}: restart -> ready {ex['ready_after_s']:.2f} s, "
+          f"ready -> fused again {since_ready:+.2f} s, restart -> fused again {ex['rejoined_after_restart_s']:.2f} s "
           f"(frame {ex['rejoin_frame']}, killed after {ex['frames_out']})")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True

@@ -26,6 +26,9 @@ Scenario file keys (see scenarios/demo_3cav.yaml):
                 datagram loss (channel.per of the packet mode) the kernel applies (root, iproute2,
                 nftables; docs/NETWORK.md); ``--netns`` sets it
 
+``spares``      true: a warm spare of every CAV node (model loaded and warmed up, waiting) takes
+                its place when it dies, instead of a cold start (4-6 s here); ``--spares`` sets it
+
 Relative paths resolve against the current directory, then against the scenario file's folder.
 """
 
@@ -42,13 +45,13 @@ CHANNEL_KEYS = spec.KEYS  # the channel schema: v2vlc_core.channel.spec
 KEYS = {"name": str, "bag": str, "scene": str, "ego": (str, int), "vehicles": (list, str),
         "checkpoint": str, "codec": str, "channel": dict, "deadline_s": float, "strict": bool,
         "give_up_s": float, "rate": float, "frames": int, "domains": (list, str), "zenoh_port": (int, str),
-        "startup_timeout_s": float, "threads": int, "netns": bool, "keys": str}
+        "startup_timeout_s": float, "threads": int, "netns": bool, "keys": str, "spares": bool}
 # the node parameters' defaults are the nodes' (graph.params); a scenario paces its replay on the
 # ego's output by default (rate 0), where bag_replay alone plays at the recorded rate
 DEFAULTS = {"codec": CavParams.codec, "deadline_s": EgoParams.deadline_s, "strict": EgoParams.strict,
             "give_up_s": EgoParams.give_up_s, "rate": 0.0, "frames": ReplayParams.frames,
             "domains": "auto", "zenoh_port": "auto", "startup_timeout_s": 90.0, "vehicles": "auto",
-            "threads": EgoParams.threads, "netns": False}
+            "threads": EgoParams.threads, "netns": False, "spares": False}
 
 
 def _typed(value, want, where: str):
@@ -91,7 +94,8 @@ def _channel(given: dict | None, override: str | None, path) -> dict:
     return ch
 
 
-def load_scenario(path, channel: str | None = None, frames: int | None = None, netns: bool = False) -> dict:
+def load_scenario(path, channel: str | None = None, frames: int | None = None, netns: bool = False,
+                  spares: bool = False) -> dict:
     """Validate a scenario file (plus command-line overrides) -> the resolved scenario dict.
 
     Raises :class:`ConfigError` naming the file and the key."""
@@ -131,6 +135,7 @@ def load_scenario(path, channel: str | None = None, frames: int | None = None, n
     if frames is not None:
         sc["frames"] = int(frames)
     sc["netns"] = bool(sc["netns"] or netns)
+    sc["spares"] = bool(sc["spares"] or spares)
     if sc["strict"] and sc["channel"].get("mode") == spec.PACKET:
         import sys
 
@@ -191,6 +196,8 @@ def register(sub):
                    "extra: foxglove-sdk)")
     p.add_argument("--netns", action="store_true",
                    help="vehicles as hosts: one network namespace per vehicle over an emulated radio (root)")
+    p.add_argument("--spares", action="store_true",
+                   help="keep a warm spare of every CAV node: a node that dies is replaced without a cold start")
     p.set_defaults(func=_run)
 
 
@@ -199,7 +206,8 @@ def _run(args) -> int:
 
     from .. import rosenv
 
-    sc = load_scenario(args.scenario, channel=args.channel, frames=args.frames, netns=args.netns)
+    sc = load_scenario(args.scenario, channel=args.channel, frames=args.frames, netns=args.netns,
+                       spares=args.spares)
     if args.loop < 1:
         raise ConfigError(f"--loop must be >= 1, got {args.loop}")
     sc["loop"] = args.loop

@@ -197,6 +197,9 @@ class CavParams:
     threads: int = 1
     status_out: str = ""
     hops_out: str = ""                 # per-frame hop marks (runtime.hops), "": none
+    # a warm spare: load and warm up the model, then wait until this file exists before joining
+    # the graph (the supervisor's stand-in for a CAV node that dies); "": join at once
+    standby_trigger: str = ""
     private_key: str = ""              # signs the features (security.auth); "": unsigned
 
 

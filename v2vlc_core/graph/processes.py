@@ -29,6 +29,9 @@ STOP_STEPS = ((signal.SIGINT, 8.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0)
 #: restarts of one process at most, and the back-off before each (seconds, the last one repeats)
 RESTARTS = 3
 BACKOFF_S = (0.5, 1.0, 2.0)
+#: after a warm spare took over: how long before the next spare of that process starts (its
+#: start-up - Python, torch, the model - would compete for the cores of the one that just joined)
+SPARE_DELAY_S = 3.0
 
 
 @dataclass
@@ -41,6 +44,7 @@ class Proc:
     spec: ProcessSpec | None = None
     starts: int = 1   # 1 + the restarts so far
     reported: bool = False   # its exit was reported by a Watch
+    from_spare: bool = False   # this start was a warm spare taking over
 
     def running(self) -> bool:
         return self.p.poll() is None
@@ -53,8 +57,19 @@ class Proc:
             return ""
 
 
+@dataclass
+class Spare:
+    """A warm spare of a process: started with ``standby_trigger`` set, it has done its slow
+    start-up and joins the graph once ``trigger`` exists."""
+
+    proc: Proc
+    trigger: Path
+
+
 class ProcessGroup:
-    """The processes of one run; ``pids.json`` (name -> pid) is rewritten at every start."""
+    """The processes of one run; ``pids.json`` (name -> pid, spares as ``<name>~spare``) is
+    rewritten at every start. ``spares``: name -> the :class:`Spare` that :meth:`restart` hands
+    the process's place to."""
 
     def __init__(self, logs: Path, pids_file: Path, env: Mapping[str, str] | None = None):
         self.logs = Path(logs)
@@ -62,6 +77,8 @@ class ProcessGroup:
         self.pids_file = Path(pids_file)
         self.env = dict(os.environ if env is None else env)
         self.procs: list[Proc] = []
+        self.spares: dict[str, Spare] = {}
+        self._spare_count = 0
 
     def _popen(self, spec: ProcessSpec, log: Path, mode: str) -> subprocess.Popen:
         env = dict(self.env)
@@ -75,7 +92,24 @@ class ProcessGroup:
                                     start_new_session=True)
 
     def _write_pids(self) -> None:
-        self.pids_file.write_text(json.dumps({pr.name: pr.p.pid for pr in self.procs}))
+        pids = {pr.name: pr.p.pid for pr in self.procs}
+        pids.update({f"{name}~spare": sp.proc.p.pid for name, sp in self.spares.items()})
+        self.pids_file.write_text(json.dumps(pids))
+
+    def start_spare(self, spec: ProcessSpec) -> Spare:
+        """Start a warm spare of ``spec`` (its params must take ``standby_trigger``): the same
+        process, waiting before it joins; its log is ``<logs>/<name>.spare<k>.log``."""
+        from dataclasses import replace
+
+        self._spare_count += 1
+        trigger = self.logs / f"{spec.name}.spare{self._spare_count}.go"
+        trigger.unlink(missing_ok=True)
+        spare_spec = replace(spec, params=replace(spec.params, standby_trigger=str(trigger)))
+        log = self.logs / f"{spec.name}.spare{self._spare_count}.log"
+        sp = Spare(Proc(spec.name, self._popen(spare_spec, log, "w"), log, spare_spec), trigger)
+        self.spares[spec.name] = sp
+        self._write_pids()
+        return sp
 
     def start(self, spec: ProcessSpec) -> Proc:
         """Start ``spec`` in its ROS domain, stdout and stderr to ``<logs>/<name>.log``."""
@@ -85,15 +119,27 @@ class ProcessGroup:
         self._write_pids()
         return proc
 
+    def has_spare(self, name: str) -> bool:
+        """Whether process ``name`` has a live warm spare."""
+        sp = self.spares.get(name)
+        return sp is not None and sp.proc.running()
+
     def restart(self, proc: Proc) -> Proc:
-        """Start ``proc``'s spec again in its place (the log goes on, pids.json has the new pid)."""
+        """Start ``proc``'s spec again in its place (the log goes on, pids.json has the new pid);
+        when it has a live warm spare, the spare is told to join instead (its own log). Returns
+        the process now in its place (``from_spare`` tells which way)."""
         if proc.running():
             raise RuntimeError(f"{proc.name} is still running")
         try:   # what its process group left behind (children of a killed node)
             os.killpg(proc.p.pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
             pass
-        new = Proc(proc.name, self._popen(proc.spec, proc.log, "a"), proc.log, proc.spec, proc.starts + 1)
+        sp = self.spares.pop(proc.name, None)
+        if sp is not None and sp.proc.running():
+            sp.trigger.touch()
+            new = Proc(proc.name, sp.proc.p, sp.proc.log, proc.spec, proc.starts + 1, from_spare=True)
+        else:
+            new = Proc(proc.name, self._popen(proc.spec, proc.log, "a"), proc.log, proc.spec, proc.starts + 1)
         self.procs[self.procs.index(proc)] = new
         self._write_pids()
         return new
@@ -102,8 +148,11 @@ class ProcessGroup:
         """The first process that has exited, if any."""
         return next((pr for pr in self.procs if not pr.running()), None)
 
+    def _all(self) -> list[Proc]:
+        return [*self.procs, *(sp.proc for sp in self.spares.values())]
+
     def _signal_all(self, sig) -> None:
-        for pr in self.procs:
+        for pr in self._all():
             if pr.running():
                 try:
                     os.killpg(pr.p.pid, sig)
@@ -115,10 +164,10 @@ class ProcessGroup:
         for sig, wait_s in steps:
             self._signal_all(sig)
             end = time.monotonic() + wait_s
-            while time.monotonic() < end and any(pr.running() for pr in self.procs):
+            while time.monotonic() < end and any(pr.running() for pr in self._all()):
                 time.sleep(poll_s)
         # also reap anything left in the groups (children of children)
-        for pr in self.procs:
+        for pr in self._all():
             try:
                 os.killpg(pr.p.pid, signal.SIGKILL)
             except (ProcessLookupError, PermissionError):
@@ -155,7 +204,8 @@ class Exit:
     ``frames_out`` frames out of the ego by then; ``action`` is what the supervisor did:
     ``restart`` (``restarts`` so far, the last one ``restarted_s`` into the run; set by the
     supervisor: ready again ``ready_after_s`` after that restart, and ``rejoined_after_s`` after
-    that its vehicle's features were fused again, in frame ``rejoin_frame``), ``gave_up`` (no
+    that - ``rejoined_after_restart_s`` after the restart - its vehicle's features were fused
+    again, in frame ``rejoin_frame``; ``from_spare``: a warm spare took over), ``gave_up`` (no
     restart left) or ``end_run`` (a process the run cannot go on without)."""
 
     process: str
@@ -167,14 +217,17 @@ class Exit:
     restarted_s: float | None = None
     ready_after_s: float | None = None
     rejoined_after_s: float | None = None
+    rejoined_after_restart_s: float | None = None   # the same from the restart itself
     rejoin_frame: int | None = None
+    from_spare: bool = False   # the restart was a warm spare taking over (ProcessGroup.start_spare)
     log: str = ""
     restarted_ns: int | None = field(default=None, repr=False)   # wall clock of the last restart
     ready_ns: int | None = field(default=None, repr=False)       # wall clock when it was ready again
 
     def line(self) -> str:
         """The progress line that reports the exit."""
-        what = {"restart": f"restarting it ({self.restarts + 1}/{RESTARTS})",
+        spare = ", its warm spare takes over" if self.from_spare else ""
+        what = {"restart": f"restarting it ({self.restarts + 1}/{RESTARTS}{spare})",
                 "gave_up": f"not restarted again ({RESTARTS} restarts used)",
                 "end_run": "ending the run"}[self.action]
         return (f"process {self.process} exited (exit code {self.code}) {self.t_s:.1f} s into the run, "
@@ -200,6 +253,7 @@ class Watch:
     retries: int = RESTARTS
     exits: list[Exit] = field(default_factory=list)
     _due: dict = field(default_factory=dict)     # name -> (monotonic time of its restart, Exit)
+    _spare_due: dict = field(default_factory=dict)   # name -> monotonic time to start its next spare
 
     def poll(self, frames_out: int, now: float | None = None) -> list[Exit]:
         """The exits new since the last call; due restarts are started."""
@@ -216,6 +270,7 @@ class Watch:
             ex = Exit(proc.name, proc.p.returncode, round(now - self.t0, 3), frames_out, action, restarts=used,
                       log=str(proc.log))
             if action == "restart":
+                ex.from_spare = self.group.has_spare(proc.name)
                 self._due[proc.name] = (now + BACKOFF_S[min(used, len(BACKOFF_S) - 1)], ex)
             self.exits.append(ex)
             new.append(ex)
@@ -223,10 +278,19 @@ class Watch:
             if now >= due:
                 del self._due[name]
                 proc = next(p for p in self.group.procs if p.name == name)
-                self.group.restart(proc)
+                now_proc = self.group.restart(proc)
                 ex.restarts += 1
                 ex.restarted_s = round(time.monotonic() - self.t0, 3)
                 ex.restarted_ns = time.time_ns()
+                ex.from_spare = now_proc.from_spare
+                if now_proc.from_spare and ex.restarts < self.retries:
+                    # the next spare, once the one that took over had its cores for a while
+                    self._spare_due[name] = now + SPARE_DELAY_S
+        for name, due in list(self._spare_due.items()):
+            if now >= due:
+                del self._spare_due[name]
+                proc = next(p for p in self.group.procs if p.name == name)
+                self.group.start_spare(proc.spec)
         return new
 
     def fatal(self) -> Exit | None:

@@ -165,9 +165,12 @@ class Supervisor:
                 if r["t_pub_ns"] > ex.restarted_ns and want <= {str(c) for c in r["fused_ids"]}:
                     since = ex.ready_ns or ex.restarted_ns
                     ex.rejoined_after_s = round(max(0, r["t_pub_ns"] - since) / 1e9, 3)
+                    ex.rejoined_after_restart_s = round(max(0, r["t_pub_ns"] - ex.restarted_ns) / 1e9, 3)
                     ex.rejoin_frame = i
                     self.say(f"{ex.process} rejoined: {sorted(want)} fused again in frame {i}, "
-                             f"{ex.rejoined_after_s:.2f} s after it was {'ready' if ex.ready_ns else 'restarted'}")
+                             f"{ex.rejoined_after_s:.2f} s after it was {'ready' if ex.ready_ns else 'restarted'}"
+                             f" ({ex.rejoined_after_restart_s:.2f} s after its restart"
+                             f"{', by its warm spare' if ex.from_spare else ''})")
                     break
 
     def _watch(self, shown: int) -> None:
@@ -203,6 +206,8 @@ class Supervisor:
         plan = self.plan
         for spec in plan.nodes():
             self.group.start(spec)
+            if self.sc.get("spares") and isinstance(spec.params, CavParams):
+                self.group.start_spare(spec)   # warm, waiting: takes the CAV node's place if it dies
         self.checks = {c.name: c for c in plan.ready_checks()}
         wait_ready(self.group, plan.ready_checks(), float(self.sc.get("startup_timeout_s", 90.0)), self.say)
         t_ready = time.monotonic()

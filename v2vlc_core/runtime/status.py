@@ -46,6 +46,15 @@ class StatusFile:
         print(f"{tag} " + json.dumps(stats, sort_keys=True), flush=True)
 
 
+def wait_for_file(path: str, poll_s: float = 0.01) -> float:
+    """Block until ``path`` exists (a warm spare's trigger); returns the seconds waited. Ctrl-C
+    (KeyboardInterrupt) ends the wait like any other."""
+    t0 = time.monotonic()
+    while not os.path.exists(path):
+        time.sleep(poll_s)
+    return time.monotonic() - t0
+
+
 def percentiles(values, qs=(50, 99)) -> dict:
     """{"p50": ..., "p99": ..., "mean": ..., "n": ...} of a list of numbers (empty -> n only)."""
     v = [float(x) for x in values]

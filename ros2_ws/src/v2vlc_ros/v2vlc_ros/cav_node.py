@@ -16,7 +16,9 @@ Parameters: ``vehicle_id``, ``ego_id``, ``checkpoint``, ``codec`` (raw | fp16 | 
 ``points_topic`` / ``pose_topic`` / ``ego_pose_topic`` / ``feature_topic`` (defaults above),
 ``max_pending`` (16), ``threads`` (torch threads, 1), ``private_key`` (this vehicle's key from
 ``v2vlc keys make``: every feature is signed, ``security.auth``; empty: unsigned), ``hops_out``
-(per-frame hop marks, ``runtime.hops``: scan received, computing, published), ``status_out`` (JSON status/stats file,
+(per-frame hop marks, ``runtime.hops``: scan received, computing, published), ``standby_trigger``
+(a warm spare: model loaded and warmed up, it joins the graph only once this file exists),
+``status_out`` (JSON status/stats file,
 rewritten while running; ``ready`` is true once the ego-pose input has a publisher (the link)
 and the feature output a subscriber). Prints ``CAV_NODE_STATS <json>`` at shutdown.
 
@@ -38,7 +40,7 @@ from v2vlc_msgs.msg import FeatureMap, VehicleMeta
 
 from v2vlc_core.graph.params import CavParams
 from v2vlc_core.runtime.hops import HopLog
-from v2vlc_core.runtime.status import StatusFile, percentiles
+from v2vlc_core.runtime.status import StatusFile, percentiles, wait_for_file
 from v2vlc_core.scenes.bag import decode_cloud
 from v2vlc_core.topics import FEATURE, POINTS, POSE, lidar_frame, vehicle_topic
 from v2vlc_ros.convert import feature_msg, stamp_ns
@@ -78,6 +80,12 @@ class CavNode(Node):
         self.proc = CavProcessor(model, cfg, codec=p.codec)
         warm = self.proc.warm_up()   # before `ready`: the first real scan must not pay for it
         self.frame_id = lidar_frame(self.ego)
+        if p.standby_trigger:   # a warm spare: everything slow is done; join when the supervisor says
+            self.get_logger().info(f"cav_node {self.vid}: standby (warmed up in {warm:.2f} s), "
+                                   f"waiting for {p.standby_trigger}")
+            waited = wait_for_file(p.standby_trigger)
+            self.epoch = new_epoch()   # a new session from the moment it joins
+            self.get_logger().info(f"cav_node {self.vid}: taking over after {waited:.2f} s in standby")
 
         self.scans: OrderedDict[int, object] = OrderedDict()
         self.own_pose: OrderedDict[int, object] = OrderedDict()
