@@ -443,8 +443,11 @@ def rss_growth(rss: list) -> dict:
         return {"growth_pct": None}
     start = statistics.median(mb for _, mb, _ in rss[attack[0]:attack[0] + 3])
     end = statistics.median(mb for _, mb, _ in rss[-3:])
+    t0 = rss[attack[0]][0]
     return {"rss_attack_start_mb": round(start, 1), "rss_end_mb": round(end, 1),
-            "rss_peak_mb": round(max(mb for _, mb, _ in rss), 1), "growth_pct": round(100 * (end - start) / start, 2)}
+            "rss_peak_mb": round(max(mb for _, mb, _ in rss), 1), "growth_pct": round(100 * (end - start) / start, 2),
+            # (seconds since the attack began, MB), every 5th sample: a step (warm-up) or a slope (growth)
+            "series": [[round(t - t0, 1), round(mb, 1)] for t, mb, _ in rss[attack[0]::5]]}
 
 
 def analyse(res: dict, peer: dict, rss: list, records: list, args, rc: int) -> dict:
@@ -506,7 +509,8 @@ def report_lines(r: dict) -> list[str]:
              f"{r['scans_answered_within_ms']['n']} (scan -> publish {r['scan_to_publish_ms']})",
              f"genuine CAVs fused in {100 * r['genuine_fused_share']:.1f} % of frames "
              f"({100 * r['genuine_fused_share_during_attack']:.1f} % of the {r['frames_during_attack']} during the attack)",
-             f"ego RSS {r['ego_rss']}; ego status file {r['ego_status_file_bytes']} bytes",
+             f"ego RSS { {k: v for k, v in r['ego_rss'].items() if k != 'series'} }; "
+             f"ego status file {r['ego_status_file_bytes']} bytes",
              f"counted {r['counted_total']} of {r['hostile_sent']} hostile messages ({r['not_counted']} never "
              f"reached a counter); ego accepted {r['ego_accepted']} genuine features"]
     for k in sorted(set(r["hostile_expected_by_counter"]) | set(r["counted_by_counter"])):

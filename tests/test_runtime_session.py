@@ -162,6 +162,33 @@ def test_rejections_failed_steps_and_missing_cavs(tmp_path):
     assert ses.counts["errors"] == 1 and "ZeroDivisionError" in errors[-1]
 
 
+def test_features_no_frame_books_leave_no_bookkeeping(tmp_path):
+    """A feature the gatherer refuses (its frame already out: late) and one of a frame that
+    closed without being booked here (ego-less) leave nothing behind: over a long run the
+    per-feature state stays bounded."""
+    from v2vlc_core.runtime.session import KEEP_META_NS
+
+    ses, stub, errors, rejects = _session(tmp_path, cavs=("3", "7"), ego_only_control=False)
+    ses.gather = FrameGatherer(["3", "7"], deadline_s=0.1, orphan_s=0.5)
+    ses.add_pose(S, EGO_POSE, now_s=0.0)
+    ses.add_scan(S, _cloud(np.zeros((2, 4))), t_rx_ns=0, now_s=0.0)
+    published = []
+    ses.poll(0.2, published.append)                      # out at the deadline, both CAVs missing
+    ses.complete(published[0], t_pub_ns=1, publish_ms=0.1)
+    ses.add_feature(_feature("3", 0, (1.0, -8.0, 0.0)), now_s=0.3, t_rx_ns=1)   # late
+    assert ses.counts["gather_late"] == 1 and ses.meta == {} and ses.sender_xy == {}
+    nxt = S + S // 10   # a CAV feature whose own scan never comes (closed ego-less)
+    ses.add_feature(_feature("7", 0, (1.0, -8.0, 0.0), stamp=nxt), now_s=0.4, t_rx_ns=2)
+    ses.poll(1.0, published.append)
+    assert (("7", nxt) in ses.meta) and ses.gather.stats["dropped_no_ego"] == 1
+    later = nxt + KEEP_META_NS + S   # frames go on: the old bookkeeping is dropped with them
+    ses.add_pose(later, EGO_POSE, now_s=2.0)
+    ses.add_scan(later, _cloud(np.zeros((2, 4))), t_rx_ns=0, now_s=2.0)
+    ses.poll(2.2, published.append)
+    ses.complete(published[-1], t_pub_ns=3, publish_ms=0.1)
+    assert ses.meta == {} and ses.sender_xy == {} and not errors
+
+
 def test_bad_own_scan_is_counted_not_raised(tmp_path):
     ses, stub, errors, _ = _session(tmp_path)
     cloud = _cloud(np.zeros((2, 4)))

@@ -32,6 +32,9 @@ from .ego import Detections, EgoProcessor, FrameFusion, FrameGatherer, ReadyFram
 from .validate import FeatureFields, FeatureValidator
 
 # LINE_LIST vertex pairs of a box's 12 edges (box_corners_3d order: bottom ring, top ring)
+#: per-feature bookkeeping of a stamp this much older than the frame being completed is dropped
+#: (its frame closed without booking it: evicted or ego-less), so it cannot grow over a long run
+KEEP_META_NS = 30 * 1_000_000_000
 BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 _log = logging.getLogger("v2vlc.ego")
 
@@ -183,8 +186,14 @@ class EgoSession:
         res = self.gather.add_cav(s, sender, feat, mask, now_s=now_s)
         if res != "ok":
             self.counts[f"gather_{res}"] += 1
+            if res != "duplicate":   # refused (late, dropped): no frame will book it
+                self._forget(sender, s)
         else:
             self._prepare(s, lambda fz: self.ego.add_cav(fz, sender, feat, mask))
+
+    def _forget(self, sender: str, stamp: int) -> None:
+        self.meta.pop((sender, stamp), None)
+        self.sender_xy.pop((sender, stamp), None)
 
     # ------------------------------------------------------------------ fusion + output
     def poll(self, now_s: float, publish) -> None:
@@ -227,6 +236,10 @@ class EgoSession:
         cav_meta = {c: self.meta.pop((c, fr.stamp_ns), {}) for c, _, _ in fr.cavs}
         for c, _, _ in fr.cavs:
             self.sender_xy.pop((c, fr.stamp_ns), None)
+        # what frames closed without this node's booking left (evicted, ego-less): a bounded memory
+        old = [k for k in self.meta if k[1] < fr.stamp_ns - KEEP_META_NS]
+        for sender, stamp in old:
+            self._forget(sender, stamp)
         timings = {**fr.ego["own"], "wait_ms": fr.wait_s * 1e3, **frame.det.timings, "detect_ms": frame.detect_ms,
                    "publish_ms": publish_ms, "scan_to_publish_ms": (t_pub_ns - fr.ego["t_rx_ns"]) / 1e6,
                    "validate_ms": sum(m.get("validate_ms", 0.0) for m in cav_meta.values())}
