@@ -139,3 +139,23 @@ def test_report_cooperation_section(tmp_path):
     with pytest.raises(ResultsFormatError, match="not a `v2vlc bench cooperation` result"):
         write_report(res, out, cooperation=bad)
     assert not out.exists() and not (tmp_path / "docs2").exists()  # nothing written
+
+
+def test_packet_section_tables_and_the_kept_share():
+    from v2vlc_core.study.report import packet_lines
+
+    def row(loss, ap, gain, lo, hi):
+        return {"loss": loss, "ap_50": ap, "ap_70": ap / 2, "gain": {"ap_50": {"value": gain, "lo": lo, "hi": hi}}}
+
+    curve = [row(0.0, 0.6, 0.2, 0.1, 0.3), row(0.2, 0.55, 0.15, 0.05, 0.25), row(0.6, 0.38, -0.02, -0.05, -0.01)]
+    result = {"loss": [0.0, 0.2, 0.6], "burst": 8.0, "mtu": 1200,
+              "splits": [{"split": "data/x/test", "models": [
+                  {"checkpoint": "ckpt/a.pt", "ego_only": {"ap_50": 0.4, "ap_70": 0.2},
+                   "curves": {"bernoulli": curve, "bursty": curve}}]}]}
+    lines = packet_lines(result, "figures/packet_loss.png")
+    assert lines[0] == "## Packet loss (offline packet channel)" and "![AP versus fragment loss](figures/packet_loss.png)" in lines
+    assert "### test, bernoulli loss" in lines and "### test, bursty loss" in lines
+    assert "| 20% | 0.550 / 0.275<br>+0.150 [+0.050, +0.250] |" in lines
+    assert "| ego only | 0.400 / 0.200 |" in lines
+    (kept,) = [ln for ln in lines if ln.startswith("test: ")]
+    assert "a keeps 75% of its ideal-channel gain" in kept and "below its own ego-only output at 60% (bernoulli), 60% (bursty)" in kept

@@ -29,6 +29,8 @@ def register(sub):
                      help="v1 only: results.json of a longer-schedule run of some Table IV rows (own section)")
     rep.add_argument("--cooperation", default=None,
                      help="`v2vlc bench cooperation --json` result: the cooperation-controls section")
+    rep.add_argument("--packet", default=None,
+                     help="a study spec's page: `v2vlc bench packet --json` result, the packet-loss section")
     rep.set_defaults(func=_report)
 
 
@@ -73,6 +75,6 @@ def _report(args):
         from ..study.report import write_study_report
         from ..study.spec import load_spec
 
-        out = write_study_report(load_spec(args.source), args.out, cooperation=args.cooperation)
+        out = write_study_report(load_spec(args.source), args.out, cooperation=args.cooperation, packet=args.packet)
     print(f"wrote {out}")
     return 0

@@ -12,6 +12,7 @@ as "not supported".
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -326,7 +327,51 @@ def _commands(res: StudyResults) -> list[str]:
     return lines + [""]
 
 
-def write_study_report(spec: StudySpec, out_md: str | Path, cooperation: str | None = None) -> Path:
+def packet_lines(result: dict, figure: str | None = None) -> list[str]:
+    """The offline packet-loss section from a ``v2vlc bench packet --json`` result: per split and
+    loss model, AP@0.5 / AP@0.7 and the cooperation gain (AP minus the same model ego-only, 95 %
+    paired interval) of every checkpoint against the fragment loss rate, and the share of its
+    ideal-channel gain each keeps at 20 % Bernoulli loss."""
+    lines = ["## Packet loss (offline packet channel)", "",
+             f"The link's packet channel offline (`v2vlc bench packet`): the features cut into {result['mtu']}-byte "
+             "fragments, each lost independently (Bernoulli) or in bursts (Gilbert-Elliott, mean burst "
+             f"{result['burst']:g} fragments) at the mean rate given; a feature whose header or trailer is lost is "
+             "lost whole, the others arrive with their erasures marked. Cell: AP@0.5 / AP@0.7, and the gain "
+             "over the same model fed only the ego's feature (AP@0.5, 95 % paired interval; \"(tie)\": it "
+             "contains 0).", ""]
+    if figure:
+        lines += [f"![AP versus fragment loss]({figure})", ""]
+    for sp in result["splits"]:
+        models = sp["models"]
+        names = [Path(m["checkpoint"]).stem for m in models]
+        for kind in ("bernoulli", "bursty"):
+            lines += [f"### {Path(sp['split']).name}, {kind} loss", "",
+                      "| fragment loss | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+            for i, loss in enumerate(result["loss"]):
+                cells = []
+                for m in models:
+                    r = m["curves"][kind][i]
+                    cells.append(f"{r['ap_50']:.3f} / {r['ap_70']:.3f}<br>{_diff_text(r['gain']['ap_50'])}")
+                lines.append(f"| {loss:.0%} | " + " | ".join(cells) + " |")
+            lines.append("| ego only | " + " | ".join(f"{m['ego_only']['ap_50']:.3f} / {m['ego_only']['ap_70']:.3f}"
+                                                     for m in models) + " |")
+            lines.append("")
+        kept = []
+        for name, m in zip(names, models):
+            c = {r["loss"]: r for r in m["curves"]["bernoulli"]}
+            if 0.0 in c and 0.2 in c and c[0.0]["gain"]["ap_50"]["value"] > 0:
+                share = c[0.2]["gain"]["ap_50"]["value"] / c[0.0]["gain"]["ap_50"]["value"]
+                below = [f"{r['loss']:.0%} ({kind})" for kind in ("bernoulli", "bursty") for r in m["curves"][kind]
+                         if r["gain"]["ap_50"]["hi"] < 0]
+                kept.append(f"{name} keeps {share:.0%} of its ideal-channel gain (AP@0.5) at 20 % Bernoulli loss; "
+                            + ("it is below its own ego-only output at " + ", ".join(below)
+                               if below else "it is never below its own ego-only output (no interval below 0)"))
+        lines += [f"{Path(sp['split']).name}: " + "; ".join(kept) + ".", ""] if kept else []
+    return lines
+
+
+def write_study_report(spec: StudySpec, out_md: str | Path, cooperation: str | None = None,
+                       packet: str | None = None) -> Path:
     """Write the results page of a study (and its figure beside it, in figures/)."""
     out_md = Path(out_md)
     res = StudyResults(spec)
@@ -345,6 +390,10 @@ def write_study_report(spec: StudySpec, out_md: str | Path, cooperation: str | N
         from .report_v1 import _cooperation_section
 
         lines += _cooperation_section(Path(cooperation), out_md)
+    if packet:
+        fig = out_md.parent / "figures" / "packet_loss.png"
+        lines += packet_lines(json.loads(Path(packet).read_text()),
+                              f"figures/{fig.name}" if fig.is_file() else None)
     out_md.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_md.with_suffix(".md.tmp")
     tmp.write_text("\n".join(lines) + "\n")
