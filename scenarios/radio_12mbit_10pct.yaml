@@ -16,5 +16,6 @@ deadline_s: 0.2
 strict: false
 rate: 0.5
 netns: true
+offline_control: true   # the same frames offline with the packet channel, AP side by side
 domains: auto
 zenoh_port: auto

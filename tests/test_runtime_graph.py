@@ -119,9 +119,15 @@ def _assert_equals_offline(world, res):
 
 
 def test_ideal_strict_graph_equals_offline_eval(world):
-    rc, res, log, out = _up(world, "ideal", {"mode": "ideal"})
+    rc, res, log, out = _up(world, "ideal", {"mode": "ideal"}, offline_control=True)
     assert rc == 0, log
     _assert_equals_offline(world, res)
+    # the summary's own offline control of the same frames agrees: no difference at all
+    off = res["offline_control"]
+    assert off["frames"] == 3 and off["codec"] == "fp16" and "the same 3 frames offline" in log
+    for k in ("ap_30", "ap_50", "ap_70"):
+        assert off["ap"][k] == pytest.approx(res["ap"][k], abs=1e-9)
+        assert off["graph_minus_offline"][k]["lo"] == off["graph_minus_offline"][k]["hi"] == pytest.approx(0.0, abs=1e-9)
     # the cooperation control through the graph: the ego node's ego-only output is the offline one
     from v2vlc_core.eval.evaluate import evaluate_checkpoint
 
@@ -246,7 +252,7 @@ def test_vehicles_as_hosts_over_a_lossy_radio(world):
     datagrams, arrive with lost fragments (missing ranges marked, not retransmitted), are still
     fused, and every scan is answered."""
     rc, res, log, out = _up(world, "netns_loss", {"mode": "packet", "per": 0.1, "bandwidth_mbps": 12.0},
-                            netns=True, rate=0.5, strict=False, deadline=0.4)
+                            netns=True, rate=0.5, strict=False, deadline=0.4, offline_control=True)
     assert rc == 0, log
     assert "RadioLink(rate_mbit=12.0, loss=0.1" in log
     assert res["frames_out"] == 3
@@ -264,3 +270,7 @@ def test_vehicles_as_hosts_over_a_lossy_radio(world):
         assert link["udp"]["datagrams_in"] > 0
         assert sum(d["delivered"] for name, d in link["rx"].items() if name.endswith("/pose")) >= 2
     assert "air" in res["hops_ms"]["cav"]
+    # next to the same frames offline through the packet channel at the radio's loss (not its rate)
+    off = res["offline_control"]
+    assert off["frames"] == 3 and off["channel"] == {"mode": "packet", "per": 0.1}
+    assert off["graph_minus_offline"]["ap_50"]["lo"] <= off["graph_minus_offline"]["ap_50"]["value"]

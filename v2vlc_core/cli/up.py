@@ -26,6 +26,8 @@ Scenario file keys (see scenarios/demo_3cav.yaml):
                 datagram loss (channel.per of the packet mode) the kernel applies (root, iproute2,
                 nftables; docs/NETWORK.md); ``--netns`` sets it
 
+``offline_control``  true (needs ``scene``): the run's frames also offline, same checkpoint, channel
+                and codec, with the paired AP difference graph - offline in the summary
 ``spares``      true: a warm spare of every CAV node (model loaded and warmed up, waiting) takes
                 its place when it dies, instead of a cold start (4-6 s here); ``--spares`` sets it
 
@@ -45,13 +47,14 @@ CHANNEL_KEYS = spec.KEYS  # the channel schema: v2vlc_core.channel.spec
 KEYS = {"name": str, "bag": str, "scene": str, "ego": (str, int), "vehicles": (list, str),
         "checkpoint": str, "codec": str, "channel": dict, "deadline_s": float, "strict": bool,
         "give_up_s": float, "rate": float, "frames": int, "domains": (list, str), "zenoh_port": (int, str),
-        "startup_timeout_s": float, "threads": int, "netns": bool, "keys": str, "spares": bool}
+        "startup_timeout_s": float, "threads": int, "netns": bool, "keys": str, "spares": bool,
+        "offline_control": bool}
 # the node parameters' defaults are the nodes' (graph.params); a scenario paces its replay on the
 # ego's output by default (rate 0), where bag_replay alone plays at the recorded rate
 DEFAULTS = {"codec": CavParams.codec, "deadline_s": EgoParams.deadline_s, "strict": EgoParams.strict,
             "give_up_s": EgoParams.give_up_s, "rate": 0.0, "frames": ReplayParams.frames,
             "domains": "auto", "zenoh_port": "auto", "startup_timeout_s": 90.0, "vehicles": "auto",
-            "threads": EgoParams.threads, "netns": False, "spares": False}
+            "threads": EgoParams.threads, "netns": False, "spares": False, "offline_control": False}
 
 
 def _typed(value, want, where: str):

@@ -18,7 +18,7 @@ from ..config import ExperimentConfig
 from ..errors import SceneFormatError
 from ..geometry.boxes import range_mask
 from ..scenes.cooperative import build_cooperative_frame
-from ..scenes.opv2v import list_scenarios
+from ..scenes.opv2v import open_scenes
 from .batch import make_batch
 
 
@@ -40,7 +40,7 @@ class CoopDataset(torch.utils.data.Dataset):
         self.root = Path(root)
         self.cfg = cfg
         self.train = train
-        self.scenarios = list_scenarios(self.root)
+        self.scenarios = open_scenes(self.root)   # a split folder, or one scenario folder
         if not self.scenarios:
             raise SceneFormatError(f"{self.root}: no scenario folders found (expected the OPV2V layout "
                                    "<split>/<scenario>/<cav_id>/<ts>.pcd|yaml)")

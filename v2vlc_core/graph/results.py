@@ -224,6 +224,36 @@ def run_hops(plan, results: list[dict], sent: dict) -> dict:
                         lambda c: vehicle_topic(str(c), FEATURE))
 
 
+def offline_control(sc: Mapping, frames: list[dict], pass_frames: int) -> dict | None:
+    """The run's frames offline: the same checkpoint on the scene folder with the scenario's
+    channel (mode, p, packet keys; the loss the radio applied in the kernel is the packet
+    channel's ``per``) and codec, in one process (``eval.evaluate.evaluate_checkpoint``); its AP
+    and the paired-bootstrap difference graph - offline over the frames both have (a looped
+    run: its first pass). None without a scene folder or when the frames do not pair."""
+    from ..channel.spec import FEATURE_MODES, PACKET, ChannelSpec
+    from ..eval.bootstrap import bootstrap_ap_difference
+    from ..eval.evaluate import evaluate_checkpoint
+
+    if not sc.get("scene") or sc.get("ego") is not None or not frames:   # offline: the scene's own ego
+        return None
+    ch = {k: v for k, v in sc["channel"].items() if k not in ("bandwidth_mbps", "delay_ms", "max_backlog_s")}
+    mode = ch.get("mode", "ideal")
+    packet = ChannelSpec.from_values(ch, "channel") if mode == PACKET else None
+    p = ch.get("p") if mode in FEATURE_MODES else None
+    rec, off = evaluate_checkpoint(sc["checkpoint"], sc["scene"], channel=mode, p=p, progress=False,
+                                   codec=sc.get("codec", "raw"), packet=packet,
+                                   max_frames=pass_frames or 0)
+    first = {f["timestamp"]: f for f in frames[:len(off)]}
+    if sorted(first) != sorted(f["timestamp"] for f in off):
+        return None
+    graph = [first[f["timestamp"]] for f in off]
+    diff = bootstrap_ap_difference(graph, off)
+    return {"ap": {k: rec[k] for k in ("ap_30", "ap_50", "ap_70")}, "channel": ch, "codec": sc.get("codec", "raw"),
+            "frames": len(off), "graph_minus_offline": {k: diff[k] for k in ("ap_30", "ap_50", "ap_70")},
+            "definition": "AP(the graph's frames) - AP(the same frames offline, same checkpoint, channel and "
+                          "codec; the channel's own draws); 95 % paired bootstrap over the frames"}
+
+
 # ---------------------------------------------------------------------------- summary
 
 def summarise_run(sc: Mapping, plan, bag, results: list[dict], codes: dict, t_run: float,
@@ -248,13 +278,14 @@ def summarise_run(sc: Mapping, plan, bag, results: list[dict], codes: dict, t_ru
         d.update(e)
     ap = summarise(run.frames) if (run.frames and have_gt) else None
     coop = cooperation_control(run.frames, results) if ap else None
+    offline = offline_control(sc, run.frames, plan.pass_frames) if ap and sc.get("offline_control") else None
     per_stage, e2e = latency(run.extra)
     return {"scenario": sc["name"], "bag": sc["bag"], "checkpoint": sc["checkpoint"],
             "method": cfg.name, "channel": sc["channel"], "strict": sc["strict"],
             "deadline_s": sc["deadline_s"], "ego_id": plan.ego, "cav_ids": plan.cavs,
             "domains": plan.domains, "frames_expected": plan.n_frames, "loop": plan.loop,
             "frames_out": len(run.frames),
-            "ap": ap, **(coop or {}), "latency_ms": per_stage, "end_to_end_ms": e2e, "hops_ms": hops,
+            "ap": ap, **(coop or {}), **({"offline_control": offline} if offline else {}), "latency_ms": per_stage, "end_to_end_ms": e2e, "hops_ms": hops,
             "run_s": round(t_run, 3),
             "record": sc["record"], "nodes": {name: read_json(p) for name, p in plan.node_status().items()},
             "links": {v: read_json(p) for v, p in plan.link_stats().items()}, "exit_codes": codes,
@@ -282,6 +313,11 @@ def summary_lines(summary: dict, json_path) -> list[str]:
         lines.append(f"same model, ego only: AP@0.5 {e['ap_50']:.4f}  AP@0.7 {e['ap_70']:.4f}; cooperation gain "
                      f"AP@0.5 {g5['value']:+.4f} [{g5['lo']:+.4f}, {g5['hi']:+.4f}], AP@0.7 {g7['value']:+.4f} "
                      f"[{g7['lo']:+.4f}, {g7['hi']:+.4f}]")
+    if (off := summary.get("offline_control")) is not None:
+        d5, d7 = off["graph_minus_offline"]["ap_50"], off["graph_minus_offline"]["ap_70"]
+        lines.append(f"the same {off['frames']} frames offline (same channel and codec): AP@0.5 {off['ap']['ap_50']:.4f}  "
+                     f"AP@0.7 {off['ap']['ap_70']:.4f}; graph - offline AP@0.5 {d5['value']:+.4f} "
+                     f"[{d5['lo']:+.4f}, {d5['hi']:+.4f}], AP@0.7 {d7['value']:+.4f} [{d7['lo']:+.4f}, {d7['hi']:+.4f}]")
     e2e = summary["end_to_end_ms"]
     if e2e["n"]:
         lines.append(f"end-to-end latency p50 {e2e['p50']:.1f} ms, p99 {e2e['p99']:.1f} ms")
