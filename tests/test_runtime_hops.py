@@ -96,3 +96,20 @@ def test_next_due_is_the_earliest_clock_event_of_the_held_frames():
     strict = FrameGatherer(["2"], deadline_s=0.2, strict=True, give_up_s=3.0)
     strict.add_ego(S0, now_s=1.0)
     assert strict.next_due() == pytest.approx(4.0)
+
+
+def test_the_hops_picture_is_written_and_a_run_without_marks_is_one_line(tmp_path, capsys):
+    from v2vlc_core.viz.hops import main
+
+    offs = {"replay": 2, "scan_rx": 10, "compute_start": 13, "feature_pub": 63, "link_rx": 64,
+            "link_sent": 66, "link_in": 120, "link_pub": 122, "ego_rx": 125}
+    rec, sent, marks = _world(offs)
+    run = tmp_path / "run.json"
+    run.write_text(json.dumps({"hops_ms": hop_segments([rec], sent, marks, _topic)}))
+    png = tmp_path / "hops.png"
+    assert main([f"{run}=radio", "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps({"frames": []}))
+    assert main([str(old), "--out", str(tmp_path / "x.png")]) == 2
+    assert "no hops_ms" in capsys.readouterr().err and not (tmp_path / "x.png").exists()
