@@ -469,6 +469,13 @@ def analyse(res: dict, peer: dict, rss: list, records: list, args, rc: int) -> d
     per_reason = {k: expected.get(k, 0) - counted.get(k, 0) for k in set(expected) | set(counted)
                   if counted.get(k, 0) != expected.get(k, 0)}
     counted_total = sum(counted.values())
+    # what should have reached the ego node's callbacks (the ego link's republished features and
+    # the attacker's own DDS messages) against what did: the rest was dropped by the node's DDS
+    # queue (KEEP_LAST) or still in flight at the end - genuine or hostile, nobody can tell
+    ego_link = res["links"][str(res["ego_id"])]
+    link_delivered = sum(d.get("delivered", 0) for d in ego_link["rx"].values())
+    dds_sent = sum(n for cls, n in sent.items() if CLASSES[cls][0] == "dds")
+    received = res["nodes"]["ego_node"].get("features_received", 0)
     status = Path(args.out) / "graph" / "ego.status.json"
     growth = rss_growth(rss)
     r = {"exit_status": rc, "crashes": len(res["process_exits"]), "process_exits": res["process_exits"],
@@ -480,6 +487,7 @@ def analyse(res: dict, peer: dict, rss: list, records: list, args, rc: int) -> d
          "frames_during_attack": len(during), "hostile_sent": total, "hostile_sent_by_class": sent,
          "hostile_expected_by_counter": expected, "counted_by_counter": counted, "counted_total": counted_total,
          "not_counted": total - counted_total, "sent_minus_counted_by_counter": per_reason,
+         "ego_node_received": received, "dropped_before_the_ego_node": max(0, link_delivered + dds_sent - received),
          "genuine_features_during_attack": genuine, "flood_ratio": round(total / genuine, 2) if genuine else None,
          "attack_s": round(t1 - 1.0 - t0, 1) if t0 else None, "ego_rss": growth,
          "ego_status_file_bytes": status.stat().st_size if status.is_file() else None,
@@ -512,7 +520,8 @@ def report_lines(r: dict) -> list[str]:
              f"ego RSS { {k: v for k, v in r['ego_rss'].items() if k != 'series'} }; "
              f"ego status file {r['ego_status_file_bytes']} bytes",
              f"counted {r['counted_total']} of {r['hostile_sent']} hostile messages ({r['not_counted']} never "
-             f"reached a counter); ego accepted {r['ego_accepted']} genuine features"]
+             f"reached a counter; {r['dropped_before_the_ego_node']} messages, genuine or hostile, never reached the "
+             f"ego node's callback); ego accepted {r['ego_accepted']} genuine features"]
     for k in sorted(set(r["hostile_expected_by_counter"]) | set(r["counted_by_counter"])):
         lines.append(f"  {k:28s} sent {r['hostile_expected_by_counter'].get(k, 0):6d}  counted "
                      f"{r['counted_by_counter'].get(k, 0):6d}")
