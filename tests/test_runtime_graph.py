@@ -50,7 +50,7 @@ def world(tmp_path_factory):
             "bag": tmp / "scene.mcap", "model": model, "cfg": cfg}
 
 
-def _up(world, name, channel, strict=True, deadline=0.1, frames=None, kill=None, timeout=120, **extra):
+def _up(world, name, channel, strict=True, deadline=0.1, frames=None, kill=None, timeout=120, loop=1, **extra):
     """Run the supervisor on the scene (its own unique domains/port); returns the result JSON."""
     from v2vlc_core.cli.up import load_scenario
 
@@ -63,7 +63,8 @@ def _up(world, name, channel, strict=True, deadline=0.1, frames=None, kill=None,
     sc = load_scenario(yml, frames=frames)
     out = tmp / name
     out.mkdir(exist_ok=True)
-    sc.update(json=str(out / "result.json"), record=str(out / "ego.mcap"), out_dir=str(out), progress=True)
+    sc.update(json=str(out / "result.json"), record=str(out / "ego.mcap"), out_dir=str(out), progress=True,
+              loop=loop)
     (out / "resolved.json").write_text(json.dumps(sc))
     env = ros_env_or_skip(doms[0])
     log = open(out / "up.log", "w")
@@ -274,3 +275,43 @@ def test_vehicles_as_hosts_over_a_lossy_radio(world):
     off = res["offline_control"]
     assert off["frames"] == 3 and off["channel"] == {"mode": "packet", "per": 0.1}
     assert off["graph_minus_offline"]["ap_50"]["lo"] <= off["graph_minus_offline"]["ap_50"]["value"]
+
+
+@pytest.mark.skipif(not netns_ready(), reason=NETNS_SKIP)
+def test_a_partitioned_vehicle_is_answered_without_and_fused_again_when_it_is_back(world):
+    """A fault across namespaces: one CAV's radio cut off the medium for 2 s mid-run (its bridge
+    port down, both ways) and joined again. No process exits, every scan is answered (without that
+    CAV meanwhile), and its features are fused again after it is back."""
+    import ast
+    import re
+    import time
+
+    from v2vlc_core.radio.medium import RadioMedium, namespaces
+
+    state = {}
+
+    def partition(out):
+        log, results = out / "up.log", out / "ego_results.jsonl"
+        assert wait_for(lambda: results.is_file() and len(results.read_text().splitlines()) >= 8, 120, 0.05)
+        m = re.search(r"vehicles as hosts: (\{.*?\})", log.read_text())
+        vehicles = list(ast.literal_eval(m.group(1)))   # in the order of their radio addresses
+        (air,) = [n for n in namespaces() if n.endswith("-air")]   # v2vlc-<supervisor pid>-air
+        medium = RadioMedium(vehicles, run_id=air.split("-")[1])
+        state["cav"] = cav = vehicles[1]
+        state["cut_at"] = len(results.read_text().splitlines())
+        medium.partition(cav)
+        time.sleep(2.0)
+        medium.partition(cav, cut=False)
+        state["back_at"] = len(results.read_text().splitlines())
+
+    rc, res, log, out = _up(world, "netns_partition", {"mode": "ideal"}, netns=True, rate=0.5, strict=False,
+                            deadline=0.3, kill=partition, timeout=240, loop=15)
+    assert rc == 0, log   # nothing exited
+    assert res["frames_out"] == res["frames_expected"] == 45 and res["process_exits"] == []
+    cav = state["cav"]
+    fused = [cav in fr["fused_ids"] for fr in res["frames"]]
+    print(state, "".join("F" if f else "." for f in fused))
+    assert state["back_at"] - state["cut_at"] >= 6   # 2 s at 5 Hz: frames to look at
+    assert all(fused[:state["cut_at"] - 1])                   # fused before the cut
+    assert not any(fused[state["cut_at"] + 1:state["back_at"] - 1])   # answered without it meanwhile
+    assert any(fused[state["back_at"] + 2:])                  # and fused again once it is back

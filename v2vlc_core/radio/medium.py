@@ -164,6 +164,12 @@ class RadioMedium:
         """The command prefix that runs a process inside ``vehicle``'s namespace."""
         return ["ip", "netns", "exec", self.namespace(vehicle)]
 
+    def partition(self, vehicle: str, cut: bool = True) -> None:
+        """Cut ``vehicle`` off the medium - its bridge port down: nothing in or out over the radio,
+        as a vehicle out of range or behind a building - or, with ``cut=False``, join it again."""
+        port = f"v{self.vehicles.index(str(vehicle))}"
+        self._ns(self.medium, "ip", "link", "set", port, "down" if cut else "up")
+
     def up(self) -> RadioMedium:
         """Create the medium, the vehicles and their links; on any failure remove what was made."""
         check_tools()
