@@ -4,7 +4,6 @@ set -e
 . /opt/ros/jazzy/setup.sh && . /v2vlc/install/setup.sh
 # the shipped Fast DDS profile (big SHM segment, 50 ms heartbeat), as v2vlc_core.rosenv sets it here
 export FASTRTPS_DEFAULT_PROFILES_FILE=${FASTRTPS_DEFAULT_PROFILES_FILE:-/v2vlc/install/v2vlc_ros/share/v2vlc_ros/config/fastdds_profiles.xml}
-export RMW_FASTRTPS_USE_QOS_FROM_XML=${RMW_FASTRTPS_USE_QOS_FROM_XML:-1}   # the profile's history memory policies
 FEAT=v2vlc_msgs/msg/FeatureMap; META=v2vlc_msgs/msg/VehicleMeta
 if [ "$ROLE" = ego ]; then
   RECV=$(python3 -c "import ast,os;print('['+','.join(f\"'/cav_{c}/feature=$FEAT'\" for c in ast.literal_eval(os.environ['CAV_IDS']))+']')")

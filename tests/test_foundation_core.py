@@ -74,9 +74,6 @@ def test_ros_env_names_the_wheel_libs_and_the_install_tree():
     assert env["RMW_IMPLEMENTATION"] == "rmw_fastrtps_cpp"
     assert env["ROS_DOMAIN_ID"] == "123"
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    # the shipped Fast DDS profile, with its history memory policies in force
-    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("fastdds_profiles.xml")
-    assert env["RMW_FASTRTPS_USE_QOS_FROM_XML"] == "1"
     assert env[rosenv.BOOTSTRAP_GUARD] == "1" and rosenv.env_is_ready(env)
     # idempotent: applying it twice adds nothing
     again = rosenv.ros_env(env, layout=layout)

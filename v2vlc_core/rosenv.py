@@ -158,8 +158,7 @@ def ros_env(base: Mapping[str, str] | None = None, *, layout: RosLayout | None =
     (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless ``base`` already chooses a range or
     ``localhost_only=False``; vehicles talk across hosts over Zenoh, not DDS.
     With rmw_fastrtps_cpp, ``FASTRTPS_DEFAULT_PROFILES_FILE`` names the shipped Fast DDS profile
-    (:func:`fastdds_profile`) unless ``base`` already names one, and then
-    ``RMW_FASTRTPS_USE_QOS_FROM_XML=1`` (unless set) lets its history memory policies apply.
+    (:func:`fastdds_profile`) unless ``base`` already names one.
     Raises :class:`WorkspaceNotBuiltError` when the venv or (with ``require_workspace``) the
     colcon install tree is missing.
     """
@@ -187,8 +186,6 @@ def ros_env(base: Mapping[str, str] | None = None, *, layout: RosLayout | None =
     if (profile is not None and env["RMW_IMPLEMENTATION"] == DEFAULT_RMW
             and "FASTRTPS_DEFAULT_PROFILES_FILE" not in env and "FASTDDS_DEFAULT_PROFILES_FILE" not in env):
         env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)
-        # its history memory policies (readers free each sample once taken) are read only so
-        env.setdefault("RMW_FASTRTPS_USE_QOS_FROM_XML", "1")
     # LD_LIBRARY_PATH is already right, so the bootstrapper's re-exec would only cost time.
     env[BOOTSTRAP_GUARD] = "1"
     env[MARKER] = "1"
@@ -266,7 +263,7 @@ def shell_exports(env: Mapping[str, str], keys: Sequence[str] | None = None) -> 
     keys = keys or ("LD_LIBRARY_PATH", "AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH", "PYTHONPATH", "PATH",
                     "RMW_IMPLEMENTATION", "ROS_DISTRO", "ROS_VERSION", "ROS_PYTHON_VERSION",
                     "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE",
-                    "RMW_FASTRTPS_USE_QOS_FROM_XML", BOOTSTRAP_GUARD, MARKER)
+                    BOOTSTRAP_GUARD, MARKER)
     return "\n".join(f"export {k}={shlex.quote(env[k])}" for k in keys if k in env)
 
 

@@ -15,19 +15,9 @@
   ~50 ms instead of 3 s. Everything else stays at the rmw/ROS defaults; the ROS QoS of each
   publisher (history, depth, reliability, durability) still comes from the node code.
 
-  (3) readers keep their samples in DYNAMIC history memory (allocated per sample, freed once taken)
-  and writers in PREALLOCATED_WITH_REALLOC (what rmw_fastrtps sets by itself). Why: a reader's
-  default pool grows to its depth times the largest sample it has seen and keeps it; a flood of
-  1 MB messages on the ego's 64-deep feature topics (v2vlc bench hostile) left the ego node
-  +13 % RSS (a plateau, 355 -> 403 MB); with DYNAMIC, +1.1 %, the same latency and no message lost.
-  rmw_fastrtps reads history memory policies from this file only with
-  RMW_FASTRTPS_USE_QOS_FROM_XML=1, which rosenv sets with the file; the ROS QoS set in the node
-  code (history, depth, reliability, durability) are still the ones used.
-
   Selected through FASTRTPS_DEFAULT_PROFILES_FILE, which `v2vlc_core.rosenv.ros_env` sets
   (unless already set) for every process it starts. Under a full ROS 2 install:
       export FASTRTPS_DEFAULT_PROFILES_FILE=$(ros2 pkg prefix v2vlc_ros)/share/v2vlc_ros/config/fastdds_profiles.xml
-      export RMW_FASTRTPS_USE_QOS_FROM_XML=1
   With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps appends its own SHM + UDPv4
   transports after these; the SHM transport below is registered first and carries the data.
 -->
@@ -59,12 +49,7 @@
       </rtps>
     </participant>
 
-    <data_reader profile_name="v2vlc_reader" is_default_profile="true">
-      <historyMemoryPolicy>DYNAMIC</historyMemoryPolicy>
-    </data_reader>
-
     <data_writer profile_name="v2vlc_writer" is_default_profile="true">
-      <historyMemoryPolicy>PREALLOCATED_WITH_REALLOC</historyMemoryPolicy>
       <times>
         <initialHeartbeatDelay><sec>0</sec><nanosec>5000000</nanosec></initialHeartbeatDelay>
         <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
