@@ -134,3 +134,21 @@ def test_venv_cmake_files_are_fixed():
     proc = subprocess.run([str(layout.python), str(FIX), "--prefix", str(layout.venv), "--check"],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_run_profile_frees_only_the_feature_readers_samples(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    shipped = rosenv.fastdds_profile(rosenv.find_layout())
+    out = rosenv.run_fastdds_profile(shipped, ["/cav_2/feature", "/cav_7/feature"], tmp_path / "run.xml")
+    ns = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    readers = {r.get("profile_name"): r for r in ET.parse(out).getroot().iter(f"{{{ns['d']}}}data_reader")}
+    policy = {name: r.find("d:historyMemoryPolicy", ns).text for name, r in readers.items()}
+    # every other reader keeps what rmw_fastrtps sets by itself; the features' readers free each sample
+    assert policy == {"v2vlc_reader": "PREALLOCATED_WITH_REALLOC", "/cav_2/feature": "DYNAMIC",
+                      "/cav_7/feature": "DYNAMIC"}
+    assert readers["v2vlc_reader"].get("is_default_profile") == "true"
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<dds/>")
+    with pytest.raises(ValueError, match="not a Fast DDS profiles file"):
+        rosenv.run_fastdds_profile(bad, ["/x"], tmp_path / "o.xml")

@@ -145,6 +145,9 @@ def test_ideal_strict_graph_equals_offline_eval(world):
     assert list(res["hops_ms"]["ego"]) == [n for n, _, _ in EGO_SEGMENTS]
     assert all(v["n"] == 6 for v in res["hops_ms"]["cav"].values())   # 3 frames x 2 CAVs
     assert res["hops_ms"]["cav"]["encode"]["p50"] > 0 and "where the time goes (p50 ms)" in log
+    # the run's Fast DDS profile: the CAVs' feature readers free each sample once taken
+    profile = (out / "fastdds_profiles.xml").read_text()
+    assert all(f'profile_name="/cav_{c}/feature"' in profile for c in res["cav_ids"])
     # the recorder wrote a readable ros2 MCAP with every detection message
     from mcap.reader import make_reader
 

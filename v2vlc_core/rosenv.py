@@ -200,6 +200,23 @@ def fastdds_profile(layout: RosLayout) -> Path | None:
     return None
 
 
+def run_fastdds_profile(base: Path, topics: Sequence[str], out: Path) -> Path:
+    """The shipped profile ``base`` plus a DYNAMIC-memory reader profile for each of ``topics``
+    (rmw_fastrtps applies a reader profile named after the ROS topic, with
+    ``RMW_FASTRTPS_USE_QOS_FROM_XML=1``), written to ``out``: a reader of those topics frees each
+    sample once it is taken instead of keeping a pool of depth x the largest sample seen."""
+    from xml.sax.saxutils import quoteattr
+
+    text = Path(base).read_text()
+    if "</profiles>" not in text:
+        raise ValueError(f"{base}: not a Fast DDS profiles file (no </profiles>)")
+    readers = "".join(f"    <data_reader profile_name={quoteattr(t)}>\n"
+                      f"      <historyMemoryPolicy>DYNAMIC</historyMemoryPolicy>\n    </data_reader>\n" for t in topics)
+    out = Path(out)
+    out.write_text(text.replace("</profiles>", readers + "  </profiles>", 1))
+    return out
+
+
 def ros_python_cmd(module: str, args: Sequence[str] = (), *, layout: RosLayout | None = None) -> list[str]:
     """Command line ``<venv python> -m <module> <args...>`` (run it with ``env=ros_env()``)."""
     layout = layout or find_layout()

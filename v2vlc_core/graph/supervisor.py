@@ -116,8 +116,26 @@ class Supervisor:
                               len(self.bag.timestamps))
         for log in self.plan.hop_logs().values():   # appended by the nodes: not an earlier run's marks
             log.unlink(missing_ok=True)
+        self._feature_reader_memory()
         self.cfg = read_checkpoint(self.sc["checkpoint"])["config_obj"]
         return self.plan
+
+    def _feature_reader_memory(self) -> None:
+        """With the shipped Fast DDS profile: this run's copy, whose readers of the CAVs' feature
+        topics free each sample once taken (``rosenv.run_fastdds_profile``), for every process.
+        A profile of the user's own is left as it is."""
+        from .. import rosenv
+        from ..topics import FEATURE, vehicle_topic
+
+        env = self.group.env
+        shipped = rosenv.fastdds_profile(rosenv.find_layout())
+        current = env.get("FASTRTPS_DEFAULT_PROFILES_FILE")
+        if shipped is None or (current and Path(current).resolve() != shipped.resolve()):
+            return
+        topics = [vehicle_topic(c, FEATURE) for c in self.plan.cavs]
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(rosenv.run_fastdds_profile(shipped, topics,
+                                                                                self.out / "fastdds_profiles.xml"))
+        env["RMW_FASTRTPS_USE_QOS_FROM_XML"] = "1"
 
     def make_hosts(self) -> None:
         """Vehicles as hosts: the namespaces, and the plan's processes put on them."""

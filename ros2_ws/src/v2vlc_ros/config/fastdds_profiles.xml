@@ -15,6 +15,14 @@
   ~50 ms instead of 3 s. Everything else stays at the rmw/ROS defaults; the ROS QoS of each
   publisher (history, depth, reliability, durability) still comes from the node code.
 
+  (3) history memory as rmw_fastrtps sets it by itself (PREALLOCATED_WITH_REALLOC), written out
+  here because `v2vlc up` runs its graph with RMW_FASTRTPS_USE_QOS_FROM_XML=1, where rmw takes
+  the policy from this file: it adds, per run, a reader profile for each CAV's feature topic with
+  DYNAMIC memory (rosenv.run_fastdds_profile). Why: a reader's pool grows to its depth times the
+  largest sample seen and keeps it; 1 MB messages flooding the ego's 64-deep feature topics left
+  the ego node +13 % RSS for good (v2vlc bench hostile). DYNAMIC on every reader also removed that
+  but tripled the 5-vehicle soak's end-to-end p99 (the scans), so only the feature topics get it.
+
   Selected through FASTRTPS_DEFAULT_PROFILES_FILE, which `v2vlc_core.rosenv.ros_env` sets
   (unless already set) for every process it starts. Under a full ROS 2 install:
       export FASTRTPS_DEFAULT_PROFILES_FILE=$(ros2 pkg prefix v2vlc_ros)/share/v2vlc_ros/config/fastdds_profiles.xml
@@ -49,7 +57,12 @@
       </rtps>
     </participant>
 
+    <data_reader profile_name="v2vlc_reader" is_default_profile="true">
+      <historyMemoryPolicy>PREALLOCATED_WITH_REALLOC</historyMemoryPolicy>
+    </data_reader>
+
     <data_writer profile_name="v2vlc_writer" is_default_profile="true">
+      <historyMemoryPolicy>PREALLOCATED_WITH_REALLOC</historyMemoryPolicy>
       <times>
         <initialHeartbeatDelay><sec>0</sec><nanosec>5000000</nanosec></initialHeartbeatDelay>
         <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
