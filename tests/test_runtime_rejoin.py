@@ -11,7 +11,7 @@ import signal
 import subprocess
 
 import pytest
-from runtime_util import ROOT, free_port, read_json, ros_env_or_skip, unique_domains, wait_for
+from runtime_util import ROOT, free_port, process_alive, read_json, ros_env_or_skip, unique_domains, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -103,17 +103,8 @@ def test_cav_node_killed_after_many_frames_rejoins_within_1_s(world, spares):
     cav = name.rsplit("_", 1)[1]
     after = recs[ex["rejoin_frame"] + 4:]   # and it stays (its first frames after a start are slower)
     assert sum(cav in r["fused_ids"] for r in after) >= 0.95 * len(after), [r["fused_ids"] for r in after]
-    assert not [n for n, pid in read_json(out / "pids.json").items() if _alive(pid)]   # spares too
+    assert not [n for n, pid in read_json(out / "pids.json").items() if process_alive(pid)]   # spares too
     print(f"{'warm spare' if spares else 'cold start'}: restart -> ready {ex['ready_after_s']:.2f} s, "
           f"ready -> fused again {since_ready:+.2f} s, restart -> fused again {ex['rejoined_after_restart_s']:.2f} s "
           f"(frame {ex['rejoin_frame']}, killed after {ex['frames_out']})")
 
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-        return True
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
