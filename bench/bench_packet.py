@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from v2vlc_core.channel.spec import ChannelSpec
+from v2vlc_core.channel.spec import FRAGMENT_LOSS_KINDS, fragment_loss_spec
 from v2vlc_core.checkpoint import load_model
 from v2vlc_core.eval.bootstrap import bootstrap_ap_difference
 from v2vlc_core.eval.evaluate import make_loader, run_inference_jobs, summarise
@@ -27,26 +27,16 @@ REPO = Path(__file__).resolve().parents[1]
 CKPTS = REPO / "v2vlc_core" / "checkpoints"
 
 
-def loss_spec(model: str, loss: float, burst: float, mtu: int) -> ChannelSpec:
-    """The packet channel with mean fragment loss ``loss``: Bernoulli, or Gilbert-Elliott with a
-    bad state that loses every fragment and lasts ``burst`` fragments on average."""
-    if model == "bernoulli" or loss == 0.0:
-        return ChannelSpec(mode="packet", per=loss, mtu=mtu)
-    r = 1.0 / burst
-    return ChannelSpec(mode="packet", loss_model="gilbert_elliott", ge_p=min(1.0, loss * r / (1.0 - loss)),
-                       ge_r=r, ge_k=1.0, ge_h=0.0, mtu=mtu)
-
-
 def run_model(ckpt: Path, data: Path, args) -> dict:
     """One checkpoint on one split: the ego-only control, then AP and gain per loss model and rate."""
     model, _, _ = load_model(ckpt)
     loader = make_loader(data, model.cfg, train=False, batch_size=1, max_frames=args.max_frames)
     alone = run_inference_jobs(model, loader, [("ideal", None, True)], progress=False)[0]
     out = {"checkpoint": str(ckpt), "ego_only": {k: summarise(alone)[k] for k in ("ap_50", "ap_70")}, "curves": {}}
-    for kind in ("bernoulli", "bursty"):
+    for kind in FRAGMENT_LOSS_KINDS:
         rows = []
         for loss in args.loss:
-            spec = loss_spec("bernoulli" if kind == "bernoulli" else "gilbert_elliott", loss, args.burst, args.mtu)
+            spec = fragment_loss_spec(kind, loss, args.burst, args.mtu)
             frames = run_inference_jobs(model, loader, [("packet", None)], progress=False, packet=spec,
                                         seed=args.seed)[0]
             gain = bootstrap_ap_difference(frames, alone, bootstrap=args.bootstrap)

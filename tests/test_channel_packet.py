@@ -273,3 +273,30 @@ def test_delay():
     assert d.min() >= 0.01 and d.max() < 0.014 and abs(d.mean() - 0.012) < 1e-4
     with pytest.raises(V2VLCError):
         Delay(0.0, 0.1, None)
+
+
+@pytest.mark.parametrize("kind", ["bernoulli", "bursty"])
+@pytest.mark.parametrize("loss", [0.1, 0.4])
+def test_fragment_loss_spec_has_the_named_mean_rate_and_burst(kind, loss):
+    """The offline loss curves' channel (bench packet, the study): mean fragment loss = the rate
+    named; bursty: the bad state loses all and lasts `burst` fragments on average, the good none."""
+    from v2vlc_core.channel.spec import ChannelSpec, fragment_loss_spec, override_text, parse_override
+
+    ch = fragment_loss_spec(kind, loss, burst=6.0)
+    assert ch.mode == "packet" and ch.mtu == 1200
+    if kind == "bernoulli":
+        assert (ch.loss_model, ch.per) == ("bernoulli", loss)
+    else:
+        m = GilbertElliottLoss(ch.ge_p, ch.ge_r, ch.ge_k, ch.ge_h, rng=np.random.default_rng(0))
+        assert m.mean_loss() == pytest.approx(loss) and m.mean_burst_length() == pytest.approx(6.0)
+    # its --channel text reads back to the same channel (the study records it as the eval's command)
+    assert ChannelSpec.from_values(parse_override(override_text(ch))) == ch
+
+
+def test_fragment_loss_spec_refuses_bad_input():
+    from v2vlc_core.channel.spec import fragment_loss_spec
+
+    assert fragment_loss_spec("bursty", 0.0) == fragment_loss_spec("bernoulli", 0.0)  # nothing to burst
+    for args in (("nope", 0.1), ("bernoulli", 1.0), ("bursty", 0.2, 0.5)):
+        with pytest.raises(V2VLCError):
+            fragment_loss_spec(*args)

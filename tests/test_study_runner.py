@@ -25,8 +25,9 @@ def _raw(tmp_path, epochs=1):
         "pretrain": {"config": "cpu_none", "epochs": epochs},
         "fusion": {"epochs": 1, "set": {"train.schedule": "cosine"}},
         "eval": {"bootstrap": 20, "sweep_p": [0.0, 1.0]},
+        "packet": {"rates": [0.5], "burst": 4},
         "runs": [{"config": "cpu_v2vam", "scheme": "ideal", "sweep": True},
-                 {"config": "cpu_v2vam_elcrn", "scheme": "lossy", "init": "cpu_v2vam__ideal"}],
+                 {"config": "cpu_v2vam_elcrn", "scheme": "lossy", "init": "cpu_v2vam__ideal", "packet": True}],
     }
 
 
@@ -51,6 +52,9 @@ def test_every_run_gets_a_record_with_intervals(finished):
                                    "test_heldout__lossy__U", "test_heldout__ch_lossy__U", "test__ego_only",
                                    "test_heldout__ego_only", "test__lossy__0.0", "test__lossy__1.0"}
     assert "test__ego_only" not in recs["cpu_none__ideal__s0"]["evals"]  # no CAVs to remove
+    packet_tags = {f"{s}__packet_{k}__0.5" for s in ("test", "test_heldout") for k in ("bernoulli", "bursty")}
+    assert packet_tags <= set(recs["cpu_v2vam_elcrn__lossy__s0"]["evals"])
+    assert not any("packet" in t for t in v2vam["evals"])   # only rows with `packet: true`
     for cell in v2vam["evals"].values():
         lo, hi = cell["ci"]["ap_50"]
         assert lo <= cell["ap_50"] <= hi and cell["scenes"] == (2 if cell["split"] == "test" else 1)
@@ -110,6 +114,23 @@ def test_resume_redoes_nothing_done_and_refuses_a_changed_spec(finished):
         run_study(changed, log=lambda _: None)
 
 
+def test_a_packet_evaluation_is_what_its_recorded_command_gives(finished, tmp_path):
+    """The record's command of a packet evaluation (its loss model and rate in --channel's keys)
+    run alone through the CLI gives the recorded AP: the study and `v2vlc eval` share one channel."""
+    tmp, spec, _, _ = finished
+    rec = read_records(spec.records)["cpu_v2vam_elcrn__lossy__s0"]
+    for tag in ("test__packet_bernoulli__0.5", "test__packet_bursty__0.5"):
+        cell = rec["evals"][tag]
+        args = cell["command"].split()[1:]
+        assert "--channel" in args and args[args.index("--channel") + 1].startswith("packet:")
+        out = tmp_path / f"{tag}.json"
+        assert cli(args + ["--json", str(out)]) == 0
+        got = json.loads(out.read_text())
+        assert got["ap_50"] == pytest.approx(cell["ap_50"], abs=1e-6) and got["ap_70"] == pytest.approx(cell["ap_70"], abs=1e-6)
+    # the two loss models at the same mean rate are different channels
+    assert rec["evals"]["test__packet_bernoulli__0.5"]["command"] != rec["evals"]["test__packet_bursty__0.5"]["command"]
+
+
 @pytest.mark.parametrize("patch, message", [
     ({"seeds": []}, "seeds"),
     ({"runs": [{"config": "cpu_nope"}]}, "cpu_nope"),
@@ -118,6 +139,9 @@ def test_resume_redoes_nothing_done_and_refuses_a_changed_spec(finished):
     ({"runs": [{"config": "cpu_v2vam"}, {"config": "cpu_v2vam"}]}, "listed twice"),
     ({"runs": [{"config": "cpu_v2vam", "epoch": 3}]}, "unknown key"),
     ({"eval": {"sweep_p": [1.5]}}, "sweep_p"),
+    ({"packet": None}, "need the study's `packet` section"),
+    ({"packet": {"rates": [0.0]}}, "rates"),
+    ({"packet": {"rates": [0.2], "burst": 0.5}}, "burst"),
 ])
 def test_bad_specs_are_refused_on_load(tmp_path, patch, message):
     with pytest.raises(ConfigError, match=message):
@@ -143,8 +167,10 @@ def test_report_from_the_records(finished):
     spec = spec_from_dict({**raw, "claims": claims})
     out = write_study_report(spec, tmp / "docs" / "RESULTS.md")
     text = out.read_text()
-    for title in ("Table I", "Table II", "Table III", "Table IV", "## Cooperation controls", "## Claims"):
+    for title in ("Table I", "Table II", "Table III", "Table IV", "## Cooperation controls", "## Claims",
+                  "## Packet loss (the study's packet channel)", "### twin test, bursty fragment loss"):
         assert title in text
+    assert (tmp / "docs" / "figures" / "packet_loss_tiny.png").stat().st_size > 10_000
     rec = read_records(spec.records)["cpu_v2vam__ideal__s0"]["evals"]["test__ideal"]
     assert f"| V2VAM | ideal | 1/1 | {rec['ap_50']:.3f} [{rec['ci']['ap_50'][0]:.2f}, {rec['ci']['ap_50'][1]:.2f}] (0.926) |" in text
     assert "- **not supported (tie)**: p = 0 is the ideal channel" in text  # identical cells: [0, 0]

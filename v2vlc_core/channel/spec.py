@@ -183,6 +183,26 @@ class ChannelSpec:
         return out
 
 
+FRAGMENT_LOSS_KINDS = ("bernoulli", "bursty")
+
+
+def fragment_loss_spec(kind: str, loss: float, burst: float = 8.0, mtu: int = DEFAULT_MTU) -> ChannelSpec:
+    """The packet channel with mean fragment loss rate ``loss``: ``"bernoulli"`` (each fragment
+    lost independently) or ``"bursty"`` (Gilbert-Elliott whose bad state loses every fragment and
+    lasts ``burst`` fragments on average; its good state loses none, so the stationary share of
+    the bad state is ``loss``). The one definition of the offline loss curves (`v2vlc bench
+    packet`, the study's packet evaluations)."""
+    if kind not in FRAGMENT_LOSS_KINDS:
+        raise ChannelConfigError(f"fragment loss kind must be one of {FRAGMENT_LOSS_KINDS}, got {kind!r}")
+    if not 0.0 <= loss < 1.0 or burst < 1.0:
+        raise ChannelConfigError(f"fragment loss: rate in [0, 1) and mean burst >= 1 fragment, got {loss}, {burst}")
+    if kind == "bernoulli" or loss == 0.0:
+        return ChannelSpec(mode=PACKET, per=loss, mtu=mtu).validate("fragment loss")
+    r = 1.0 / burst
+    return ChannelSpec(mode=PACKET, loss_model="gilbert_elliott", ge_p=min(1.0, loss * r / (1.0 - loss)),
+                       ge_r=r, ge_k=1.0, ge_h=0.0, mtu=mtu).validate("fragment loss")
+
+
 # the channel keys of scenario files, --channel and the link's parameters, and their types
 KEYS: dict[str, type] = {"mode": str, "p": float, "value_range": str, **{
     f.name: type(f.default) for f in dataclasses.fields(ChannelSpec) if f.name not in ("mode", "p", "value_range")}}
@@ -215,6 +235,14 @@ def parse_override(text: str, where: str = "--channel") -> dict:
         except ValueError:
             raise ChannelConfigError(f"{where}: {k}={v!r} is not a {KEYS[k].__name__}") from None
     return out
+
+
+def override_text(channel: ChannelSpec) -> str:
+    """The ``--channel`` text of a spec, its non-default keys only (:func:`parse_override` reads it back)."""
+    values = channel.to_values()
+    keys = [k for k in KEYS if k != "mode" and values[k] != DEFAULTS[k]]
+    return channel.mode + (":" + ",".join(f"{k}={values[k]!r}" if isinstance(values[k], float) else f"{k}={values[k]}"
+                                          for k in keys) if keys else "")
 
 
 def parse_train_channel(text: str, where: str = "channel.train_channel") -> tuple[str, float | None, ChannelSpec | None]:

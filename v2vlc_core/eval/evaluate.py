@@ -41,19 +41,21 @@ def run_inference(model, loader, channel: str = "ideal", p: float | None = None,
                               progress=progress, desc=desc)[0]
 
 
-def _job(job) -> tuple[str, float | None, bool]:
-    """(channel, p, ego_only) of a job given as (channel, p) or (channel, p, ego_only)."""
-    if len(job) == 2:
-        return job[0], job[1], False
-    channel, p, ego_only = job
-    return channel, p, bool(ego_only)
+def _job(job, packet=None) -> tuple[str, float | None, bool, object]:
+    """(channel, p, ego_only, packet) of a job given as (channel, p), (channel, p, ego_only) or
+    (channel, p, ego_only, packet); ``packet`` defaults to the call's shared one."""
+    channel, p = job[0], job[1]
+    ego_only = bool(job[2]) if len(job) > 2 else False
+    own = job[3] if len(job) > 3 else None
+    return channel, p, ego_only, packet if own is None else own
 
 
 @torch.no_grad()
 def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, progress: bool = True,
                        desc: str = "eval", codec: str = "raw", packet=None, encode=None) -> list[list[dict]]:
     """``run_inference`` for several jobs in one pass over the loader: every frame is encoded once
-    and then run under each job. A job is ``(channel, p)`` or ``(channel, p, ego_only)``;
+    and then run under each job. A job is ``(channel, p)``, ``(channel, p, ego_only)`` or
+    ``(channel, p, ego_only, packet)`` (its own packet ``ChannelSpec``);
     ``ego_only=True`` runs the same model on each sample's ego feature alone
     (:func:`ego_only_features`; no CAVs, so the channel does nothing) against the same
     cooperative ground truth. Each job has its own generator seeded by `seed`, so job j gives
@@ -64,18 +66,18 @@ def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, prog
     clean features (default ``model.encode_batch``; the study passes a memo shared by the runs
     of one frozen encoder)."""
     model.eval()
-    jobs = [_job(j) for j in jobs]
+    jobs = [_job(j, packet) for j in jobs]
     # ego-only: no CAV left to corrupt, so the channel is ideal whatever the job names
     steps = [channel_step(model.cfg, "ideal" if ego_only else channel, None if ego_only else p,
-                          torch.Generator().manual_seed(seed), codec=codec, packet=packet)
-             for channel, p, ego_only in jobs]
+                          torch.Generator().manual_seed(seed), codec=codec, packet=job_packet)
+             for channel, p, ego_only, job_packet in jobs]
     frames: list[list[dict]] = [[] for _ in jobs]
     bar = tqdm(loader, desc=desc, unit="batch", disable=not progress, leave=False)
     for batch in bar:
         t0 = time.perf_counter()
         clean = (encode or model.encode_batch)(batch)
         t_encode = time.perf_counter() - t0
-        for j, (_, _, ego_only) in enumerate(jobs):
+        for j, (_, _, ego_only, _) in enumerate(jobs):
             t1 = time.perf_counter()
             feats, record_len = (ego_only_features(clean, batch["record_len"]) if ego_only
                                  else (clean, batch["record_len"]))

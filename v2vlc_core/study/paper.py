@@ -6,7 +6,9 @@ NAMES = {"cpu_none": "No Fusion", "cpu_fcooper": "F-Cooper", "cpu_v2vnet": "V2VN
          "cpu_v2vam_wo_inter": "V2VAM w/o Inter", "cpu_avefuse_lcrn": "AveFuse+LCRN", "cpu_v2vam_lcrn": "V2VAM+LCRN",
          "cpu_cobevt": "CoBEVT", "cpu_v2xvit": "V2X-ViT", "cpu_v2vam_elcrn": "V2VAM+ELCRN (ours, default)",
          "cpu_v2vam_elcrn_ego": "ours, trained ego-only (capacity-matched)",
-         "cpu_v2vam_elcrn_nounc": "ours w/o uncertainty"}
+         "cpu_v2vam_elcrn_nounc": "ours w/o uncertainty",
+         "cpu_v2vam_lcrn_packet": "V2VAM+LCRN, packet fine-tune", "cpu_v2vam_elcrn_packet": "ours, packet fine-tune",
+         "cpu_v2vam_elcrn_known": "ours, known erasures (packet fine-tune)"}
 
 # Published AP@0.5 / AP@0.7: (CARLA towns, Culver City) per (table, method, channel).
 PAPER = {

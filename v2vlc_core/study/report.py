@@ -17,12 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..channel.spec import FRAGMENT_LOSS_KINDS
 from ..errors import ResultsFormatError
 from ..eval.bootstrap import fast_ap, resample_indices
 from ..viz import method_colour, pyplot
 from .paper import NAMES, PAPER
 from .records import MatchedRecord, matched_path, read_records
-from .spec import METRICS, TEST_SPLITS, StudySpec
+from .spec import METRICS, TEST_SPLITS, StudySpec, packet_channel
 
 METRIC_INDEX = {"ap_30": 0, "ap_50": 1, "ap_70": 2}
 SPLIT_NAME = {"test": "twin test", "test_heldout": "held-out style"}
@@ -192,7 +193,8 @@ def cooperation_lines(res: StudyResults) -> list[str]:
     if any(d is not None for d in diffs):
         lines.append("| default minus the capacity-matched model trained without CAVs | – | "
                      + " | ".join(_diff_text(d) for d in diffs) + " |")
-    ps = sorted({e["p"] for r in res.runs(DEFAULT_ROW) for e in r["evals"].values() if e["p"] is not None and e["split"] == "test"})
+    ps = sorted({e["p"] for r in res.runs(DEFAULT_ROW) for e in r["evals"].values()
+                 if e["p"] is not None and e["split"] == "test" and e["channel"] == "lossy"})
     if ps:
         lines += ["", "Gain of the default per fixed p (twin test; p = 0: the ideal channel):", "",
                   "| p | " + " | ".join(f"{p:g}" for p in ps) + " |", "|---|" + "---|" * len(ps)]
@@ -294,6 +296,109 @@ def plot_sweep(res: StudyResults, out_png: Path) -> bool:
     return True
 
 
+def packet_keys(res: StudyResults) -> list[str]:
+    """The rows the study evaluates on the packet channel, in the spec's order."""
+    return list(dict.fromkeys(r.key for r in res.spec.runs if r.packet))
+
+
+def _row_name(key: str) -> str:
+    config = key.split("__")[0]
+    return NAMES.get(config, config)
+
+
+def _packet_cells(res: StudyResults, kind: str) -> list[tuple[float, str]]:
+    """(rate, cell) of a packet curve: 0 % is the ideal channel's evaluation (nothing is lost)."""
+    return [(0.0, "ideal")] + [(rate, f"{packet_channel(kind)}__{rate}") for rate in res.spec.packet.rates]
+
+
+def study_packet_lines(res: StudyResults, figure: str | None = None) -> list[str]:
+    """The packet-loss section from the study's own packet evaluations: per split and loss model,
+    each packet row's AP and its cooperation gain (minus the same model ego-only, paired 95 %
+    interval) against the fragment loss rate; the share of its ideal-channel gain each row keeps
+    at 20 % Bernoulli loss, and whether it is ever below its own ego-only output."""
+    keys = [k for k in packet_keys(res) if res.runs(k)]
+    if res.spec.packet is None or not keys:
+        return []
+    pk = res.spec.packet
+    lines = ["## Packet loss (the study's packet channel)", "",
+             f"The link's packet channel offline (`channel.offline.packet_loss`): raw features in {pk.mtu}-byte "
+             "fragments, each lost independently (Bernoulli) or in bursts (Gilbert-Elliott, mean burst "
+             f"{pk.burst:g} fragments) at the mean rate given; a feature whose envelope is lost is lost whole, "
+             "the others arrive with their erasures marked (known to the erasure-aware repair, unknown to the "
+             "others). 0 % is the ideal channel. Cell: AP@0.5 / AP@0.7 (seed means), then the gain over the "
+             "same model fed only the ego's feature, AP@0.5, 95 % paired interval (\"(tie)\": it contains 0).",
+             ""]
+    if figure:
+        lines += [f"![AP versus fragment loss]({figure})", ""]
+    for split in TEST_SPLITS:
+        for kind in FRAGMENT_LOSS_KINDS:
+            lines += [f"### {SPLIT_NAME[split]}, {kind} fragment loss", "",
+                      "| fragment loss | " + " | ".join(f"{_row_name(k)} ({_seeds_text(res, k)} seeds)" for k in keys)
+                      + " |", "|---|" + "---|" * len(keys)]
+            for rate, cell in _packet_cells(res, kind):
+                texts = []
+                for k in keys:
+                    a5, a7 = (res.cell(k, cell, split, m) for m in METRICS)
+                    gain = res.difference(k, cell, k, "ego_only", split, "ap_50")
+                    texts.append("–" if a5 is None else
+                                 f"{a5['mean']:.3f} / {a7['mean']:.3f}<br>{_diff_text(gain)}")
+                lines.append(f"| {rate:.0%} | " + " | ".join(texts) + " |")
+            alone = [[res.cell(k, "ego_only", split, m) for m in METRICS] for k in keys]
+            lines += ["| ego only | " + " | ".join("–" if c[0] is None else f"{c[0]['mean']:.3f} / {c[1]['mean']:.3f}"
+                                                   for c in alone) + " |", ""]
+        kept = []
+        for k in keys:
+            g0 = res.difference(k, "ideal", k, "ego_only", split, "ap_50")
+            g20 = (res.difference(k, f"{packet_channel('bernoulli')}__0.2", k, "ego_only", split, "ap_50")
+                   if 0.2 in pk.rates else None)
+            below = [f"{rate:.0%} {kind}" for kind in FRAGMENT_LOSS_KINDS for rate, cell in _packet_cells(res, kind)
+                     if (d := res.difference(k, cell, k, "ego_only", split, "ap_50")) is not None and d["hi"] < 0]
+            share = (f"keeps {g20['value'] / g0['value']:.0%} of its ideal-channel gain at 20 % Bernoulli loss"
+                     if g0 is not None and g20 is not None and g0["value"] > 0 else "ideal-channel gain not positive")
+            kept.append(f"{_row_name(k)} {share}; " + (f"below its own ego-only output at {', '.join(below)}" if below
+                                                       else "never below its own ego-only output"))
+        lines += [f"{SPLIT_NAME[split]}: " + "; ".join(kept) + ".", ""]
+    return lines
+
+
+def plot_packet(res: StudyResults, out_png: Path) -> bool:
+    """AP@0.5 / AP@0.7 versus the fragment loss rate, per test split: each packet row's seed mean
+    with its interval band, Bernoulli solid and bursty dashed, its ego-only output dotted."""
+    keys = [k for k in packet_keys(res) if res.runs(k)]
+    if res.spec.packet is None or not keys:
+        return False
+    plt = pyplot()
+    fig, axes = plt.subplots(len(TEST_SPLITS), 2, figsize=(12, 4.2 * len(TEST_SPLITS)), squeeze=False)
+    for row, split in enumerate(TEST_SPLITS):
+        for ax, metric in zip(axes[row], METRICS):
+            for k in keys:
+                colour = method_colour(k.split("__")[0])
+                for kind, ls in zip(FRAGMENT_LOSS_KINDS, ("-", "--")):
+                    pts = [(rate, c) for rate, cell in _packet_cells(res, kind)
+                           if (c := res.cell(k, cell, split, metric)) is not None]
+                    if not pts:
+                        continue
+                    xs = [x for x, _ in pts]
+                    ax.plot(xs, [c["mean"] for _, c in pts], ls, marker="o", ms=3, color=colour,
+                            label=f"{_row_name(k)} ({kind})")
+                    ax.fill_between(xs, [c["lo"] for _, c in pts], [c["hi"] for _, c in pts], color=colour,
+                                    alpha=0.10, lw=0)
+                alone = res.cell(k, "ego_only", split, metric)
+                if alone is not None:
+                    ax.axhline(alone["mean"], color=colour, ls=":", lw=1, label=f"{_row_name(k)}: ego only")
+            ax.set_title(f"{SPLIT_NAME[split]}: {METRIC_NAME[metric]}")
+            ax.set_xlabel("fragment loss rate")
+            ax.set_ylim(0, 1)
+            ax.grid(alpha=0.3)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7, frameon=False)
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return True
+
+
 def _header(res: StudyResults) -> list[str]:
     spec, recs = res.spec, list(res.records.values())
     done = {r["run_id"] for r in recs}
@@ -385,7 +490,10 @@ def write_study_report(spec: StudySpec, out_md: str | Path, cooperation: str | N
         lines += ["## AP versus loss probability", "", f"![AP versus p](figures/{png.name})", "",
                   "Solid: Scheme II; dotted: Scheme I; dashed: No Fusion; dash-dot: the default model fed only the "
                   "ego's feature. Bands and grey spans: 95 % intervals.", ""]
-    lines += cooperation_lines(res) + choices_lines(res) + claims_lines(res) + _commands(res)
+    lines += cooperation_lines(res)
+    packet_png = out_md.parent / "figures" / f"packet_loss_{spec.name}.png"
+    lines += study_packet_lines(res, f"figures/{packet_png.name}" if plot_packet(res, packet_png) else None)
+    lines += choices_lines(res) + claims_lines(res) + _commands(res)
     if cooperation:
         from .report_v1 import _cooperation_section
 

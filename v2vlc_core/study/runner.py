@@ -28,6 +28,7 @@ from pathlib import Path
 
 import torch
 
+from ..channel.spec import override_text
 from ..errors import ConfigError
 from .records import (
     RECORD_VERSION,
@@ -39,7 +40,7 @@ from .records import (
     record_path,
     write_record,
 )
-from .spec import INIT_NONE, SPLITS, RunSpec, StudySpec, eval_jobs, job_tag
+from .spec import INIT_NONE, SPLITS, RunSpec, StudySpec, eval_jobs, inference_job, job_tag
 
 
 def cmd_str(args: list[str]) -> str:
@@ -102,6 +103,9 @@ def eval_args(spec: StudySpec, checkpoint: Path, split: str, channel: str, p, eg
     args = ["eval", str(checkpoint), "--data", str(Path(spec.data_root) / split), "--seed", str(spec.eval_seed)]
     if ego_only:
         return args + ["--ego-only"]
+    job = inference_job(spec, channel, p, ego_only)
+    if len(job) == 4:   # a packet evaluation: its rate is in the packet channel's keys
+        return args + ["--channel", override_text(job[3])]
     args += ["--channel", channel]
     return args + (["--p", str(p)] if p is not None else [])
 
@@ -121,10 +125,13 @@ SPEED_ONLY = ("train.feature_cache", "train.num_workers")
 def spec_of_run(spec: StudySpec, run: RunSpec) -> dict:
     """What a record must match to count as this run of this spec."""
     overrides = {k: v for k, v in run.overrides.items() if k not in SPEED_ONLY}
-    return {"config": run.config, "scheme": run.scheme, "seed": run.seed, "init": run.init,
-            "freeze_encoder": run.freeze_encoder, "epochs": run.epochs, "overrides": overrides,
-            "sweep": run.sweep, "splits": {k: list(v) for k, v in spec.splits.items()},
-            "data_seed": spec.data_seed, "max_train_frames": spec.max_train_frames, "eval_seed": spec.eval_seed}
+    out = {"config": run.config, "scheme": run.scheme, "seed": run.seed, "init": run.init,
+           "freeze_encoder": run.freeze_encoder, "epochs": run.epochs, "overrides": overrides,
+           "sweep": run.sweep, "splits": {k: list(v) for k, v in spec.splits.items()},
+           "data_seed": spec.data_seed, "max_train_frames": spec.max_train_frames, "eval_seed": spec.eval_seed}
+    if run.packet:   # only then: the records of runs without packet evaluations keep their identity
+        out["packet"] = spec.packet.as_dict()
+    return out
 
 
 def is_done(spec: StudySpec, run: RunSpec) -> bool:
@@ -196,7 +203,8 @@ def evaluate_run(spec: StudySpec, run: RunSpec, checkpoint: Path, datasets: dict
         loader = make_loader(None, cfg, train=False, batch_size=1, dataset=datasets[key])
         encode = encoded.encoder(model, split) if cfg.train.freeze_encoder else None
         t0 = time.perf_counter()
-        per_job = run_inference_jobs(model, loader, [(c, p, ego) for _, c, p, ego in split_jobs], seed=spec.eval_seed,
+        per_job = run_inference_jobs(model, loader, [inference_job(spec, c, p, ego) for _, c, p, ego in split_jobs],
+                                     seed=spec.eval_seed,
                                      progress=False, encode=encode)
         seconds = (time.perf_counter() - t0) / len(split_jobs)
         split_frames[split] = per_job[0]

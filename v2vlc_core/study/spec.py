@@ -17,7 +17,7 @@ from pathlib import Path
 
 import yaml
 
-from ..channel.spec import DRAW_P
+from ..channel.spec import DEFAULT_MTU, DRAW_P, FRAGMENT_LOSS_KINDS, PACKET, ChannelSpec, fragment_loss_spec
 from ..config import resolve_config_path
 from ..errors import ConfigError
 
@@ -43,6 +43,7 @@ class RunSpec:
     tag: str = ""          # a variant of the same config and scheme (a measured design choice)
     sweep: bool = False    # also evaluated at every fixed p of the sweep
     pretrain: bool = False
+    packet: bool = False   # also evaluated on the packet channel (the study's `packet` rates)
 
     @property
     def key(self) -> str:
@@ -52,6 +53,23 @@ class RunSpec:
     @property
     def run_id(self) -> str:
         return f"{self.key}__s{self.seed}"
+
+
+@dataclass(frozen=True)
+class PacketEval:
+    """The study's packet-channel evaluations: fragment loss ``rates`` (each > 0; 0 % is the
+    ideal channel's evaluation), Bernoulli and bursty (mean burst ``burst`` fragments), fragments
+    of ``mtu`` bytes (``channel.spec.fragment_loss_spec``)."""
+
+    rates: tuple
+    burst: float = 8.0
+    mtu: int = DEFAULT_MTU
+
+    def channel(self, kind: str, rate: float) -> ChannelSpec:
+        return fragment_loss_spec(kind, rate, self.burst, self.mtu)
+
+    def as_dict(self) -> dict:
+        return {"rates": list(self.rates), "burst": self.burst, "mtu": self.mtu}
 
 
 @dataclass(frozen=True)
@@ -71,6 +89,7 @@ class StudySpec:
     sweep_p: tuple
     runs: tuple             # RunSpec, in execution order
     claims: tuple = ()      # ClaimSpec: what the report checks against the intervals
+    packet: PacketEval | None = None
 
     def pretrain_run(self, seed: int) -> RunSpec:
         for run in self.runs:
@@ -163,7 +182,7 @@ def _overrides(raw, where: str) -> dict:
     return dict(raw)
 
 
-_RUN_KEYS = {"config", "scheme", "seeds", "init", "freeze_encoder", "epochs", "set", "tag", "sweep"}
+_RUN_KEYS = {"config", "scheme", "seeds", "init", "freeze_encoder", "epochs", "set", "tag", "sweep", "packet"}
 
 
 def _expand_run(raw: dict, defaults: dict, seeds: list[int], where: str, pretrain: bool) -> list[RunSpec]:
@@ -195,7 +214,8 @@ def _expand_run(raw: dict, defaults: dict, seeds: list[int], where: str, pretrai
         raise ConfigError(f"{where}.tag: a string without '__', got {tag!r}")
     overrides = {**defaults["set"], **_overrides(raw.get("set"), f"{where}.set")}
     return [RunSpec(config=config, scheme=scheme, seed=s, init=init, freeze_encoder=freeze, epochs=epochs,
-                    overrides=overrides, tag=tag, sweep=bool(raw.get("sweep", False)), pretrain=pretrain)
+                    overrides=overrides, tag=tag, sweep=bool(raw.get("sweep", False)), pretrain=pretrain,
+                    packet=bool(raw.get("packet", False)))
             for s in run_seeds]
 
 
@@ -228,12 +248,30 @@ def _splits(raw, where: str) -> dict:
     return out
 
 
+def _packet_eval(raw, where: str) -> PacketEval | None:
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: expected a mapping {{rates, burst, mtu}}, got {raw!r}")
+    _check_keys(raw, {"rates", "burst", "mtu"}, where)
+    rates = _need(raw, "rates", list, where)
+    if not rates or not all(isinstance(r, (int, float)) and not isinstance(r, bool) and 0 < r < 1 for r in rates):
+        raise ConfigError(f"{where}.rates: fragment loss rates in (0, 1) (0 % is the ideal evaluation), got {rates!r}")
+    out = PacketEval(rates=tuple(float(r) for r in rates), burst=float(raw.get("burst", 8.0)),
+                     mtu=int(raw.get("mtu", DEFAULT_MTU)))
+    try:
+        out.channel(FRAGMENT_LOSS_KINDS[-1], out.rates[0])
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+    return out
+
+
 def spec_from_dict(raw: dict, where: str = "study") -> StudySpec:
     """Validate a study mapping (the YAML's content) into a StudySpec."""
     if not isinstance(raw, dict):
         raise ConfigError(f"{where}: top level must be a mapping")
     _check_keys(raw, {"name", "description", "data", "out", "records", "seeds", "pretrain", "fusion", "eval",
-                      "runs", "claims"}, where)
+                      "packet", "runs", "claims"}, where)
     data = _need(raw, "data", dict, where)
     _check_keys(data, {"root", "seed", "splits", "max_train_frames"}, f"{where}.data")
     seeds = _need(raw, "seeds", list, where)
@@ -265,8 +303,10 @@ def spec_from_dict(raw: dict, where: str = "study") -> StudySpec:
         splits=_splits(data.get("splits"), f"{where}.data.splits"), out=_need(raw, "out", str, where),
         records=_need(raw, "records", str, where), max_train_frames=max_train,
         eval_seed=int(ev.get("seed", 0)), bootstrap=bootstrap, sweep_p=tuple(float(p) for p in sweep),
-        runs=_order(runs))
+        runs=_order(runs), packet=_packet_eval(raw.get("packet"), f"{where}.packet"))
     _check_runs(spec)
+    if spec.packet is None and any(r.packet for r in spec.runs):
+        raise ConfigError(f"{where}: runs with `packet: true` need the study's `packet` section (the rates)")
     keys = {r.key for r in spec.runs}
     claims = tuple(_claim(c, i, keys, where) for i, c in enumerate(raw.get("claims") or []))
     return dataclasses.replace(spec, claims=claims)
@@ -296,8 +336,10 @@ def load_spec(name_or_path: str | Path) -> StudySpec:
 
 def eval_jobs(spec: StudySpec, run: RunSpec) -> list[tuple[str, str, float | None, bool]]:
     """(split, channel, p, ego_only) of every evaluation of a run: each channel of the paper on both
-    test splits, the same model ego-only (for fusion runs: the cooperation control), and with
-    ``run.sweep`` every fixed p of the sweep on the test split (p None: p ~ U[0,1] per CAV)."""
+    test splits, the same model ego-only (for fusion runs: the cooperation control), with
+    ``run.sweep`` every fixed p of the sweep on the test split (p None: p ~ U[0,1] per CAV), and
+    with ``run.packet`` each of the study's fragment loss rates, Bernoulli and bursty, on both
+    test splits (channel ``packet_<kind>``, p the rate)."""
     from ..channel.spec import MODEL_MODES
 
     jobs = [(split, ch, None, False) for split in TEST_SPLITS for ch in MODEL_MODES]
@@ -305,7 +347,24 @@ def eval_jobs(spec: StudySpec, run: RunSpec) -> list[tuple[str, str, float | Non
         jobs += [(split, "ideal", None, True) for split in TEST_SPLITS]
     if run.sweep:
         jobs += [("test", "lossy", p, False) for p in spec.sweep_p]
+    if run.packet:
+        jobs += [(split, packet_channel(kind), rate, False) for split in TEST_SPLITS
+                 for kind in FRAGMENT_LOSS_KINDS for rate in spec.packet.rates]
     return jobs
+
+
+def packet_channel(kind: str) -> str:
+    """The channel name of a packet evaluation in a record (``packet_bernoulli``, ``packet_bursty``)."""
+    return f"{PACKET}_{kind}"
+
+
+def inference_job(spec: StudySpec, channel: str, p, ego_only: bool) -> tuple:
+    """One evaluation as a job of ``eval.evaluate.run_inference_jobs``: a packet evaluation gets its
+    own packet ``ChannelSpec`` (the rate is its mean fragment loss, not a Lossy p)."""
+    kind = channel[len(PACKET) + 1:] if channel.startswith(f"{PACKET}_") else None
+    if kind is None:
+        return channel, p, ego_only
+    return PACKET, None, ego_only, spec.packet.channel(kind, p)
 
 
 def job_tag(split: str, channel: str, p, ego_only: bool) -> str:

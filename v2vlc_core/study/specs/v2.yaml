@@ -25,6 +25,9 @@ fusion:
   # the encoded training split of each frozen encoder, shared by its runs (speed only: not in the records' identity)
   set: {train.schedule: cosine, train.warmup_epochs: 1, train.feature_cache: runs/study2/feature_cache}
 eval: {seed: 0, bootstrap: 1000}
+# the packet-channel evaluations of rows with `packet: true` (issue 13): these mean fragment loss
+# rates, Bernoulli and bursty (mean burst 8 fragments), 1200-byte fragments, on both test splits
+packet: {rates: [0.1, 0.2, 0.4, 0.6], burst: 8, mtu: 1200}
 runs:
   # Table I: Scheme I (trained on the ideal channel)
   - {config: cpu_v2vam, scheme: ideal, seeds: all, sweep: true}
@@ -35,8 +38,8 @@ runs:
   - {config: cpu_v2xvit, scheme: ideal}
   - {config: cpu_avefuse, scheme: ideal}
   # Table II: Scheme II (trained lossy); the paper's V2VAM+LCRN and ours (the default)
-  - {config: cpu_v2vam_lcrn, scheme: lossy, seeds: all, sweep: true}
-  - {config: cpu_v2vam_elcrn, scheme: lossy, seeds: all, sweep: true, init: cpu_v2vam__ideal}
+  - {config: cpu_v2vam_lcrn, scheme: lossy, seeds: all, sweep: true, packet: true}
+  - {config: cpu_v2vam_elcrn, scheme: lossy, seeds: all, sweep: true, init: cpu_v2vam__ideal, packet: true}
   - {config: cpu_v2vam_elcrn_ego, scheme: lossy, seeds: all, init: cpu_v2vam__ideal}
   - {config: cpu_fcooper, scheme: lossy, sweep: true}
   - {config: cpu_attfuse, scheme: lossy, sweep: true}
@@ -50,6 +53,12 @@ runs:
   - {config: cpu_v2vam, scheme: lossy, seeds: all, sweep: true}
   - {config: cpu_avefuse_lcrn, scheme: lossy, seeds: all}
   - {config: cpu_v2vam_elcrn_nounc, scheme: lossy, init: cpu_v2vam__ideal, sweep: true}
+  # packet loss (issue 13): the Lossy-trained rows above fine-tuned on the link's packet channel
+  # offline (their configs: per ~ U[0, 0.6] per CAV feature, a quarter intact), the paper's LCRN,
+  # ours blind, and ours told the receiver's known erasures (the erasure-aware repair)
+  - {config: cpu_v2vam_lcrn_packet, scheme: lossy, init: cpu_v2vam_lcrn__lossy, epochs: 4, packet: true, set: {train.warmup_epochs: 0}}
+  - {config: cpu_v2vam_elcrn_packet, scheme: lossy, init: cpu_v2vam_elcrn__lossy, epochs: 4, packet: true, set: {train.warmup_epochs: 0}}
+  - {config: cpu_v2vam_elcrn_known, scheme: lossy, init: cpu_v2vam_elcrn__lossy, epochs: 4, packet: true, set: {train.warmup_epochs: 0}}
   # the recipe's choices, measured (seed 0)
   - {config: cpu_v2vam, scheme: ideal, tag: e2e, init: none, epochs: 12}
   - {config: cpu_v2vam, scheme: ideal, tag: unfrozen, freeze_encoder: false}
@@ -103,6 +112,13 @@ claims:
   - {text: "the paper's V2VAM+LCRN gains from the other vehicles under Lossy", a: cpu_v2vam_lcrn__lossy, cell: lossy__U, b_cell: ego_only}
   - {text: "Scheme I V2VAM gains from the other vehicles on the ideal channel", a: cpu_v2vam__ideal, cell: ideal, b_cell: ego_only}
   - {text: "the default still gains from the other vehicles at p = 0.5", a: cpu_v2vam_elcrn__lossy, cell: lossy__0.5, b_cell: ego_only, splits: [test]}
+  # packet loss (issue 13)
+  - {text: "the default still gains from the other vehicles at 60 % Bernoulli fragment loss", a: cpu_v2vam_elcrn__lossy, cell: packet_bernoulli__0.6, b_cell: ego_only}
+  - {text: "the default beats the paper's V2VAM+LCRN at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn__lossy, b: cpu_v2vam_lcrn__lossy, cell: packet_bernoulli__0.2}
+  - {text: "fine-tuning on packet loss helps the paper's V2VAM+LCRN at 20 % Bernoulli fragment loss", a: cpu_v2vam_lcrn_packet__lossy, b: cpu_v2vam_lcrn__lossy, cell: packet_bernoulli__0.2}
+  - {text: "fine-tuning on packet loss helps ours at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_packet__lossy, b: cpu_v2vam_elcrn__lossy, cell: packet_bernoulli__0.2}
+  - {text: "the erasure-aware repair (known erasures) beats its blind control at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_known__lossy, b: cpu_v2vam_elcrn_packet__lossy, cell: packet_bernoulli__0.2}
+  - {text: "the erasure-aware repair beats its blind control at 40 % bursty fragment loss", a: cpu_v2vam_elcrn_known__lossy, b: cpu_v2vam_elcrn_packet__lossy, cell: packet_bursty__0.4}
   # the recipe's choices
   - {text: "the frozen shared encoder (the recipe) beats the paper's end-to-end training for Scheme I V2VAM", a: cpu_v2vam__ideal, b: cpu_v2vam__ideal__e2e, cell: ideal}
   - {text: "training the pretrained encoder too beats keeping it frozen (Scheme I V2VAM)", a: cpu_v2vam__ideal__unfrozen, b: cpu_v2vam__ideal, cell: ideal}
