@@ -69,7 +69,8 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--checkpoint", default=str(DEFAULT_CKPT), help="the model whose shared feature is coded")
     ap.add_argument("--data", nargs="+", default=[str(REPO / "data" / "twin2" / "test")], help="split folders")
-    ap.add_argument("--codecs", nargs="+", default=["raw", "fp16", "int8", "zlib+raw", "zlib+fp16", "zlib+int8"])
+    ap.add_argument("--codecs", nargs="+", default=["raw", "fp16", "int8", "zlib+raw", "zlib+fp16", "zlib+int8",
+                                                    "sparse+raw", "sparse+fp16", "sparse+int8"])
     ap.add_argument("--max-frames", type=int, default=0, help="0: every frame of the split")
     ap.add_argument("--budget-kb", type=float, default=75.0, help="bytes per CAV per frame the link allows (kB)")
     ap.add_argument("--ap-tolerance", type=float, default=0.01, help="allowed AP@0.7 change against raw")

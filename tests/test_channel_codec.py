@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from v2vlc_core.channel.codec import CODECS, CodecError, decode_tensor, encode_tensor
+from v2vlc_core.channel.codec import CODECS, SPARSE_BLOCK, CodecError, decode_tensor, encode_tensor
 from v2vlc_core.errors import V2VLCError
 
 
@@ -142,4 +142,72 @@ def test_malformed_inputs_raise_codec_error():
 
 
 def test_all_codecs_listed():
-    assert set(CODECS) == {"raw", "fp16", "int8", "zlib+raw", "zlib+fp16", "zlib+int8"}
+    assert set(CODECS) == {"raw", "fp16", "int8", "zlib+raw", "zlib+fp16", "zlib+int8",
+                           "sparse+raw", "sparse+fp16", "sparse+int8"}
+
+
+@pytest.mark.parametrize("base", ["raw", "fp16", "int8"])
+@pytest.mark.parametrize("shape", [(8, 10, 12), (3, 7, 13), (1,)])   # 960, 273 (a short last block), 1 element
+def test_sparse_is_its_base_codec_in_fewer_bytes(base, shape):
+    """sparse+<base> decodes to exactly what <base> decodes to, and the zeros cost one bit each."""
+    x = feature(11, shape)
+    p, params = encode_tensor(x, f"sparse+{base}")
+    want, _ = decode_tensor(*encode_tensor(x, base)[:1], "float32", shape, base, encode_tensor(x, base)[1])
+    got, mask = decode_tensor(p, "float32", shape, f"sparse+{base}", params)
+    assert mask is None and np.array_equal(got, want)
+    itemsize = {"raw": 4, "fp16": 2, "int8": 1}[base]
+    blocks = -(-x.size // SPARSE_BLOCK)
+    bitmaps = sum(-(-min(SPARSE_BLOCK, x.size - b * SPARSE_BLOCK) // 8) for b in range(blocks))
+    assert len(p) == bitmaps + int((want != 0).sum()) * itemsize
+
+
+def test_sparse_int8_leaves_out_the_code_of_zero_even_when_the_minimum_is_negative():
+    x = feature(12, (4, 8, 8)) - 3.0    # min -3: the code of 0.0 is not 0
+    x[x < 0] = 0.0
+    x[0, 0, :4] = -3.0
+    p, params = encode_tensor(x, "sparse+int8")
+    got, _ = decode_tensor(p, "float32", x.shape, "sparse+int8", params)
+    want, _ = decode_tensor(*encode_tensor(x, "int8")[:1], "float32", x.shape, "int8", encode_tensor(x, "int8")[1])
+    assert np.array_equal(got, want)
+    assert len(p) < 0.7 * x.size   # half the elements are zero, so left out
+
+
+def test_sparse_loss_costs_exactly_the_blocks_the_hole_touches():
+    x = feature(13, (4, SPARSE_BLOCK))   # 4 blocks
+    p, params = encode_tensor(x, "sparse+fp16")
+    full, _ = decode_tensor(p, "float32", x.shape, "sparse+fp16", params)
+    nnz = np.frombuffer(__import__("base64").b64decode(params["nnz"]), np.uint8)
+    ends = np.cumsum(SPARSE_BLOCK // 8 + nnz.astype(int) * 2)
+    hole = (int(ends[0]) + 5, int(ends[1]) + 3)   # inside block 1, into block 2's bitmap
+    got, mask = decode_tensor(p, "float32", x.shape, "sparse+fp16", params, missing_ranges=[hole])
+    blocks_lost = ~mask.reshape(-1).reshape(4, SPARSE_BLOCK).all(axis=1)
+    assert blocks_lost.tolist() == [False, True, True, False]
+    assert not got.reshape(-1)[~mask.reshape(-1)].any()
+    assert np.array_equal(got[mask], full[mask])
+
+
+def test_sparse_malformed_payloads_and_params_raise_codec_error():
+    x = feature(14, (2, 16, 16))
+    p, params = encode_tensor(x, "sparse+int8")
+    with pytest.raises(CodecError, match="nnz"):
+        decode_tensor(p, "float32", x.shape, "sparse+int8", {k: v for k, v in params.items() if k != "nnz"})
+    with pytest.raises(CodecError, match="nnz"):
+        decode_tensor(p, "float32", x.shape, "sparse+int8", {**params, "nnz": params["nnz"] + "AAAA"})
+    with pytest.raises(CodecError, match="nnz"):
+        decode_tensor(p, "float32", x.shape, "sparse+int8", {**params, "nnz": "!" * len(params["nnz"])})
+    x = feature(14, (2, SPARSE_BLOCK - 8))   # blocks of 248 and 232 elements
+    p, params = encode_tensor(x, "sparse+int8")
+    big = __import__("base64").b64encode(np.array([0, 240], np.uint8).tobytes()).decode()
+    with pytest.raises(CodecError, match="at most its block"):
+        decode_tensor(p, "float32", x.shape, "sparse+int8", {**params, "nnz": big})
+    with pytest.raises(CodecError, match="block counts need"):
+        decode_tensor(p[:-1], "float32", x.shape, "sparse+int8", params)
+    flipped = bytearray(p)
+    byte = next(j for j in range(SPARSE_BLOCK // 8) if flipped[j] != 0xFF)   # block 0's bitmap
+    flipped[byte] |= 1 << next(i for i in range(8) if not flipped[byte] >> i & 1)   # one element more
+    with pytest.raises(CodecError, match="corrupt"):
+        decode_tensor(bytes(flipped), "float32", x.shape, "sparse+int8", params)
+    with pytest.raises(CodecError, match="at least"):
+        decode_tensor(p[:10], "float32", x.shape, "sparse+int8", params)   # less than the bitmaps
+    with pytest.raises(CodecError, match="scale"):
+        decode_tensor(p, "float32", x.shape, "sparse+int8", {"nnz": params["nnz"]})

@@ -131,6 +131,35 @@ def test_packet_loss_offline_is_the_links_packet_channel():
         packet_loss(feats, rl, spec, np.random.default_rng(0), codec="zlib+raw")
 
 
+def test_packet_loss_offline_with_the_sparse_codec_loses_whole_blocks():
+    """sparse+int8 through the offline packet channel: at per 0 it is the int8 round trip; under
+    loss every lost element belongs to a block a lost fragment touched, and the rest is intact."""
+    import numpy as np
+
+    from v2vlc_core.channel.codec import SPARSE_BLOCK
+    from v2vlc_core.channel.offline import FEATURE_HEADER_BYTES, codec_round_trip, feature_head_bytes, packet_loss
+    from v2vlc_core.channel.spec import ChannelSpec
+
+    g = torch.Generator().manual_seed(1)
+    feats = torch.relu(torch.randn((3, 8, 31, 32), generator=g))   # half zeros; 7936 elements = 32 blocks
+    rl = torch.tensor([3])
+    want = codec_round_trip(feats, rl, "int8")
+    out, share, lost = packet_loss(feats, rl, ChannelSpec(mode="packet", per=0.0), np.random.default_rng(0),
+                                   codec="sparse+int8")
+    assert torch.equal(out, want) and not lost.any()
+    out, share, lost = packet_loss(feats, rl, ChannelSpec(mode="packet", per=0.1, mtu=400), np.random.default_rng(4),
+                                   codec="sparse+int8")
+    partial = [i for i in (1, 2) if lost[i].any() and not lost[i].all()]
+    assert partial, "seeded: some CAV arrives with holes"
+    for i in partial:
+        blocks = lost[i].reshape(-1).reshape(-1, SPARSE_BLOCK)
+        assert torch.equal(blocks.all(dim=1), blocks.any(dim=1))   # a block is lost whole or not at all
+        assert torch.equal(out[i][~lost[i]], want[i][~lost[i]]) and not out[i][lost[i]].any()
+    # the codec's parameters travel in the message's head: sparse's block counts make it longer
+    assert feature_head_bytes({"codec": "raw"}) == FEATURE_HEADER_BYTES
+    assert feature_head_bytes({"codec": "sparse+int8", "nnz": "A" * 200}) > FEATURE_HEADER_BYTES + 200
+
+
 def test_packet_training_step_draws_per_cav_and_repeats_with_the_seed():
     """Scheme II on the packet channel: per ~ U[0, train_per_max] per CAV from the step's generator
     (the same seed, the same losses), egos untouched; the config checks its keys."""

@@ -63,7 +63,9 @@ def test_oversized_payload_rejected_before_it_is_copied():
     with pytest.raises(RejectedMessage) as e:
         validate_feature(_msg(data=big), SHAPE, ["3"], "0", NOW, 1.0)
     assert e.value.reason == "wrong_size"
-    assert max_payload_bytes(SHAPE) == zlib_bound(int(np.prod(SHAPE)) * 4)
+    # the largest any codec may send: sparse+raw with no zero (a bit per element + every float)
+    n = int(np.prod(SHAPE))
+    assert max_payload_bytes(SHAPE) == n * 4 + n // 8 > zlib_bound(n * 4)
 
 
 def test_implausible_values_rejected_plausible_accepted():

@@ -9,6 +9,8 @@ bit-identical) to it. Through the ROS graph the V2V link applies the channel ins
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import torch
 
@@ -40,11 +42,19 @@ def codec_round_trip(features: torch.Tensor, record_len: torch.Tensor, codec: st
     return out
 
 
-#: bytes of a FeatureMap around its data on the wire (CDR; measured on the runtime's feature: 188
-#: in all): the header, ids, shape and codec fields before, missing_ranges and the sender pose
-#: after. The offline packet channel frames the tensor with them: a lost fragment there loses the
-#: message, as the graph's link finds (it cannot parse it).
+#: bytes of a FeatureMap around its data on the wire (CDR; measured on the runtime's feature with
+#: the raw codec: 188 in all): the header, ids, shape and codec fields before, missing_ranges and
+#: the sender pose after. The offline packet channel frames the tensor with them: a lost fragment
+#: there loses the message, as the graph's link finds (it cannot parse it). The codec's parameters
+#: are part of the head: it grows by their JSON's length beyond raw's (measured: int8 176 bytes,
+#: sparse+int8 of the runtime feature 584).
 FEATURE_HEADER_BYTES, FEATURE_TRAILER_BYTES = 128, 60
+_RAW_PARAMS_CHARS = len('{"codec": "raw"}')
+
+
+def feature_head_bytes(params: dict) -> int:
+    """The bytes of a FeatureMap before its data, for a payload with codec ``params``."""
+    return FEATURE_HEADER_BYTES + max(0, len(json.dumps(params, sort_keys=True)) - _RAW_PARAMS_CHARS)
 
 
 def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.random.Generator,
@@ -55,7 +65,8 @@ def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.
     decoded from what arrived; the header and trailer are its envelope (sent ``envelope_copies``
     times, as the link sends them), and a message whose envelope bytes were lost is lost whole
     (the ego cannot read it). Returns ``(received (A,C,H,W), share lost (A,), lost mask (A,C,H,W))``; the
-    ego rows are untouched. ``codec`` must keep elements at fixed offsets (raw, fp16, int8).
+    ego rows are untouched. ``codec``: any but zlib (a zlib stream is unreadable after a hole);
+    a sparse codec loses the blocks a lost fragment touches.
     ``pers``: per agent a Bernoulli fragment loss probability instead of ``spec.per`` (training)."""
     import dataclasses
 
@@ -69,9 +80,10 @@ def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.
     for i, arr in _cav_rows(features, record_len):
         payload, params = encode_tensor(arr, codec)
         sp = spec if pers is None else dataclasses.replace(spec, per=float(pers[i]))
-        tx = PacketStream(sp, rng).transmit(bytes(FEATURE_HEADER_BYTES) + payload + bytes(FEATURE_TRAILER_BYTES), i,
-                                            envelope=(FEATURE_HEADER_BYTES, FEATURE_TRAILER_BYTES))
-        h, end = FEATURE_HEADER_BYTES, FEATURE_HEADER_BYTES + len(payload)
+        h = feature_head_bytes(params)
+        tx = PacketStream(sp, rng).transmit(bytes(h) + payload + bytes(FEATURE_TRAILER_BYTES), i,
+                                            envelope=(h, FEATURE_TRAILER_BYTES))
+        end = h + len(payload)
         if tx.payload is None or any(s < h or e > end for s, e in tx.missing):
             out[i], lost[i] = 0.0, True
         else:

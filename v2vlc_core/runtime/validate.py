@@ -46,7 +46,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 import torch
 
-from ..channel.codec import BASE_CODECS, CODECS, CodecError, decode_tensor, zlib_bound
+from ..channel.codec import CODECS, CodecError, decode_tensor, payload_bounds
 from ..errors import V2VLCError
 from ..security.auth import SignatureError
 
@@ -215,7 +215,7 @@ def _pairs(flat, n: int) -> list[tuple[int, int]]:
 def max_payload_bytes(expected_shape) -> int:
     """The largest payload any codec may carry for a tensor of ``expected_shape`` (zlib of raw
     float32 at its worst): the ego node cuts longer payloads before copying them."""
-    return zlib_bound(int(np.prod(tuple(int(s) for s in expected_shape), dtype=np.int64)) * 4)
+    return max(payload_bounds(c, expected_shape)[1] for c in CODECS)
 
 
 def plausible_range(feature_range) -> tuple[float, float] | None:
@@ -309,12 +309,11 @@ def _check_layout(m: FeatureFields, expected_shape) -> tuple:
         raise RejectedMessage("bad_codec", f"unknown codec {str(m.codec)[:40]!r}")
     if not isinstance(m.data, (bytes, bytearray, memoryview)):
         raise RejectedMessage("wrong_size", f"data must be bytes, got {type(m.data).__name__}")
-    use_zlib = m.codec.startswith("zlib+")
-    raw = int(np.prod(expected, dtype=np.int64)) * BASE_CODECS[m.codec[5:] if use_zlib else m.codec].itemsize
+    least, most = payload_bounds(m.codec, expected)
     n = len(m.data)
-    if (n > zlib_bound(raw)) if use_zlib else (n != raw):
-        raise RejectedMessage("wrong_size", f"{n} bytes, {m.codec} of shape {list(expected)} "
-                              f"{'allows at most' if use_zlib else 'needs'} {zlib_bound(raw) if use_zlib else raw}")
+    if not least <= n <= most:
+        need = f"needs {most}" if least == most else f"allows {least} to {most}"
+        raise RejectedMessage("wrong_size", f"{n} bytes, {m.codec} of shape {list(expected)} {need}")
     return expected
 
 
@@ -369,7 +368,7 @@ def _decode(m: FeatureFields, expected: tuple, unverified=()):
         text = str(exc)
         if "NaN or Inf" in text:
             raise RejectedMessage("nan_or_inf", text) from None
-        if "decompresses to" in text or "allows at most" in text:
+        if "decompresses to" in text or "allows at most" in text or "block counts need" in text:
             raise RejectedMessage("wrong_size", text) from None
         raise RejectedMessage("bad_codec", text) from None
     feat = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))
