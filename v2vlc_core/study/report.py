@@ -388,7 +388,7 @@ def plot_packet(res: StudyResults, out_png: Path) -> bool:
                     ax.axhline(alone["mean"], color=colour, ls=":", lw=1, label=f"{_row_name(k)}: ego only")
             ax.set_title(f"{SPLIT_NAME[split]}: {METRIC_NAME[metric]}")
             ax.set_xlabel("fragment loss rate")
-            ax.set_ylim(0, 1)
+            ax.margins(y=0.15)   # the curves' own range: on a 0-1 axis a 0.03 gain would look flat
             ax.grid(alpha=0.3)
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7, frameon=False)
