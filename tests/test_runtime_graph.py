@@ -254,9 +254,11 @@ def test_vehicles_as_hosts_without_loss_equal_offline_eval(world):
 def test_vehicles_as_hosts_over_a_lossy_radio(world):
     """12 Mbit/s and 10 % datagram loss applied by the kernel: the features cross as best-effort
     datagrams, arrive with lost fragments (missing ranges marked, not retransmitted), are still
-    fused, and every scan is answered."""
+    fused, and every scan is answered. The radio scenario's codec, sparse+int8: a lost fragment
+    costs the blocks it touches, the rest is decoded and fused."""
     rc, res, log, out = _up(world, "netns_loss", {"mode": "packet", "per": 0.1, "bandwidth_mbps": 12.0},
-                            netns=True, rate=0.5, strict=False, deadline=0.4, offline_control=True)
+                            netns=True, rate=0.5, strict=False, deadline=0.4, offline_control=True,
+                            codec="sparse+int8")
     assert rc == 0, log
     assert "RadioLink(rate_mbit=12.0, loss=0.1" in log
     assert res["frames_out"] == 3
@@ -276,7 +278,7 @@ def test_vehicles_as_hosts_over_a_lossy_radio(world):
     assert "air" in res["hops_ms"]["cav"]
     # next to the same frames offline through the packet channel at the radio's loss (not its rate)
     off = res["offline_control"]
-    assert off["frames"] == 3 and off["channel"] == {"mode": "packet", "per": 0.1}
+    assert off["frames"] == 3 and off["channel"] == {"mode": "packet", "per": 0.1} and off["codec"] == "sparse+int8"
     assert off["graph_minus_offline"]["ap_50"]["lo"] <= off["graph_minus_offline"]["ap_50"]["value"]
 
 
