@@ -137,7 +137,12 @@ def test_packet_loss_offline_with_the_sparse_codec_loses_whole_blocks():
     import numpy as np
 
     from v2vlc_core.channel.codec import SPARSE_BLOCK
-    from v2vlc_core.channel.offline import FEATURE_HEADER_BYTES, codec_round_trip, feature_head_bytes, packet_loss
+    from v2vlc_core.channel.offline import (
+        FEATURE_HEADER_BYTES,
+        codec_round_trip,
+        feature_head_bytes,
+        packet_loss,
+    )
     from v2vlc_core.channel.spec import ChannelSpec
 
     g = torch.Generator().manual_seed(1)

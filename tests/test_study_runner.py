@@ -140,6 +140,10 @@ def test_a_packet_evaluation_is_what_its_recorded_command_gives(finished, tmp_pa
     ({"runs": [{"config": "cpu_v2vam", "epoch": 3}]}, "unknown key"),
     ({"eval": {"sweep_p": [1.5]}}, "sweep_p"),
     ({"packet": None}, "need the study's `packet` section"),
+    ({"targets": [{"text": "t", "kind": "best", "a": "cpu_v2vam__ideal", "at_least": 0.5}]}, "kind"),
+    ({"targets": [{"text": "t", "kind": "value", "a": "cpu_nope__ideal", "at_least": 0.5}]}, "no row"),
+    ({"targets": [{"text": "t", "kind": "gain_floor", "a": "cpu_v2vam__ideal", "at_least": 0.0}]}, "cells"),
+    ({"targets": [{"text": "t", "kind": "value", "a": "cpu_v2vam__ideal", "at_least": "high"}]}, "at_least"),
     ({"packet": {"rates": [0.0]}}, "rates"),
     ({"packet": {"rates": [0.2], "burst": 0.5}}, "burst"),
 ])
@@ -162,9 +166,16 @@ def test_report_from_the_records(finished):
               {"text": "p = 0 is the ideal channel", "a": "cpu_v2vam__ideal", "cell": "lossy__0.0", "b_cell": "ideal",
                "splits": ["test"]},
               {"text": "a row nobody ran", "a": "cpu_v2vam__ideal", "b": "cpu_fcooper__ideal", "cell": "ideal"}]
+    targets = [{"text": "T-value-met", "kind": "value", "a": "cpu_v2vam__ideal", "at_least": 0.0},
+               {"text": "T-value-missed", "kind": "value", "a": "cpu_v2vam__ideal", "at_least": 1.01, "metric": "ap_70"},
+               {"text": "T-floor-met", "kind": "gain_floor", "a": "cpu_v2vam__ideal", "cells": ["lossy__0.0", "lossy__1.0"],
+                "at_least": -1.01, "splits": ["test"]},
+               {"text": "T-gain-missed", "kind": "gain", "a": "cpu_v2vam_elcrn__lossy", "cell": "lossy__U", "at_least": 1.01},
+               {"text": "T-ratio-self", "kind": "gain_ratio", "a": "cpu_v2vam__ideal", "cell": "ideal", "at_least": 1.0},
+               {"text": "T-pending", "kind": "value", "a": "cpu_fcooper__ideal", "at_least": 0.1}]
     raw = _raw(tmp)
     raw["runs"] = raw["runs"] + [{"config": "cpu_fcooper", "scheme": "ideal"}]
-    spec = spec_from_dict({**raw, "claims": claims})
+    spec = spec_from_dict({**raw, "claims": claims, "targets": targets})
     out = write_study_report(spec, tmp / "docs" / "RESULTS.md")
     text = out.read_text()
     for title in ("Table I", "Table II", "Table III", "Table IV", "## Cooperation controls", "## Claims",
@@ -177,6 +188,13 @@ def test_report_from_the_records(finished):
     assert "- **pending**: a row nobody ran" in text
     assert "Not finished yet (1" in text and "`cpu_fcooper__ideal__s0`" in text
     assert (tmp / "docs" / "figures" / "ap_vs_loss_tiny.png").stat().st_size > 10_000
+    rows = {line.split(" | ")[0][2:]: line for line in text.splitlines() if line.startswith("| T-")}
+    assert rows["T-value-met"].count("**met**") == 2 and f"{rec['ap_50']:.3f}" in rows["T-value-met"]
+    assert rows["T-value-missed"].count("**not met**") == 2
+    assert "**met**: lowest bound" in rows["T-floor-met"] and rows["T-floor-met"].endswith("| – |")   # test only
+    assert rows["T-gain-missed"].count("**not met**") == 2
+    assert rows["T-ratio-self"].count("**met**: 100%") + rows["T-ratio-self"].count("not positive") == 2
+    assert rows["T-pending"].count("**pending**") == 2
 
 
 @pytest.mark.parametrize("diffs, expect, verdict", [

@@ -252,6 +252,57 @@ def claims_lines(res: StudyResults) -> list[str]:
     return lines + [""]
 
 
+def target_check(res: StudyResults, t, split: str) -> tuple[str, str]:
+    """(verdict "met" / "not met" / "pending", the numbers) of one target on one split."""
+    def gain(key, cell):
+        return res.difference(key, cell, key, "ego_only", split, t.metric)
+
+    if t.kind == "value":
+        c = res.cell(t.a, t.cell, split, t.metric)
+        if c is None:
+            return "pending", "–"
+        return ("met" if c["mean"] >= t.at_least else "not met"), f"{c['mean']:.3f} [{c['lo']:.3f}, {c['hi']:.3f}]"
+    if t.kind == "gain":
+        d = gain(t.a, t.cell)
+        if d is None:
+            return "pending", "–"
+        return ("met" if d["value"] >= t.at_least and d["lo"] > 0 else "not met"), _diff_text(d)
+    if t.kind == "gain_floor":
+        ds = [(cell, gain(t.a, cell)) for cell in t.cells]
+        if any(d is None for _, d in ds):
+            return "pending", f"{sum(d is not None for _, d in ds)} of {len(ds)} cells"
+        worst_cell, worst = min(ds, key=lambda cd: cd[1]["lo"])
+        return ("met" if worst["lo"] >= t.at_least else "not met"), f"lowest bound {worst['lo']:+.3f} ({worst_cell})"
+    num, den = gain(t.a, t.cell), gain(t.b, t.b_cell)
+    if num is None or den is None:
+        return "pending", "–"
+    if den["value"] <= 0:
+        return "not met", f"the reference gain {den['value']:+.3f} is not positive"
+    ratio = num["value"] / den["value"]
+    return ("met" if ratio >= t.at_least else "not met"), f"{ratio:.0%} ({num['value']:+.3f} / {den['value']:+.3f})"
+
+
+def targets_lines(res: StudyResults) -> list[str]:
+    """The issues' numeric targets, each checked per split from the records."""
+    if not res.spec.targets:
+        return []
+    lines = ["## Targets, checked", "",
+             "Generated from the records: each target of the issues on each split it names (seed means; a gain "
+             "is the row's AP minus the same model fed only the ego's feature, with its paired 95 % interval; "
+             "a gain target also needs the interval above 0). **pending** while a row has no finished run.", "",
+             "| Target | " + " | ".join(SPLIT_NAME[s] for s in TEST_SPLITS) + " |", "|---|" + "---|" * len(TEST_SPLITS)]
+    for t in res.spec.targets:
+        cells = []
+        for split in TEST_SPLITS:
+            if split not in t.splits:
+                cells.append("–")
+                continue
+            verdict, nums = target_check(res, t, split)
+            cells.append(f"**{verdict}**: {nums}")
+        lines.append(f"| {t.text} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def plot_sweep(res: StudyResults, out_png: Path) -> bool:
     """AP@0.5 / AP@0.7 versus a fixed Lossy p on the twin test split, seed means with interval bands,
     No Fusion and the default's ego-only output as lines; the legend outside the axes."""
@@ -493,7 +544,7 @@ def write_study_report(spec: StudySpec, out_md: str | Path, cooperation: str | N
     lines += cooperation_lines(res)
     packet_png = out_md.parent / "figures" / f"packet_loss_{spec.name}.png"
     lines += study_packet_lines(res, f"figures/{packet_png.name}" if plot_packet(res, packet_png) else None)
-    lines += choices_lines(res) + claims_lines(res) + _commands(res)
+    lines += choices_lines(res) + claims_lines(res) + targets_lines(res) + _commands(res)
     if cooperation:
         from .report_v1 import _cooperation_section
 

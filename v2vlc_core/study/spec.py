@@ -90,6 +90,7 @@ class StudySpec:
     runs: tuple             # RunSpec, in execution order
     claims: tuple = ()      # ClaimSpec: what the report checks against the intervals
     packet: PacketEval | None = None
+    targets: tuple = ()     # TargetSpec: the issues' numeric targets, checked by the report
 
     def pretrain_run(self, seed: int) -> RunSpec:
         for run in self.runs:
@@ -158,6 +159,61 @@ def _claim(raw, i: int, keys: set, where: str) -> ClaimSpec:
     if (a, cell) == (b, claim.b_cell):
         raise ConfigError(f"{where}: compares a cell with itself")
     return claim
+
+
+TARGET_KINDS = ("value", "gain", "gain_floor", "gain_ratio")
+
+
+@dataclass(frozen=True)
+class TargetSpec:
+    """A numeric target of an issue, checked by the report on every split listed (seed means,
+    paired 95 % intervals; a gain is a row's cell minus the same row ego-only):
+
+    * ``value``: row ``a``'s AP in ``cell`` >= ``at_least``;
+    * ``gain``: its gain in ``cell`` >= ``at_least``, with the interval above 0;
+    * ``gain_floor``: in every one of ``cells`` the gain's lower bound >= ``at_least`` (never
+      below its own ego-only output, to the tolerance given);
+    * ``gain_ratio``: its gain in ``cell`` over row ``b``'s gain in ``b_cell`` >= ``at_least``
+      (e.g. the share of the ideal-channel gain kept under loss).
+    """
+
+    text: str
+    kind: str
+    a: str
+    at_least: float
+    cell: str = "ideal"
+    cells: tuple = ()
+    b: str = ""
+    b_cell: str = "ideal"
+    splits: tuple = TEST_SPLITS
+    metric: str = "ap_50"
+
+
+def _target(raw, i: int, keys: set, where: str) -> TargetSpec:
+    where = f"{where}.targets[{i}]"
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {raw!r}")
+    _check_keys(raw, {"text", "kind", "a", "at_least", "cell", "cells", "b", "b_cell", "splits", "metric"}, where)
+    kind = _need(raw, "kind", str, where)
+    if kind not in TARGET_KINDS:
+        raise ConfigError(f"{where}.kind: one of {list(TARGET_KINDS)}, got {kind!r}")
+    a = _need(raw, "a", str, where)
+    b = raw.get("b", a)
+    for row in (a, b):
+        if row not in keys:
+            raise ConfigError(f"{where}: no row {row!r} in the study; rows: {sorted(keys)}")
+    bound = raw.get("at_least")
+    if not isinstance(bound, (int, float)) or isinstance(bound, bool):
+        raise ConfigError(f"{where}.at_least: a number, got {bound!r}")
+    cells = raw.get("cells", [])
+    if kind == "gain_floor" and (not isinstance(cells, list) or not cells or not all(isinstance(c, str) for c in cells)):
+        raise ConfigError(f"{where}.cells: gain_floor needs a list of cells, got {cells!r}")
+    target = TargetSpec(text=_need(raw, "text", str, where), kind=kind, a=a, at_least=float(bound),
+                        cell=raw.get("cell", "ideal"), cells=tuple(cells), b=b, b_cell=raw.get("b_cell", "ideal"),
+                        splits=tuple(raw.get("splits", TEST_SPLITS)), metric=raw.get("metric", "ap_50"))
+    if not set(target.splits) <= set(TEST_SPLITS) or target.metric not in METRICS:
+        raise ConfigError(f"{where}: splits in {list(TEST_SPLITS)}, metric in {list(METRICS)}")
+    return target
 
 
 def _need(raw: dict, key: str, kind, where: str):
@@ -271,7 +327,7 @@ def spec_from_dict(raw: dict, where: str = "study") -> StudySpec:
     if not isinstance(raw, dict):
         raise ConfigError(f"{where}: top level must be a mapping")
     _check_keys(raw, {"name", "description", "data", "out", "records", "seeds", "pretrain", "fusion", "eval",
-                      "packet", "runs", "claims"}, where)
+                      "packet", "runs", "claims", "targets"}, where)
     data = _need(raw, "data", dict, where)
     _check_keys(data, {"root", "seed", "splits", "max_train_frames"}, f"{where}.data")
     seeds = _need(raw, "seeds", list, where)
@@ -309,7 +365,8 @@ def spec_from_dict(raw: dict, where: str = "study") -> StudySpec:
         raise ConfigError(f"{where}: runs with `packet: true` need the study's `packet` section (the rates)")
     keys = {r.key for r in spec.runs}
     claims = tuple(_claim(c, i, keys, where) for i, c in enumerate(raw.get("claims") or []))
-    return dataclasses.replace(spec, claims=claims)
+    targets = tuple(_target(t, i, keys, where) for i, t in enumerate(raw.get("targets") or []))
+    return dataclasses.replace(spec, claims=claims, targets=targets)
 
 
 def resolve_spec_path(name_or_path: str | Path) -> Path:

@@ -125,3 +125,23 @@ claims:
   - {text: "training the pretrained encoder too beats keeping it frozen (Scheme I F-Cooper)", a: cpu_fcooper__ideal__unfrozen, b: cpu_fcooper__ideal, cell: ideal}
   - {text: "the cosine schedule beats the paper's step schedule for the pretraining (No Fusion)", a: cpu_none__ideal, b: cpu_none__ideal__step, cell: ideal}
   - {text: "a finer output grid (1.2 m cells) improves No Fusion's AP@0.7", a: cpu_none__ideal__fine, b: cpu_none__ideal, cell: ideal, metrics: [ap_70]}
+# The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
+targets:
+  # issue 16
+  - {text: "No Fusion AP@0.5 >= 0.55 (issue 16)", kind: value, a: cpu_none__ideal, at_least: 0.55, splits: [test]}
+  - {text: "No Fusion AP@0.7 >= 0.40 (issue 16)", kind: value, a: cpu_none__ideal, at_least: 0.40, splits: [test], metric: ap_70}
+  - {text: "Scheme I V2VAM, ideal channel, AP@0.5 >= 0.75 (issue 16)", kind: value, a: cpu_v2vam__ideal, at_least: 0.75, splits: [test]}
+  - {text: "Scheme I V2VAM, ideal channel, AP@0.7 >= 0.55 (issue 16)", kind: value, a: cpu_v2vam__ideal, at_least: 0.55, splits: [test], metric: ap_70}
+  # issue 11: the default's cooperation under Lossy
+  - {text: "the default's gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn__lossy, cell: lossy__U, at_least: 0.10}
+  - {text: "the default's gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
+  - {text: "at every fixed p the default is never below its own ego-only output, AP@0.5 (lower bound >= -0.01; issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test]}
+  - {text: "at every fixed p the default is never below its own ego-only output, AP@0.7 (issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test], metric: ap_70}
+  - {text: "at p = 0.3 the default keeps >= 70 % of its ideal-channel gain, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: lossy__0.3, b_cell: ideal, at_least: 0.70, splits: [test]}
+  - {text: "the default's ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
+  - {text: "the default's ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
+  # issue 13: packet loss
+  - {text: "at 20 % Bernoulli fragment loss the default keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
+  - {text: "at 20 % Bernoulli fragment loss the erasure-aware variant keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn_known__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
+  - {text: "up to 60 % fragment loss (Bernoulli, bursty) the default is never below its own ego-only output (issue 13)", kind: gain_floor, a: cpu_v2vam_elcrn__lossy, cells: [packet_bernoulli__0.1, packet_bernoulli__0.2, packet_bernoulli__0.4, packet_bernoulli__0.6, packet_bursty__0.1, packet_bursty__0.2, packet_bursty__0.4, packet_bursty__0.6], at_least: -0.01}
+  - {text: "up to 60 % fragment loss the erasure-aware variant is never below its own ego-only output (issue 13)", kind: gain_floor, a: cpu_v2vam_elcrn_known__lossy, cells: [packet_bernoulli__0.1, packet_bernoulli__0.2, packet_bernoulli__0.4, packet_bernoulli__0.6, packet_bursty__0.1, packet_bursty__0.2, packet_bursty__0.4, packet_bursty__0.6], at_least: -0.01}
