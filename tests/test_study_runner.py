@@ -24,10 +24,11 @@ def _raw(tmp_path, epochs=1):
         "out": str(tmp_path / "runs"), "records": str(tmp_path / "records"), "seeds": [0],
         "pretrain": {"config": "cpu_none", "epochs": epochs},
         "fusion": {"epochs": 1, "set": {"train.schedule": "cosine"}},
-        "eval": {"bootstrap": 20, "sweep_p": [0.0, 1.0]},
+        "eval": {"bootstrap": 20, "sweep_p": [0.0, 1.0], "repair_p": [0.5]},
         "packet": {"rates": [0.5], "burst": 4},
         "runs": [{"config": "cpu_v2vam", "scheme": "ideal", "sweep": True},
-                 {"config": "cpu_v2vam_elcrn", "scheme": "lossy", "init": "cpu_v2vam__ideal", "packet": True}],
+                 {"config": "cpu_v2vam_elcrn", "scheme": "lossy", "init": "cpu_v2vam__ideal", "packet": True,
+                  "repair": True}],
     }
 
 
@@ -55,6 +56,12 @@ def test_every_run_gets_a_record_with_intervals(finished):
     packet_tags = {f"{s}__packet_{k}__0.5" for s in ("test", "test_heldout") for k in ("bernoulli", "bursty")}
     assert packet_tags <= set(recs["cpu_v2vam_elcrn__lossy__s0"]["evals"])
     assert not any("packet" in t for t in v2vam["evals"])   # only rows with `packet: true`
+    repair = recs["cpu_v2vam_elcrn__lossy__s0"]["repair"]
+    assert set(repair) == {"test", "test_heldout"} and "repair" not in v2vam
+    for split, r in repair.items():
+        (s,) = r["per_p"]
+        assert s["p"] == 0.5 and s["cav_features"] > 0 and s["repaired_is"] == "lcrn" and -1 <= s["corr_repaired"] <= 1
+        assert r["command"].endswith(f"/{split} --seed 0 --repair-stats --p-sweep 0.5")
     for cell in v2vam["evals"].values():
         lo, hi = cell["ci"]["ap_50"]
         assert lo <= cell["ap_50"] <= hi and cell["scenes"] == (2 if cell["split"] == "test" else 1)
@@ -131,6 +138,16 @@ def test_a_packet_evaluation_is_what_its_recorded_command_gives(finished, tmp_pa
     assert rec["evals"]["test__packet_bernoulli__0.5"]["command"] != rec["evals"]["test__packet_bursty__0.5"]["command"]
 
 
+def test_the_repair_quality_is_what_its_recorded_command_gives(finished, tmp_path):
+    tmp, spec, _, _ = finished
+    r = read_records(spec.records)["cpu_v2vam_elcrn__lossy__s0"]["repair"]["test"]
+    out = tmp_path / "repair.json"
+    assert cli(r["command"].split()[1:] + ["--json", str(out)]) == 0
+    (got,) = json.loads(out.read_text())["per_p"]
+    for stat in ("corr_repaired", "repaired_over_zero", "cav_features"):
+        assert got[stat] == pytest.approx(r["per_p"][0][stat], rel=1e-6)
+
+
 @pytest.mark.parametrize("patch, message", [
     ({"seeds": []}, "seeds"),
     ({"runs": [{"config": "cpu_nope"}]}, "cpu_nope"),
@@ -144,6 +161,11 @@ def test_a_packet_evaluation_is_what_its_recorded_command_gives(finished, tmp_pa
     ({"targets": [{"text": "t", "kind": "value", "a": "cpu_nope__ideal", "at_least": 0.5}]}, "no row"),
     ({"targets": [{"text": "t", "kind": "gain_floor", "a": "cpu_v2vam__ideal", "at_least": 0.0}]}, "cells"),
     ({"targets": [{"text": "t", "kind": "value", "a": "cpu_v2vam__ideal", "at_least": "high"}]}, "at_least"),
+    ({"targets": [{"text": "t", "kind": "repair", "a": "cpu_v2vam__ideal", "stat": "corr_repaired", "p": 0.3}]},
+     "one of at_least / at_most"),
+    ({"targets": [{"text": "t", "kind": "repair", "a": "cpu_v2vam__ideal", "stat": "mse", "p": 0.3, "at_least": 0}]},
+     "stat in"),
+    ({"eval": {"repair_p": [0.0]}}, "repair_p"),
     ({"packet": {"rates": [0.0]}}, "rates"),
     ({"packet": {"rates": [0.2], "burst": 0.5}}, "burst"),
 ])
@@ -172,7 +194,11 @@ def test_report_from_the_records(finished):
                 "at_least": -1.01, "splits": ["test"]},
                {"text": "T-gain-missed", "kind": "gain", "a": "cpu_v2vam_elcrn__lossy", "cell": "lossy__U", "at_least": 1.01},
                {"text": "T-ratio-self", "kind": "gain_ratio", "a": "cpu_v2vam__ideal", "cell": "ideal", "at_least": 1.0},
-               {"text": "T-pending", "kind": "value", "a": "cpu_fcooper__ideal", "at_least": 0.1}]
+               {"text": "T-pending", "kind": "value", "a": "cpu_fcooper__ideal", "at_least": 0.1},
+               {"text": "T-repair", "kind": "repair", "a": "cpu_v2vam_elcrn__lossy", "stat": "corr_repaired", "p": 0.5,
+                "at_least": -1.0},
+               {"text": "T-repair-missed", "kind": "repair", "a": "cpu_v2vam_elcrn__lossy", "stat": "repaired_over_zero",
+                "p": 0.5, "at_most": -1.0}]
     raw = _raw(tmp)
     raw["runs"] = raw["runs"] + [{"config": "cpu_fcooper", "scheme": "ideal"}]
     spec = spec_from_dict({**raw, "claims": claims, "targets": targets})
@@ -195,6 +221,8 @@ def test_report_from_the_records(finished):
     assert rows["T-gain-missed"].count("**not met**") == 2
     assert rows["T-ratio-self"].count("**met**: 100%") + rows["T-ratio-self"].count("not positive") == 2
     assert rows["T-pending"].count("**pending**") == 2
+    assert rows["T-repair"].count("**met**") == 2 and rows["T-repair-missed"].count("**not met**") == 2
+    assert "## Repair quality" in text
 
 
 @pytest.mark.parametrize("diffs, expect, verdict", [

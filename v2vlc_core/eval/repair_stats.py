@@ -135,11 +135,12 @@ def repair_stats(outputs: Iterable[dict]) -> dict:
 
 @torch.no_grad()
 def collect_repair_stats(model, loader, channel: str = LOSSY, ps=(0.1, 0.3, 0.5, 0.7, 1.0), seed: int = 0,
-                         progress: bool = True, desc: str = "repair") -> list[dict]:
+                         progress: bool = True, desc: str = "repair", encode=None) -> list[dict]:
     """:func:`repair_stats` of a model over a split for each loss probability in ``ps`` (None:
     p ~ U[0,1] per CAV). Every frame is encoded once and run under each p; each p has its own
     generator seeded by ``seed``, so p's corruption is the one ``run_inference(..., channel, p,
-    seed)`` draws. Returns one dict per p (``p``, ``channel`` and the statistics)."""
+    seed)`` draws. Returns one dict per p (``p``, ``channel`` and the statistics). ``encode``: what
+    turns a batch into its clean features (default ``model.encode_batch``; the study's memo)."""
     from tqdm import tqdm
 
     if channel not in FEATURE_MODES:
@@ -150,7 +151,7 @@ def collect_repair_stats(model, loader, channel: str = LOSSY, ps=(0.1, 0.3, 0.5,
     steps = [channel_step(model.cfg, channel, p, torch.Generator().manual_seed(seed)) for p in ps]
     accs = [RepairStats() for _ in ps]
     for batch in tqdm(loader, desc=desc, unit="batch", disable=not progress, leave=False):
-        clean = model.encode_batch(batch)
+        clean = (encode or model.encode_batch)(batch)
         for step, acc in zip(steps, accs):
             acc.add(model.forward_features(clean, batch["record_len"], step))
     return [{"p": p_label(p), "channel": channel} | acc.result()

@@ -108,6 +108,12 @@ class StudyResults:
         return {"mean": float(np.mean(vals)), "sd": float(np.std(vals, ddof=1)) if len(vals) > 1 else None,
                 "n": len(vals), "lo": float(lo), "hi": float(hi)}
 
+    def repair(self, key: str, split: str, p: float, stat: str) -> dict | None:
+        """{mean, values} over the row's seeds of a repair statistic at Lossy p (None: not evaluated)."""
+        vals = [s[stat] for r in self.runs(key) for s in r.get("repair", {}).get(split, {}).get("per_p", [])
+                if isinstance(s.get("p"), (int, float)) and abs(s["p"] - p) < 1e-9 and s.get(stat) is not None]
+        return {"mean": float(np.mean(vals)), "values": vals} if vals else None
+
     def difference(self, a: str, a_cell: str, b: str, b_cell: str, split: str, metric: str) -> dict | None:
         """Seed-mean AP of (a, a_cell) minus (b, b_cell) with its paired 95 % interval."""
         ra, rb = self.resampled(a, a_cell, split), self.resampled(b, b_cell, split)
@@ -252,6 +258,28 @@ def claims_lines(res: StudyResults) -> list[str]:
     return lines + [""]
 
 
+def repair_lines(res: StudyResults) -> list[str]:
+    """The repair quality of the rows with ``repair: true`` (seed means) at each Lossy p of the spec."""
+    keys = [k for k in dict.fromkeys(r.key for r in res.spec.runs if r.repair) if res.runs(k)]
+    if not keys:
+        return []
+    lines = ["## Repair quality", "",
+             "Over every CAV feature of the split, at a fixed Lossy p: the correlation of the repaired with the "
+             "clean feature (mean over features), and the repaired feature's relative L1 error over the zero "
+             "predictor's (1: no better than sending nothing); seed means (`v2vlc eval --repair-stats`).", "",
+             "| Row | seeds | " + " | ".join(f"{SPLIT_NAME[s]}, p = {p:g}: corr / L1 vs zeros" for s in TEST_SPLITS
+                                          for p in res.spec.repair_p) + " |",
+             "|---|---|" + "---|" * (len(TEST_SPLITS) * len(res.spec.repair_p))]
+    for k in keys:
+        cells = []
+        for split in TEST_SPLITS:
+            for p in res.spec.repair_p:
+                c, z = res.repair(k, split, p, "corr_repaired"), res.repair(k, split, p, "repaired_over_zero")
+                cells.append("–" if c is None or z is None else f"{c['mean']:.3f} / {z['mean']:.3f}")
+        lines.append(f"| {_row_name(k)} | {_seeds_text(res, k)} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def target_check(res: StudyResults, t, split: str) -> tuple[str, str]:
     """(verdict "met" / "not met" / "pending", the numbers) of one target on one split."""
     def gain(key, cell):
@@ -273,6 +301,12 @@ def target_check(res: StudyResults, t, split: str) -> tuple[str, str]:
             return "pending", f"{sum(d is not None for _, d in ds)} of {len(ds)} cells"
         worst_cell, worst = min(ds, key=lambda cd: cd[1]["lo"])
         return ("met" if worst["lo"] >= t.at_least else "not met"), f"lowest bound {worst['lo']:+.3f} ({worst_cell})"
+    if t.kind == "repair":
+        r = res.repair(t.a, split, t.p, t.stat)
+        if r is None:
+            return "pending", "–"
+        ok = r["mean"] >= t.at_least and (t.at_most is None or r["mean"] <= t.at_most)
+        return ("met" if ok else "not met"), f"{r['mean']:.3f} ({len(r['values'])} seed{'s' * (len(r['values']) > 1)})"
     num, den = gain(t.a, t.cell), gain(t.b, t.b_cell)
     if num is None or den is None:
         return "pending", "–"
@@ -544,7 +578,7 @@ def write_study_report(spec: StudySpec, out_md: str | Path, cooperation: str | N
     lines += cooperation_lines(res)
     packet_png = out_md.parent / "figures" / f"packet_loss_{spec.name}.png"
     lines += study_packet_lines(res, f"figures/{packet_png.name}" if plot_packet(res, packet_png) else None)
-    lines += choices_lines(res) + claims_lines(res) + targets_lines(res) + _commands(res)
+    lines += repair_lines(res) + choices_lines(res) + claims_lines(res) + targets_lines(res) + _commands(res)
     if cooperation:
         from .report_v1 import _cooperation_section
 

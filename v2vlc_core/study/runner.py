@@ -40,7 +40,7 @@ from .records import (
     record_path,
     write_record,
 )
-from .spec import INIT_NONE, SPLITS, RunSpec, StudySpec, eval_jobs, inference_job, job_tag
+from .spec import INIT_NONE, SPLITS, TEST_SPLITS, RunSpec, StudySpec, eval_jobs, inference_job, job_tag
 
 
 def cmd_str(args: list[str]) -> str:
@@ -131,6 +131,8 @@ def spec_of_run(spec: StudySpec, run: RunSpec) -> dict:
            "data_seed": spec.data_seed, "max_train_frames": spec.max_train_frames, "eval_seed": spec.eval_seed}
     if run.packet:   # only then: the records of runs without packet evaluations keep their identity
         out["packet"] = spec.packet.as_dict()
+    if run.repair:
+        out["repair_p"] = list(spec.repair_p)
     return out
 
 
@@ -223,6 +225,29 @@ def evaluate_run(spec: StudySpec, run: RunSpec, checkpoint: Path, datasets: dict
     return evals, pack_matched(matched, split_frames)
 
 
+def repair_quality(spec: StudySpec, run: RunSpec, checkpoint: Path, datasets: dict, encoded: EncodedFrames) -> dict:
+    """Per test split the repair statistics at each Lossy p of ``spec.repair_p``
+    (``eval.repair_stats.collect_repair_stats``; the command that redoes one split alone with it)."""
+    from ..checkpoint import load_model
+    from ..data.dataset import CoopDataset
+    from ..eval.evaluate import make_loader
+    from ..eval.repair_stats import collect_repair_stats
+
+    model, cfg, _state = load_model(checkpoint)
+    out = {}
+    for split in TEST_SPLITS:
+        key = (split, json.dumps([cfg.to_dict()["data"], cfg.to_dict()["pillars"]], sort_keys=True))
+        if key not in datasets:
+            datasets[key] = CoopDataset(Path(spec.data_root) / split, cfg, train=False)
+        loader = make_loader(None, cfg, train=False, batch_size=1, dataset=datasets[key])
+        encode = encoded.encoder(model, split) if cfg.train.freeze_encoder else None
+        per_p = collect_repair_stats(model, loader, ps=spec.repair_p, seed=spec.eval_seed, progress=False, encode=encode)
+        args = ["eval", str(checkpoint), "--data", str(Path(spec.data_root) / split), "--seed", str(spec.eval_seed),
+                "--repair-stats", "--p-sweep", ",".join(f"{p:g}" for p in spec.repair_p)]
+        out[split] = {"per_p": per_p, "command": "v2vlc " + cmd_str(args)}
+    return out
+
+
 def _machine() -> dict:
     return {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
             "torch": torch.__version__, "cuda": torch.cuda.is_available()}
@@ -239,6 +264,7 @@ def finish_run(spec: StudySpec, run: RunSpec, datasets: dict, encoded: EncodedFr
     hist = json.loads((folder / "history.json").read_text())
     t0 = time.perf_counter()
     evals, matched = evaluate_run(spec, run, folder / "best.pt", datasets, encoded, log=log)
+    repair = repair_quality(spec, run, folder / "best.pt", datasets, encoded) if run.repair else None
     atomic_write_bytes(matched_path(spec.records, run.run_id), matched)
     if any(spec.dependency(r) == run for r in spec.runs):
         dest = checkpoint_copy_path(spec.records, run.run_id)
@@ -255,6 +281,7 @@ def finish_run(spec: StudySpec, run: RunSpec, datasets: dict, encoded: EncodedFr
                   "epochs": [{k: e.get(k) for k in ("epoch", "lr", "seconds", "loss_total", "val_ap_50", "val_ap_70")}
                              for e in hist.get("epochs", [])]},
         "eval_seconds": round(time.perf_counter() - t0, 1), "evals": evals, "machine": _machine(),
+        **({"repair": repair} if repair is not None else {}),
         "finished": datetime.now(UTC).isoformat(timespec="seconds"),
     }
     write_record(spec.records, record)

@@ -44,6 +44,7 @@ class RunSpec:
     sweep: bool = False    # also evaluated at every fixed p of the sweep
     pretrain: bool = False
     packet: bool = False   # also evaluated on the packet channel (the study's `packet` rates)
+    repair: bool = False   # also its repair quality at the study's `eval.repair_p` (rows with an LCRN)
 
     @property
     def key(self) -> str:
@@ -91,6 +92,7 @@ class StudySpec:
     claims: tuple = ()      # ClaimSpec: what the report checks against the intervals
     packet: PacketEval | None = None
     targets: tuple = ()     # TargetSpec: the issues' numeric targets, checked by the report
+    repair_p: tuple = (0.3, 0.7)   # the fixed Lossy p of the repair-quality evaluations
 
     def pretrain_run(self, seed: int) -> RunSpec:
         for run in self.runs:
@@ -161,7 +163,8 @@ def _claim(raw, i: int, keys: set, where: str) -> ClaimSpec:
     return claim
 
 
-TARGET_KINDS = ("value", "gain", "gain_floor", "gain_ratio")
+TARGET_KINDS = ("value", "gain", "gain_floor", "gain_ratio", "repair")
+REPAIR_STATS = ("corr_repaired", "repaired_over_zero")
 
 
 @dataclass(frozen=True)
@@ -174,7 +177,10 @@ class TargetSpec:
     * ``gain_floor``: in every one of ``cells`` the gain's lower bound >= ``at_least`` (never
       below its own ego-only output, to the tolerance given);
     * ``gain_ratio``: its gain in ``cell`` over row ``b``'s gain in ``b_cell`` >= ``at_least``
-      (e.g. the share of the ideal-channel gain kept under loss).
+      (e.g. the share of the ideal-channel gain kept under loss);
+    * ``repair``: its repair statistic ``stat`` (``corr_repaired``: correlation of the repaired
+      with the clean feature; ``repaired_over_zero``: its relative L1 over the zero predictor's) at
+      Lossy ``p``, seed mean, >= ``at_least`` or <= ``at_most``.
     """
 
     text: str
@@ -187,13 +193,17 @@ class TargetSpec:
     b_cell: str = "ideal"
     splits: tuple = TEST_SPLITS
     metric: str = "ap_50"
+    stat: str = ""
+    p: float = 0.0
+    at_most: float | None = None
 
 
 def _target(raw, i: int, keys: set, where: str) -> TargetSpec:
     where = f"{where}.targets[{i}]"
     if not isinstance(raw, dict):
         raise ConfigError(f"{where}: expected a mapping, got {raw!r}")
-    _check_keys(raw, {"text", "kind", "a", "at_least", "cell", "cells", "b", "b_cell", "splits", "metric"}, where)
+    _check_keys(raw, {"text", "kind", "a", "at_least", "at_most", "cell", "cells", "b", "b_cell", "splits", "metric",
+                      "stat", "p"}, where)
     kind = _need(raw, "kind", str, where)
     if kind not in TARGET_KINDS:
         raise ConfigError(f"{where}.kind: one of {list(TARGET_KINDS)}, got {kind!r}")
@@ -202,13 +212,22 @@ def _target(raw, i: int, keys: set, where: str) -> TargetSpec:
     for row in (a, b):
         if row not in keys:
             raise ConfigError(f"{where}: no row {row!r} in the study; rows: {sorted(keys)}")
-    bound = raw.get("at_least")
-    if not isinstance(bound, (int, float)) or isinstance(bound, bool):
-        raise ConfigError(f"{where}.at_least: a number, got {bound!r}")
+    bound, most = raw.get("at_least"), raw.get("at_most")
+    if kind == "repair" and (bound is None) == (most is None):
+        raise ConfigError(f"{where}: a repair target takes one of at_least / at_most")
+    for name, v in (("at_least", bound), ("at_most", most)):
+        if (v is not None or (name == "at_least" and kind != "repair")) and (
+                not isinstance(v, (int, float)) or isinstance(v, bool)):
+            raise ConfigError(f"{where}.{name}: a number, got {v!r}")
+    if kind == "repair" and (raw.get("stat") not in REPAIR_STATS or not isinstance(raw.get("p"), (int, float))):
+        raise ConfigError(f"{where}: a repair target needs stat in {list(REPAIR_STATS)} and a Lossy p")
     cells = raw.get("cells", [])
     if kind == "gain_floor" and (not isinstance(cells, list) or not cells or not all(isinstance(c, str) for c in cells)):
         raise ConfigError(f"{where}.cells: gain_floor needs a list of cells, got {cells!r}")
-    target = TargetSpec(text=_need(raw, "text", str, where), kind=kind, a=a, at_least=float(bound),
+    target = TargetSpec(text=_need(raw, "text", str, where), kind=kind, a=a,
+                        at_least=float("-inf") if bound is None else float(bound),
+                        at_most=None if most is None else float(most), stat=raw.get("stat", ""),
+                        p=float(raw.get("p", 0.0)),
                         cell=raw.get("cell", "ideal"), cells=tuple(cells), b=b, b_cell=raw.get("b_cell", "ideal"),
                         splits=tuple(raw.get("splits", TEST_SPLITS)), metric=raw.get("metric", "ap_50"))
     if not set(target.splits) <= set(TEST_SPLITS) or target.metric not in METRICS:
@@ -238,7 +257,8 @@ def _overrides(raw, where: str) -> dict:
     return dict(raw)
 
 
-_RUN_KEYS = {"config", "scheme", "seeds", "init", "freeze_encoder", "epochs", "set", "tag", "sweep", "packet"}
+_RUN_KEYS = {"config", "scheme", "seeds", "init", "freeze_encoder", "epochs", "set", "tag", "sweep", "packet",
+             "repair"}
 
 
 def _expand_run(raw: dict, defaults: dict, seeds: list[int], where: str, pretrain: bool) -> list[RunSpec]:
@@ -271,7 +291,7 @@ def _expand_run(raw: dict, defaults: dict, seeds: list[int], where: str, pretrai
     overrides = {**defaults["set"], **_overrides(raw.get("set"), f"{where}.set")}
     return [RunSpec(config=config, scheme=scheme, seed=s, init=init, freeze_encoder=freeze, epochs=epochs,
                     overrides=overrides, tag=tag, sweep=bool(raw.get("sweep", False)), pretrain=pretrain,
-                    packet=bool(raw.get("packet", False)))
+                    packet=bool(raw.get("packet", False)), repair=bool(raw.get("repair", False)))
             for s in run_seeds]
 
 
@@ -343,7 +363,11 @@ def spec_from_dict(raw: dict, where: str = "study") -> StudySpec:
     for i, entry in enumerate(_need(raw, "runs", list, where)):
         runs += _expand_run(entry, fusion_defaults, seeds, f"{where}.runs[{i}]", pretrain=False)
     ev = raw.get("eval", {}) or {}
-    _check_keys(ev, {"seed", "bootstrap", "sweep_p"}, f"{where}.eval")
+    _check_keys(ev, {"seed", "bootstrap", "sweep_p", "repair_p"}, f"{where}.eval")
+    repair_p = ev.get("repair_p", [0.3, 0.7])
+    if not isinstance(repair_p, list) or not repair_p or not all(
+            isinstance(p, (int, float)) and not isinstance(p, bool) and 0 < p <= 1 for p in repair_p):
+        raise ConfigError(f"{where}.eval.repair_p: a list of probabilities in (0, 1], got {repair_p!r}")
     sweep = ev.get("sweep_p", [round(0.1 * i, 1) for i in range(11)])
     if not isinstance(sweep, list) or not all(isinstance(p, (int, float)) and 0 <= p <= 1 for p in sweep):
         raise ConfigError(f"{where}.eval.sweep_p: a list of probabilities in [0, 1], got {sweep!r}")
@@ -359,7 +383,8 @@ def spec_from_dict(raw: dict, where: str = "study") -> StudySpec:
         splits=_splits(data.get("splits"), f"{where}.data.splits"), out=_need(raw, "out", str, where),
         records=_need(raw, "records", str, where), max_train_frames=max_train,
         eval_seed=int(ev.get("seed", 0)), bootstrap=bootstrap, sweep_p=tuple(float(p) for p in sweep),
-        runs=_order(runs), packet=_packet_eval(raw.get("packet"), f"{where}.packet"))
+        runs=_order(runs), packet=_packet_eval(raw.get("packet"), f"{where}.packet"),
+        repair_p=tuple(float(p) for p in repair_p))
     _check_runs(spec)
     if spec.packet is None and any(r.packet for r in spec.runs):
         raise ConfigError(f"{where}: runs with `packet: true` need the study's `packet` section (the rates)")

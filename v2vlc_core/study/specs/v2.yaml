@@ -24,7 +24,8 @@ fusion:
   freeze_encoder: true
   # the encoded training split of each frozen encoder, shared by its runs (speed only: not in the records' identity)
   set: {train.schedule: cosine, train.warmup_epochs: 1, train.feature_cache: runs/study2/feature_cache}
-eval: {seed: 0, bootstrap: 1000}
+# repair_p: the fixed Lossy p at which rows with `repair: true` (an LCRN) get their repair quality
+eval: {seed: 0, bootstrap: 1000, repair_p: [0.3, 0.7]}
 # the packet-channel evaluations of rows with `packet: true` (issue 13): these mean fragment loss
 # rates, Bernoulli and bursty (mean burst 8 fragments), 1200-byte fragments, on both test splits
 packet: {rates: [0.1, 0.2, 0.4, 0.6], burst: 8, mtu: 1200}
@@ -38,8 +39,8 @@ runs:
   - {config: cpu_v2xvit, scheme: ideal}
   - {config: cpu_avefuse, scheme: ideal}
   # Table II: Scheme II (trained lossy); the paper's V2VAM+LCRN and ours (the default)
-  - {config: cpu_v2vam_lcrn, scheme: lossy, seeds: all, sweep: true, packet: true}
-  - {config: cpu_v2vam_elcrn, scheme: lossy, seeds: all, sweep: true, init: cpu_v2vam__ideal, packet: true}
+  - {config: cpu_v2vam_lcrn, scheme: lossy, seeds: all, sweep: true, packet: true, repair: true}
+  - {config: cpu_v2vam_elcrn, scheme: lossy, seeds: all, sweep: true, init: cpu_v2vam__ideal, packet: true, repair: true}
   - {config: cpu_v2vam_elcrn_ego, scheme: lossy, seeds: all, init: cpu_v2vam__ideal}
   - {config: cpu_fcooper, scheme: lossy, sweep: true}
   - {config: cpu_attfuse, scheme: lossy, sweep: true}
@@ -51,8 +52,8 @@ runs:
   - {config: cpu_v2vam_wo_intra, scheme: lossy, seeds: all}
   - {config: cpu_v2vam_wo_inter, scheme: lossy, seeds: all}
   - {config: cpu_v2vam, scheme: lossy, seeds: all, sweep: true}
-  - {config: cpu_avefuse_lcrn, scheme: lossy, seeds: all}
-  - {config: cpu_v2vam_elcrn_nounc, scheme: lossy, init: cpu_v2vam__ideal, sweep: true}
+  - {config: cpu_avefuse_lcrn, scheme: lossy, seeds: all, repair: true}
+  - {config: cpu_v2vam_elcrn_nounc, scheme: lossy, init: cpu_v2vam__ideal, sweep: true, repair: true}
   # packet loss (issue 13): the Lossy-trained rows above fine-tuned on the link's packet channel
   # offline (their configs: per ~ U[0, 0.6] per CAV feature, a quarter intact), the paper's LCRN,
   # ours blind, and ours told the receiver's known erasures (the erasure-aware repair)
@@ -140,6 +141,9 @@ targets:
   - {text: "at p = 0.3 the default keeps >= 70 % of its ideal-channel gain, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: lossy__0.3, b_cell: ideal, at_least: 0.70, splits: [test]}
   - {text: "the default's ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
   - {text: "the default's ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
+  - {text: "repair at p = 0.3: correlation with the clean feature >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
+  - {text: "repair at p = 0.3: relative L1 <= 0.5 of the zero predictor's (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: repaired_over_zero, p: 0.3, at_most: 0.5}
+  - {text: "repair at p = 0.7: correlation with the clean feature >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
   # issue 13: packet loss
   - {text: "at 20 % Bernoulli fragment loss the default keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
   - {text: "at 20 % Bernoulli fragment loss the erasure-aware variant keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn_known__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
