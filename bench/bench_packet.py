@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 
+from v2vlc_core.channel.codec import LAYOUTS
 from v2vlc_core.channel.spec import FRAGMENT_LOSS_KINDS, fragment_loss_spec
 from v2vlc_core.checkpoint import load_model
 from v2vlc_core.eval.bootstrap import bootstrap_ap_difference
@@ -38,7 +39,7 @@ def run_model(ckpt: Path, data: Path, args) -> dict:
         for loss in args.loss:
             spec = fragment_loss_spec(kind, loss, args.burst, args.mtu)
             frames = run_inference_jobs(model, loader, [("packet", None)], progress=False, packet=spec,
-                                        seed=args.seed)[0]
+                                        seed=args.seed, layout=args.layout)[0]
             gain = bootstrap_ap_difference(frames, alone, bootstrap=args.bootstrap)
             ap = summarise(frames)
             rows.append({"loss": loss, "ap_50": ap["ap_50"], "ap_70": ap["ap_70"],
@@ -91,6 +92,8 @@ def main(argv=None) -> int:
     ap.add_argument("--loss", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.4, 0.6])
     ap.add_argument("--burst", type=float, default=8.0, help="mean burst length (fragments) of the bursty channel")
     ap.add_argument("--mtu", type=int, default=1200)
+    ap.add_argument("--layout", default="chw", choices=LAYOUTS,
+                    help="the features' element order on the wire: what a lost fragment takes")
     ap.add_argument("--max-frames", type=int, default=0)
     ap.add_argument("--bootstrap", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0, help="seed of the channel's draws")
@@ -98,7 +101,7 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", default=None)
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    result = {"loss": args.loss, "burst": args.burst, "mtu": args.mtu, "splits": []}
+    result = {"loss": args.loss, "burst": args.burst, "mtu": args.mtu, "layout": args.layout, "splits": []}
     for d in args.data:
         print(f"{d}:", flush=True)
         result["splits"].append({"split": d, "models": [run_model(Path(c), Path(d), args) for c in args.checkpoints]})

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from v2vlc_core.channel.codec import CODECS, SPARSE_BLOCK, CodecError, decode_tensor, encode_tensor
+from v2vlc_core.channel.codec import CODECS, LAYOUTS, SPARSE_BLOCK, CodecError, decode_tensor, encode_tensor
 from v2vlc_core.errors import V2VLCError
 
 
@@ -211,3 +211,45 @@ def test_sparse_malformed_payloads_and_params_raise_codec_error():
         decode_tensor(p[:10], "float32", x.shape, "sparse+int8", params)   # less than the bitmaps
     with pytest.raises(CodecError, match="scale"):
         decode_tensor(p, "float32", x.shape, "sparse+int8", {"nnz": params["nnz"]})
+
+
+@pytest.mark.parametrize("codec", CODECS)
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_every_layout_decodes_to_the_same_tensor(codec, layout):
+    """The element order on the wire changes which elements a lost fragment takes, never a value."""
+    x = feature(21, (6, 5, 7))
+    p, params = encode_tensor(x, codec, layout)
+    got, mask = decode_tensor(p, "float32", x.shape, codec, params)
+    want, _ = decode_tensor(*encode_tensor(x, codec)[:1], "float32", x.shape, codec, encode_tensor(x, codec)[1])
+    assert mask is None and np.array_equal(got, want)
+    assert params.get("layout") == (None if layout == "chw" else layout)   # the default leaves params as they were
+
+
+def test_what_a_lost_run_of_bytes_takes_in_each_layout():
+    x = feature(22, (16, 20, 30)) + 1.0   # no zeros: every element is sent
+    lost_at = {}
+    for layout in LAYOUTS:
+        p, params = encode_tensor(x, "int8", layout)
+        _, mask = decode_tensor(p, "float32", x.shape, "int8", params, missing_ranges=[(1260, 1560)])
+        lost_at[layout] = np.argwhere(~mask)
+        assert len(lost_at[layout]) == 300
+    c, h, w = lost_at["chw"].T
+    assert set(c) == {2} and set(h) == set(range(2, 12))   # a strip of 10 rows of one channel
+    c, h, w = lost_at["hwc"].T
+    assert len(set(c)) == 16 and len(set(zip(h, w))) <= 300 // 16 + 2   # every channel of a few locations
+    c, h, w = lost_at["spread"].T
+    assert len(set(c)) == 16 and len(set(zip(h, w))) > 250 and len(set(h)) == 20   # all over the tensor
+
+
+def test_layout_errors_and_the_spread_stride():
+    from v2vlc_core.channel.codec import _spread_stride, layout_order
+
+    x = feature(23, (4, 6))
+    p, params = encode_tensor(x, "raw")
+    with pytest.raises(CodecError, match="unknown layout"):
+        decode_tensor(p, "float32", x.shape, "raw", {**params, "layout": "zigzag"})
+    with pytest.raises(CodecError, match="hwc needs"):
+        encode_tensor(x, "raw", "hwc")
+    for n in (2, 36864, 73728, 1000, 97):
+        order = layout_order("spread", (n,))
+        assert np.array_equal(np.sort(order), np.arange(n)) and np.gcd(_spread_stride(n), n) == 1

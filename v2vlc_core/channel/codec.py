@@ -18,6 +18,13 @@ Codecs (all little-endian, C order):
   bit pattern for raw / fp16 (exact, +0.0 only) and, for int8, the code of 0.0 (``q = 0`` when
   the minimum is 0, as for a ReLU feature). Lossless with respect to ``<codec>``.
 
+Element order on the wire (``layout``, in ``params`` when not the default): ``"chw"``, C order
+(a lost run of bytes is a strip of rows of one channel); ``"hwc"``, channels last (a lost run is
+every channel of a few locations); ``"spread"``, wire element k is tensor element k * K mod N for
+a stride K near N / golden ratio, coprime with N (a lost run is elements scattered over the whole
+tensor, as the paper's Lossy channel loses them). The codec's values are the same in every
+layout; only which elements a lost fragment takes changes.
+
 Missing byte ranges (from the packet channel, ``[start, end)`` offsets into ``payload``) are
 zero-filled and the elements they touch are marked invalid. For zlib payloads the stream cannot
 be resumed after a hole, so everything from the first missing byte on is invalid (the prefix
@@ -42,6 +49,7 @@ BASE_CODECS = {"raw": np.dtype("<f4"), "fp16": np.dtype("<f2"), "int8": np.dtype
 WRAPPERS = ("zlib", "sparse")
 CODECS = tuple(BASE_CODECS) + tuple(f"{w}+{c}" for w in WRAPPERS for c in BASE_CODECS)
 _ZLIB_LEVEL = 6
+LAYOUTS = ("chw", "hwc", "spread")
 SPARSE_BLOCK = 248   # elements per sparse block: a count fits a byte; a lost 1200-byte fragment costs ~8 blocks
 
 
@@ -171,13 +179,46 @@ def _sparse_decode(payload: bytes, ranges, count: int, wire_dtype, base: str, co
     return wire, (np.repeat(~lost, sizes) if lost.any() else None)
 
 
-def encode_tensor(array: np.ndarray, codec: str = "raw") -> tuple[bytes, dict]:
+def _spread_stride(n: int) -> int:
+    """The stride of the ``spread`` layout for ``n`` elements: the first integer from n / golden
+    ratio up that is coprime with n (so k -> k * K mod n is a permutation)."""
+    k = max(1, int(round(n * 0.6180339887)))
+    while np.gcd(k, n) != 1:
+        k += 1
+    return k
+
+
+def layout_order(layout: str, shape) -> np.ndarray | None:
+    """Wire position k -> flat (C order) index of the tensor element sent there; None for
+    ``"chw"`` (the identity). ``"hwc"`` needs a 3-D shape."""
+    if layout not in LAYOUTS:
+        raise CodecError(f"codec: unknown layout {str(layout)[:40]!r}; known: {', '.join(LAYOUTS)}")
+    shp = _check_shape(shape)
+    n = int(np.prod(shp, dtype=np.int64)) if shp else 1
+    if layout == "chw" or n <= 1:
+        return None
+    if layout == "hwc":
+        if len(shp) != 3:
+            raise CodecError(f"codec: layout hwc needs a (C, H, W) tensor, got shape {shp}")
+        return np.arange(n).reshape(shp).transpose(1, 2, 0).reshape(-1)
+    return (np.arange(n, dtype=np.int64) * _spread_stride(n)) % n
+
+
+def _unorder(wire: np.ndarray, order: np.ndarray) -> np.ndarray:
+    out = np.empty_like(wire)
+    out[order] = wire
+    return out
+
+
+def encode_tensor(array: np.ndarray, codec: str = "raw", layout: str = "chw") -> tuple[bytes, dict]:
     """Encode a float tensor (e.g. the ``(C, H, W)`` shared feature) -> ``(payload, params)``.
 
-    ``params`` is a small JSON-friendly dict (``codec``, and ``scale``/``offset`` for int8)
-    that the receiver needs besides dtype and shape. NaN/Inf values raise :class:`CodecError`.
+    ``params`` is a small JSON-friendly dict (``codec``, ``scale``/``offset`` for int8, ``layout``
+    unless ``"chw"``) that the receiver needs besides dtype and shape. NaN/Inf values raise
+    :class:`CodecError`.
     """
     wrapper, base = _split(codec)
+    order = layout_order(layout, np.shape(array))
     arr = np.asarray(array)
     if not np.issubdtype(arr.dtype, np.floating):
         raise CodecError(f"codec: encode_tensor needs a float array, got dtype {arr.dtype}")
@@ -197,6 +238,9 @@ def encode_tensor(array: np.ndarray, codec: str = "raw") -> tuple[bytes, dict]:
         scale = (hi - lo) / 255.0 if hi > lo else 1.0
         wire = np.clip(np.rint((arr.astype(np.float64) - lo) / scale), 0, 255).astype(np.uint8).reshape(-1)
         params.update(scale=scale, offset=lo)
+    if order is not None:
+        wire = wire[order]
+        params["layout"] = layout
     if wrapper == "sparse":
         return _sparse_encode(wire, base, params), params
     data = wire.tobytes()
@@ -285,6 +329,9 @@ def decode_tensor(payload: bytes, dtype, shape, codec: str, params: dict | None 
         arr = np.where(mask, arr, np.float32(0.0))
     if not np.isfinite(arr).all():
         raise CodecError(f"codec: decoded {codec} tensor holds NaN or Inf values")
+    order = layout_order((params or {}).get("layout", "chw"), shp)
+    if order is not None:   # wire order back to C order
+        arr, mask = _unorder(arr, order), (None if mask is None else _unorder(mask, order))
     arr = arr.reshape(shp)
     return arr, (None if mask is None else mask.reshape(shp))
 

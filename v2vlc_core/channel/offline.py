@@ -58,7 +58,7 @@ def feature_head_bytes(params: dict) -> int:
 
 
 def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.random.Generator,
-                codec: str = "raw", pers=None):
+                codec: str = "raw", pers=None, layout: str = "chw"):
     """The link's packet channel offline, with its own code (``channel.link.PacketStream``:
     fragmentation, Bernoulli / Gilbert-Elliott fragment loss, reassembly): each CAV feature is
     encoded with ``codec``, sent as one message behind :data:`FEATURE_HEADER_BYTES` of header, and
@@ -67,7 +67,8 @@ def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.
     (the ego cannot read it). Returns ``(received (A,C,H,W), share lost (A,), lost mask (A,C,H,W))``; the
     ego rows are untouched. ``codec``: any but zlib (a zlib stream is unreadable after a hole);
     a sparse codec loses the blocks a lost fragment touches.
-    ``pers``: per agent a Bernoulli fragment loss probability instead of ``spec.per`` (training)."""
+    ``pers``: per agent a Bernoulli fragment loss probability instead of ``spec.per`` (training).
+    ``layout``: the element order on the wire (``channel.codec.LAYOUTS``)."""
     import dataclasses
 
     from .codec import decode_tensor, encode_tensor
@@ -78,7 +79,7 @@ def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.
     out, share = features.clone(), torch.zeros(features.shape[0])
     lost = torch.zeros(features.shape, dtype=torch.bool)
     for i, arr in _cav_rows(features, record_len):
-        payload, params = encode_tensor(arr, codec)
+        payload, params = encode_tensor(arr, codec, layout)
         sp = spec if pers is None else dataclasses.replace(spec, per=float(pers[i]))
         h = feature_head_bytes(params)
         tx = PacketStream(sp, rng).transmit(bytes(h) + payload + bytes(FEATURE_TRAILER_BYTES), i,
@@ -98,7 +99,7 @@ def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.
 
 def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = None,
                  generator: torch.Generator | None = None, ideal_share: float = 0.0, codec: str = "raw",
-                 packet=None):
+                 packet=None, layout: str = "chw"):
     """The ``channel`` argument of ``CooperativeDetector.forward`` / ``forward_features``.
 
     Args:
@@ -108,7 +109,8 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
         generator: the channel's torch.Generator (required unless ideal); each call draws from it
             in the order of the calls, so a seeded run repeats.
         ideal_share: with ``p=None``, the share of CAVs that arrive intact (training curriculum).
-        codec: the feature codec the CAVs send with (:func:`codec_round_trip` before the channel).
+        codec: the feature codec the CAVs send with (:func:`codec_round_trip` before the channel);
+            ``layout``: its element order on the wire (what a lost fragment takes; packet mode).
         packet: for mode ``"packet"``, its ``channel.spec.ChannelSpec`` (per / Gilbert-Elliott, mtu):
             :func:`packet_loss`, its fragment losses drawn from a numpy generator seeded from
             ``generator`` on each call. None (training, validation): per ~ U[0, channel.train_per_max]
@@ -131,7 +133,7 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
                 if ideal_share > 0:
                     pers = pers.masked_fill(torch.rand(clean.shape[0], generator=generator) < ideal_share, 0.0)
             received, share, lost = packet_loss(clean, record_len, spec, np.random.default_rng(seed), codec,
-                                                None if pers is None else pers.tolist())
+                                                None if pers is None else pers.tolist(), layout)
             # the receiver knows which bytes never arrived (missing_ranges): its erasures
             return {"received": received, "p_used": share, "lost_mask": lost, "erased": lost}
         sent = codec_round_trip(clean, record_len, codec)

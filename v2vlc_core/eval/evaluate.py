@@ -52,7 +52,8 @@ def _job(job, packet=None) -> tuple[str, float | None, bool, object]:
 
 @torch.no_grad()
 def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, progress: bool = True,
-                       desc: str = "eval", codec: str = "raw", packet=None, encode=None) -> list[list[dict]]:
+                       desc: str = "eval", codec: str = "raw", packet=None, encode=None,
+                       layout: str = "chw") -> list[list[dict]]:
     """``run_inference`` for several jobs in one pass over the loader: every frame is encoded once
     and then run under each job. A job is ``(channel, p)``, ``(channel, p, ego_only)`` or
     ``(channel, p, ego_only, packet)`` (its own packet ``ChannelSpec``);
@@ -64,12 +65,12 @@ def run_inference_jobs(model, loader, jobs, seed: int = 0, eval_range=None, prog
     ``codec``: the CAVs' feature codec (encoded and decoded before the channel); ``packet``: the
     ``ChannelSpec`` of jobs whose channel is ``"packet"``; ``encode``: what turns a batch into its
     clean features (default ``model.encode_batch``; the study passes a memo shared by the runs
-    of one frozen encoder)."""
+    of one frozen encoder); ``layout``: the CAVs' element order on the wire (packet jobs)."""
     model.eval()
     jobs = [_job(j, packet) for j in jobs]
     # ego-only: no CAV left to corrupt, so the channel is ideal whatever the job names
     steps = [channel_step(model.cfg, "ideal" if ego_only else channel, None if ego_only else p,
-                          torch.Generator().manual_seed(seed), codec=codec, packet=job_packet)
+                          torch.Generator().manual_seed(seed), codec=codec, packet=job_packet, layout=layout)
              for channel, p, ego_only, job_packet in jobs]
     frames: list[list[dict]] = [[] for _ in jobs]
     bar = tqdm(loader, desc=desc, unit="batch", disable=not progress, leave=False)
