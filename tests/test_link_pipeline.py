@@ -240,6 +240,14 @@ def test_message_envelope_is_what_surrounds_the_data():
     assert message_envelope(OPS, payload, FEATURE_MAP, m) == (head, tail)
     assert message_envelope(OPS, payload, "std_msgs/msg/String") == (len(payload), 0)   # all envelope
     assert message_envelope(OPS, payload[:-3], FEATURE_MAP) == (len(payload) - 3, 0)   # unparsable: as it is
+    said = []   # ... and counted by the caller
+    assert message_envelope(OPS, payload[:-3], FEATURE_MAP, on_unparsed=lambda: said.append(1)) == (len(payload) - 3, 0)
+    assert message_envelope(OPS, payload, FEATURE_MAP, on_unparsed=lambda: said.append(1)) == (head, tail)
+    assert said == [1]
+    send = SendCounters()
+    assert "envelope_unparsed" not in send.snapshot()
+    send.unparsed("cav_1/feature")
+    assert send.snapshot()["envelope_unparsed"] == {"cav_1/feature": 1}
     # with the copies (the default) fewer messages lose their header at the same loss rate
     lost = {}
     for copies in (1, 2):

@@ -162,16 +162,20 @@ class MessageOps:
     encode_feature: Callable[[Any, np.ndarray], None]
 
 
-def message_envelope(ops: MessageOps, payload: bytes, type_name: str, msg=None) -> tuple[int, int]:
+def message_envelope(ops: MessageOps, payload: bytes, type_name: str, msg=None,
+                     on_unparsed=None) -> tuple[int, int]:
     """(head, tail): the bytes of a serialized message before and after its feature data - what a
     receiver cannot parse it without (``packet.fragment`` sends them ``envelope_copies`` times).
     A FeatureMap's fields around ``data``; any other message (or one that does not parse) is all
-    envelope. ``msg``: the payload already deserialized."""
+    envelope. ``msg``: the payload already deserialized; ``on_unparsed()``: called for a
+    FeatureMap that does not parse (the caller counts it)."""
     if type_name == FEATURE_MAP:
         try:
             msg = ops.deserialize(payload, type_name) if msg is None else msg
             off = ops.data_offset(msg)
-        except Exception:  # noqa: BLE001 - a message that does not parse is sent as it is
+        except Exception:  # noqa: BLE001 - a message that does not parse is sent as it is, and counted
+            if on_unparsed is not None:
+                on_unparsed()
             return len(payload), 0
         return off, len(payload) - off - len(msg.data)
     return len(payload), 0
@@ -348,7 +352,8 @@ class ReceivePipeline:
             self.ops.encode_feature(msg, corrupt_feature(self.ops.decode_feature(msg), self.cfg, msg.sender_id,
                                                          st.sec, st.nanosec))
             return self.ops.serialize(msg), len(payload)
-        tx = stream.packet.transmit(payload, seq, message_envelope(self.ops, payload, type_name, msg))
+        tx = stream.packet.transmit(payload, seq, message_envelope(
+            self.ops, payload, type_name, msg, on_unparsed=lambda: self._count(stream, envelope_unparsed=1)))
         self._count(stream, fragments=tx.n_fragments, fragments_lost=tx.n_lost)
         if tx.complete:
             return payload, tx.wire_bytes
@@ -510,6 +515,7 @@ class SendCounters:
         self.lock = threading.Lock()
         self.sent: dict[str, int] = defaultdict(int)
         self.bytes_out: dict[str, int] = defaultdict(int)
+        self.envelope_unparsed: dict[str, int] = defaultdict(int)   # features sent as all envelope
 
     def next_seq(self, topic: str) -> int:
         """The sequence number of the next sample on ``topic``."""
@@ -521,10 +527,18 @@ class SendCounters:
             self.sent[topic] += 1
             self.bytes_out[topic] += nbytes
 
-    def snapshot(self) -> dict:
-        """``{"sent": ..., "bytes_out": ...}`` copies."""
+    def unparsed(self, topic: str) -> None:
+        """A feature on ``topic`` whose envelope could not be found (it is sent as all envelope)."""
         with self.lock:
-            return {"sent": dict(self.sent), "bytes_out": dict(self.bytes_out)}
+            self.envelope_unparsed[topic] += 1
+
+    def snapshot(self) -> dict:
+        """``{"sent": ..., "bytes_out": ...}`` copies, and ``envelope_unparsed`` once there is one."""
+        with self.lock:
+            out = {"sent": dict(self.sent), "bytes_out": dict(self.bytes_out)}
+            if self.envelope_unparsed:
+                out["envelope_unparsed"] = dict(self.envelope_unparsed)
+            return out
 
 
 def link_stats(vehicle_id: str, mode: str, peers: int, uptime_s: float, send: SendCounters,

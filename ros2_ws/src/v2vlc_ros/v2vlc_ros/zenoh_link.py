@@ -113,7 +113,7 @@ class V2VLink(Node):
         self.udp_out = UdpSender(p.udp_send, p.channel.mtu, p.channel.envelope_copies) if p.udp_send else None
         send_datagrams = None if self.udp_out is None else (
             lambda key, seq, t_ns, data, type_name: self.udp_out.send(
-                key, seq, t_ns, data, message_envelope(ops, data, type_name)))
+                key, seq, t_ns, data, message_envelope(ops, data, type_name, on_unparsed=lambda: self.send.unparsed(key))))
         self.bridge = ZenohBridge(self, p, self.send, get_message_class, self.worker.offer,
                                   lambda: self.pipeline.reject("callback_error"), send_datagrams, self.hops)
         self.udp_in = (UdpReceiver(p.udp_listen, self._on_datagram_message, p.udp_deadline_s, gap_s=p.udp_gap_s)
