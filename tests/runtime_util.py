@@ -83,6 +83,21 @@ class Procs:
                     p.wait()
 
 
+def small_scene(tmp: Path, frames: int, cavs: int) -> tuple[Path, Path]:
+    """A small twin scene for the runtime tests (one scenario of ``frames`` frames and ``cavs``
+    vehicles, 16 beams, seed 7) under ``tmp/scn/test``, and its bag ``tmp/scene.mcap`` ->
+    (the scenario folder, the bag)."""
+    from v2vlc_core.cli.main import main as cli
+    from v2vlc_core.scenes.bag import scene_to_bag
+
+    assert cli(["scenes", "generate", "--out", str(tmp / "scn"), "--split", "test", "--scenes", "1",
+                "--frames", str(frames), "--cavs", str(cavs), "--seed", "7", "--beams", "16",
+                "--azimuth-resolution", "0.8"]) == 0
+    scene = next(p for p in (tmp / "scn" / "test").iterdir() if p.is_dir())
+    scene_to_bag(scene, tmp / "scene.mcap")
+    return scene, tmp / "scene.mcap"
+
+
 def wait_for(pred, timeout: float, step: float = 0.1):
     end = time.monotonic() + timeout
     while time.monotonic() < end:

@@ -11,7 +11,7 @@ import threading
 from collections import defaultdict
 
 import pytest
-from runtime_util import ROOT, free_port, read_json, ros_env_or_skip, unique_domains, wait_for
+from runtime_util import ROOT, free_port, read_json, ros_env_or_skip, small_scene, unique_domains, wait_for
 
 from v2vlc_core.runtime.frames import Cdr
 from v2vlc_core.scenes.bag import PERIOD_NS, T0_NS
@@ -28,16 +28,9 @@ from v2vlc_core.scenes.bag_check import (
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
     """A 3-frame, 3-vehicle twin scene (16 beams) and its bag, the shipped default checkpoint."""
-    from v2vlc_core.cli.main import main as cli
-    from v2vlc_core.scenes.bag import scene_to_bag
-
     tmp = tmp_path_factory.mktemp("view")
-    assert cli(["scenes", "generate", "--out", str(tmp / "scn"), "--split", "test", "--scenes", "1",
-                "--frames", "3", "--cavs", "3", "--seed", "7", "--beams", "16",
-                "--azimuth-resolution", "0.8"]) == 0
-    scene = next(p for p in (tmp / "scn" / "test").iterdir() if p.is_dir())
-    scene_to_bag(scene, tmp / "scene.mcap")
-    return {"tmp": tmp, "scene": scene, "bag": tmp / "scene.mcap",
+    scene, bag = small_scene(tmp, frames=3, cavs=3)
+    return {"tmp": tmp, "scene": scene, "bag": bag,
             "ckpt": ROOT / "v2vlc_core" / "checkpoints" / "cpu_rt_v2vam_lcrn__lossy.pt"}
 
 

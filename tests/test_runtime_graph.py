@@ -20,6 +20,7 @@ from runtime_util import (
     process_alive,
     read_json,
     ros_env_or_skip,
+    small_scene,
     unique_domains,
     wait_for,
 )
@@ -31,23 +32,15 @@ pytestmark = pytest.mark.ros
 def world(tmp_path_factory):
     """A 3-frame, 3-vehicle twin scene (16 beams), its bag, and the shipped default checkpoint."""
     from v2vlc_core.checkpoint import load_model
-    from v2vlc_core.cli.main import main as cli
-    from v2vlc_core.scenes.bag import scene_to_bag
 
     tmp = tmp_path_factory.mktemp("graph")
-    assert cli(["scenes", "generate", "--out", str(tmp / "scn"), "--split", "test", "--scenes", "1",
-                "--frames", "3", "--cavs", "3", "--seed", "7", "--beams", "16",
-                "--azimuth-resolution", "0.8"]) == 0
-    scene = next((tmp / "scn" / "test").iterdir())
-    if not scene.is_dir():
-        scene = next(p for p in (tmp / "scn" / "test").iterdir() if p.is_dir())
+    scene, bag = small_scene(tmp, frames=3, cavs=3)
     # the runtime's shipped default (trained V2VAM + LCRN, CPU real-time scale): real detections,
     # so decode + NMS are exercised
     ckpt = ROOT / "v2vlc_core" / "checkpoints" / "cpu_rt_v2vam_lcrn__lossy.pt"
     model, cfg, _ = load_model(ckpt)
-    scene_to_bag(scene, tmp / "scene.mcap")
     return {"tmp": tmp, "scene": scene, "split": tmp / "scn" / "test", "ckpt": ckpt,
-            "bag": tmp / "scene.mcap", "model": model, "cfg": cfg}
+            "bag": bag, "model": model, "cfg": cfg}
 
 
 def _up(world, name, channel, strict=True, deadline=0.1, frames=None, kill=None, timeout=120, loop=1, **extra):

@@ -7,22 +7,18 @@ import json
 from pathlib import Path
 
 import pytest
-from runtime_util import ROOT, Procs, read_json, unique_domains, wait_for
+from runtime_util import ROOT, Procs, read_json, small_scene, unique_domains, wait_for
 
 pytestmark = pytest.mark.ros
 
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    from v2vlc_core.cli.main import main as cli
-    from v2vlc_core.scenes.bag import read_scene_bag, scene_to_bag
+    from v2vlc_core.scenes.bag import read_scene_bag
     from v2vlc_core.security import make_keys
 
     tmp = tmp_path_factory.mktemp("signed")
-    assert cli(["scenes", "generate", "--out", str(tmp / "scn"), "--split", "test", "--scenes", "1",
-                "--frames", "4", "--cavs", "2", "--seed", "7", "--beams", "16", "--azimuth-resolution", "0.8"]) == 0
-    scene = next(p for p in (tmp / "scn" / "test").iterdir() if p.is_dir())
-    scene_to_bag(scene, tmp / "scene.mcap")
+    small_scene(tmp, frames=4, cavs=2)
     b = read_scene_bag(tmp / "scene.mcap")
     ego, cav = str(b.ego_id), str([c for c in b.cav_ids if c != b.ego_id][0])
     make_keys(tmp / "keys", [ego, cav])

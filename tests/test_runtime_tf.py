@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from runtime_util import Procs, read_json, unique_domains
+from runtime_util import Procs, read_json, small_scene, unique_domains
 
 from v2vlc_core.geometry.poses import pose_to_matrix
 from v2vlc_core.scenes.bag import MIRROR_Y, PERIOD_NS, T0_NS, ros_pose_from_carla
@@ -33,17 +33,11 @@ def _matrix(translation, rotation) -> np.ndarray:
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
     """A 3-frame, 3-vehicle twin scene (16 beams) and its bag."""
-    from v2vlc_core.cli.main import main as cli
-    from v2vlc_core.scenes.bag import scene_to_bag
     from v2vlc_core.scenes.opv2v import Scenario
 
     tmp = tmp_path_factory.mktemp("tf")
-    assert cli(["scenes", "generate", "--out", str(tmp / "scn"), "--split", "test", "--scenes", "1",
-                "--frames", str(FRAMES), "--cavs", "3", "--seed", "7", "--beams", "16",
-                "--azimuth-resolution", "0.8"]) == 0
-    scene = next(p for p in (tmp / "scn" / "test").iterdir() if p.is_dir())
-    scene_to_bag(scene, tmp / "scene.mcap")
-    return {"tmp": tmp, "scenario": Scenario(scene), "bag": tmp / "scene.mcap"}
+    scene, bag = small_scene(tmp, frames=FRAMES, cavs=3)
+    return {"tmp": tmp, "scenario": Scenario(scene), "bag": bag}
 
 
 def test_replay_publishes_tf_of_every_scan_and_latched_tf_static(world, tmp_path):

@@ -9,7 +9,7 @@ import subprocess
 import time
 
 import pytest
-from runtime_util import ROOT, free_port, read_json, ros_env_or_skip, unique_domains, wait_for
+from runtime_util import ROOT, free_port, read_json, ros_env_or_skip, small_scene, unique_domains, wait_for
 
 from v2vlc_core.cli.up import load_scenario
 from v2vlc_core.errors import ConfigError
@@ -113,20 +113,15 @@ def small_world(tmp_path_factory):
     import torch
 
     from v2vlc_core.checkpoint import save_checkpoint
-    from v2vlc_core.cli.main import main as cli
     from v2vlc_core.config import load_config
     from v2vlc_core.models.detector import CooperativeDetector
-    from v2vlc_core.scenes.bag import scene_to_bag
 
     tmp = tmp_path_factory.mktemp("up")
-    assert cli(["scenes", "generate", "--out", str(tmp / "scn"), "--split", "test", "--scenes", "1",
-                "--frames", "4", "--cavs", "2", "--seed", "7", "--beams", "16", "--azimuth-resolution", "0.8"]) == 0
-    scene = next(p for p in (tmp / "scn" / "test").iterdir() if p.is_dir())
+    _scene, bag = small_scene(tmp, frames=4, cavs=2)
     cfg = load_config("cpu_v2vam_lcrn")
     torch.manual_seed(0)
     save_checkpoint(tmp / "rand.pt", CooperativeDetector(cfg).eval(), cfg)
-    scene_to_bag(scene, tmp / "scene.mcap")
-    return {"tmp": tmp, "bag": tmp / "scene.mcap", "ckpt": tmp / "rand.pt"}
+    return {"tmp": tmp, "bag": bag, "ckpt": tmp / "rand.pt"}
 
 
 def _start(world, name, rate, loop=1, give_up_s=10.0):
