@@ -283,6 +283,20 @@ def test_cli_cooperation_under_the_packet_channel(capsys):
     assert [res["ego_only"][k] for k in KEYS] == [json.loads(out)[k] for k in KEYS]
 
 
+def test_cli_layout_changes_what_a_lost_fragment_takes(capsys):
+    """--layout spread: the same channel and seed lose other elements than chw (the AP moves); at
+    per 0 nothing is lost in any layout (the AP is chw's); the record says the layout."""
+    rc, out, err = _main(capsys, "--channel", "packet:per=0.3,mtu=300")
+    chw = json.loads(out)
+    rc, out, err = _main(capsys, "--channel", "packet:per=0.3,mtu=300", "--layout", "spread")
+    assert rc == 0, err
+    spread = json.loads(out)
+    assert spread["layout"] == "spread" and "layout" not in chw
+    assert [spread[k] for k in KEYS] != [chw[k] for k in KEYS]
+    outs = [json.loads(_main(capsys, "--channel", "packet:per=0.0", *extra)[1]) for extra in ((), ("--layout", "hwc"))]
+    assert [outs[0][k] for k in KEYS] == [outs[1][k] for k in KEYS]
+
+
 def test_cli_repair_stats(capsys, tmp_path):
     rc, out, err = _main(capsys, "--repair-stats", "--p-sweep", "0,0.3", "--json", tmp_path / "rep.json")
     assert rc == 0, err
@@ -308,6 +322,8 @@ def test_cli_repair_stats(capsys, tmp_path):
     (["--ego-only", "--channel", "lossy"], "--ego-only runs the model without CAVs"),
     (["--cooperation", "--channel", "packet:per=0.1", "--p-sweep", "0,1"], "the packet channel has no p"),
     (["--repair-stats", "--channel", "packet:per=0.1"], "--repair-stats sweeps the feature-noise p"),
+    (["--layout", "zigzag", "--channel", "packet:per=0.1"], "--layout must be one of"),
+    (["--layout", "spread"], "--layout goes with a plain --channel packet eval"),
 ])
 def test_cli_bad_input_is_a_clear_error(args, message):
     env = dict(os.environ, OMP_NUM_THREADS="1")

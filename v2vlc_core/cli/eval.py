@@ -25,6 +25,9 @@ def register(sub):
     p.add_argument("--codec", default="raw",
                    help="the CAVs' feature codec (raw, fp16, int8, zlib+...: channel.codec), encoded and decoded "
                    "before the channel, as through the graph")
+    p.add_argument("--layout", default="chw",
+                   help="the features' element order on the wire (chw, hwc, spread: channel.codec.LAYOUTS): "
+                   "which elements a lost fragment takes (--channel packet)")
     p.add_argument("--max-frames", type=int, default=0, help="evaluate at most this many frames")
     p.add_argument("--opencood-order", action="store_true",
                    help="OpenCOOD's per-frame TP/FP ordering instead of the global sort by score")
@@ -149,6 +152,12 @@ def _run(args):
         raise ConfigError(f"--codec must be one of {', '.join(CODECS)}, got {args.codec!r}")
     if args.codec != "raw" and args.repair_stats:
         raise ConfigError("--codec goes with a plain, --ego-only or --cooperation eval")
+    from ..channel.codec import LAYOUTS
+
+    if args.layout not in LAYOUTS:
+        raise ConfigError(f"--layout must be one of {', '.join(LAYOUTS)}, got {args.layout!r}")
+    if args.layout != "chw" and (channel != spec.PACKET or args.cooperation or args.repair_stats):
+        raise ConfigError("--layout goes with a plain --channel packet eval (it decides what a lost fragment takes)")
     if args.cooperation:
         from ..eval.controls import cooperation_checkpoint, cooperation_lines
 
@@ -170,7 +179,7 @@ def _run(args):
         result, frames = evaluate_checkpoint(args.checkpoint, args.data, channel=channel, p=args.p,
                                              seed=args.seed, opencood_order=args.opencood_order,
                                              max_frames=args.max_frames, ego_only=args.ego_only,
-                                             codec=args.codec, packet=packet)
+                                             codec=args.codec, packet=packet, layout=args.layout)
         lines = [summary_line(result)]
     # NaN is not JSON: undefined statistics are None already
     text = json.dumps(result, indent=2)

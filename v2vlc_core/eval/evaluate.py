@@ -141,30 +141,34 @@ def result_record(frames: list[dict], cfg: ExperimentConfig, state: dict, channe
 def evaluate_checkpoint(ckpt: str | Path, data_dir: str | Path, channel: str = "ideal", p: float | None = None,
                         seed: int = 0, opencood_order: bool = False, max_frames: int = 0,
                         batch_size: int = 1, progress: bool = True, ego_only: bool = False, codec: str = "raw",
-                        packet=None):
+                        packet=None, layout: str = "chw"):
     """Load a checkpoint, evaluate it on a split; returns (result dict, frames). ``ego_only``: the
     same model with every CAV removed (:func:`ego_only_features`; channel and p unused);
     ``codec``: the CAVs' feature codec (the record says which); ``packet``: the packet channel's
-    ``ChannelSpec`` when ``channel`` is ``"packet"`` (the record holds its keys)."""
+    ``ChannelSpec`` when ``channel`` is ``"packet"`` (the record holds its keys); ``layout``: the
+    features' element order on the wire (``channel.codec.LAYOUTS``; packet channel only)."""
     from ..checkpoint import load_model
 
     model, cfg, state = load_model(ckpt)
     loader = make_loader(data_dir, cfg, train=False, batch_size=batch_size, max_frames=max_frames)
     t0 = time.perf_counter()
     frames = run_inference_jobs(model, loader, [(channel, p, ego_only)], seed=seed, progress=progress,
-                                codec=codec, packet=packet)[0]
+                                codec=codec, packet=packet, layout=layout)[0]
     record = result_record(frames, cfg, state, channel, p, seed, ckpt, data_dir, t0, opencood_order,
                            ego_only=ego_only)
-    record.update(channel_fields(channel, codec, packet))
+    record.update(channel_fields(channel, codec, packet, layout))
     return record, frames
 
 
-def channel_fields(channel: str, codec: str = "raw", packet=None) -> dict:
-    """What a record adds about the channel beyond its mode and p: the CAVs' codec (when not raw)
-    and the packet channel's loss keys (when ``channel`` is ``"packet"``)."""
+def channel_fields(channel: str, codec: str = "raw", packet=None, layout: str = "chw") -> dict:
+    """What a record adds about the channel beyond its mode and p: the CAVs' codec (when not raw),
+    the wire layout (when not chw) and the packet channel's loss keys (when ``channel`` is
+    ``"packet"``)."""
     out: dict = {}
     if codec != "raw":
         out["codec"] = codec
+    if layout != "chw":
+        out["layout"] = layout
     if packet is not None and channel == PACKET:
         out["packet"] = {k: v for k, v in packet.to_values().items()
                          if k in ("loss_model", "per", "ge_p", "ge_r", "ge_k", "ge_h", "mtu")}
