@@ -186,24 +186,32 @@ class EncodedFrames:
         return encode
 
 
+def _split_input(spec: StudySpec, split: str, model, cfg, datasets: dict, encoded: EncodedFrames):
+    """(loader, encode) of one test split for a model: the split's dataset shared by every run with
+    the same data and pillar settings, and the memo of its frozen encoder (None: it trains one)."""
+    from ..data.dataset import CoopDataset
+    from ..eval.evaluate import make_loader
+
+    key = (split, json.dumps([cfg.to_dict()["data"], cfg.to_dict()["pillars"]], sort_keys=True))
+    if key not in datasets:
+        datasets[key] = CoopDataset(Path(spec.data_root) / split, cfg, train=False)
+    loader = make_loader(None, cfg, train=False, batch_size=1, dataset=datasets[key])
+    return loader, (encoded.encoder(model, split) if cfg.train.freeze_encoder else None)
+
+
 def evaluate_run(spec: StudySpec, run: RunSpec, checkpoint: Path, datasets: dict, encoded: EncodedFrames,
                  log=print) -> tuple[dict, bytes]:
     """Every evaluation of one run: (evals for the record, matched-frames .npz bytes)."""
     from ..checkpoint import load_model
-    from ..data.dataset import CoopDataset
     from ..eval.bootstrap import bootstrap_matched, precompute, scene_groups
-    from ..eval.evaluate import make_loader, run_inference_jobs
+    from ..eval.evaluate import run_inference_jobs
 
     model, cfg, _state = load_model(checkpoint)
     evals, matched, split_frames = {}, {}, {}
     jobs = eval_jobs(spec, run)
     for split in dict.fromkeys(j[0] for j in jobs):
         split_jobs = [j for j in jobs if j[0] == split]
-        key = (split, json.dumps([cfg.to_dict()["data"], cfg.to_dict()["pillars"]], sort_keys=True))
-        if key not in datasets:
-            datasets[key] = CoopDataset(Path(spec.data_root) / split, cfg, train=False)
-        loader = make_loader(None, cfg, train=False, batch_size=1, dataset=datasets[key])
-        encode = encoded.encoder(model, split) if cfg.train.freeze_encoder else None
+        loader, encode = _split_input(spec, split, model, cfg, datasets, encoded)
         t0 = time.perf_counter()
         per_job = run_inference_jobs(model, loader, [inference_job(spec, c, p, ego) for _, c, p, ego in split_jobs],
                                      seed=spec.eval_seed,
@@ -229,18 +237,12 @@ def repair_quality(spec: StudySpec, run: RunSpec, checkpoint: Path, datasets: di
     """Per test split the repair statistics at each Lossy p of ``spec.repair_p``
     (``eval.repair_stats.collect_repair_stats``; the command that redoes one split alone with it)."""
     from ..checkpoint import load_model
-    from ..data.dataset import CoopDataset
-    from ..eval.evaluate import make_loader
     from ..eval.repair_stats import collect_repair_stats
 
     model, cfg, _state = load_model(checkpoint)
     out = {}
     for split in TEST_SPLITS:
-        key = (split, json.dumps([cfg.to_dict()["data"], cfg.to_dict()["pillars"]], sort_keys=True))
-        if key not in datasets:
-            datasets[key] = CoopDataset(Path(spec.data_root) / split, cfg, train=False)
-        loader = make_loader(None, cfg, train=False, batch_size=1, dataset=datasets[key])
-        encode = encoded.encoder(model, split) if cfg.train.freeze_encoder else None
+        loader, encode = _split_input(spec, split, model, cfg, datasets, encoded)
         per_p = collect_repair_stats(model, loader, ps=spec.repair_p, seed=spec.eval_seed, progress=False, encode=encode)
         args = ["eval", str(checkpoint), "--data", str(Path(spec.data_root) / split), "--seed", str(spec.eval_seed),
                 "--repair-stats", "--p-sweep", ",".join(f"{p:g}" for p in spec.repair_p)]
