@@ -153,7 +153,7 @@ def test_packet_section_tables_and_the_kept_share():
                   {"checkpoint": "ckpt/a.pt", "ego_only": {"ap_50": 0.4, "ap_70": 0.2},
                    "curves": {"bernoulli": curve, "bursty": curve}}]}]}
     lines = packet_lines(result, "figures/packet_loss.png")
-    assert lines[0] == "## Packet loss (offline packet channel)" and "![AP versus fragment loss](figures/packet_loss.png)" in lines
+    assert lines[0] == "## Packet loss of the shipped checkpoints (`v2vlc bench packet`)" and "![AP versus fragment loss](figures/packet_loss.png)" in lines
     assert "### test, bernoulli loss" in lines and "### test, bursty loss" in lines
     assert "| 20% | 0.550 / 0.275<br>+0.150 [+0.050, +0.250] |" in lines
     assert "| ego only | 0.400 / 0.200 |" in lines

@@ -522,7 +522,7 @@ def packet_lines(result: dict, figure: str | None = None) -> list[str]:
     loss model, AP@0.5 / AP@0.7 and the cooperation gain (AP minus the same model ego-only, 95 %
     paired interval) of every checkpoint against the fragment loss rate, and the share of its
     ideal-channel gain each keeps at 20 % Bernoulli loss."""
-    lines = ["## Packet loss (offline packet channel)", "",
+    lines = ["## Packet loss of the shipped checkpoints (`v2vlc bench packet`)", "",
              f"The link's packet channel offline (`v2vlc bench packet`): the features cut into {result['mtu']}-byte "
              "fragments, each lost independently (Bernoulli) or in bursts (Gilbert-Elliott, mean burst "
              f"{result['burst']:g} fragments) at the mean rate given; a feature whose header or trailer is lost is "
