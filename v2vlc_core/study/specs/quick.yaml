@@ -24,3 +24,15 @@ runs:
   - {config: cpu_fcooper, scheme: lossy}
   - {config: cpu_v2vam_lcrn, scheme: lossy, sweep: true}
   - {config: cpu_v2vam_elcrn, scheme: lossy, sweep: true, init: cpu_v2vam__ideal}
+# The direction of Tables I and II, checked by `v2vlc study report quick` against the intervals
+claims:
+  # Table I: Scheme I helps on the ideal channel and collapses under Lossy
+  - {text: "Scheme I V2VAM beats No Fusion on the ideal channel", a: cpu_v2vam__ideal, b: cpu_none__ideal, cell: ideal}
+  - {text: "Scheme I V2VAM falls below No Fusion under Lossy", a: cpu_v2vam__ideal, b: cpu_none__ideal, cell: lossy__U, expect: less}
+  - {text: "Scheme I F-Cooper falls below No Fusion under Lossy", a: cpu_fcooper__ideal, b: cpu_none__ideal, cell: lossy__U, expect: less}
+  # Table II: trained under loss, the models hold up
+  - {text: "Scheme II V2VAM+LCRN beats Scheme I V2VAM under Lossy", a: cpu_v2vam_lcrn__lossy, b: cpu_v2vam__ideal, cell: lossy__U}
+  - {text: "Scheme II F-Cooper beats Scheme I F-Cooper under Lossy", a: cpu_fcooper__lossy, b: cpu_fcooper__ideal, cell: lossy__U}
+  - {text: "Scheme II V2VAM+LCRN beats No Fusion under Lossy", a: cpu_v2vam_lcrn__lossy, b: cpu_none__ideal, cell: lossy__U}
+  - {text: "the default beats No Fusion under Lossy", a: cpu_v2vam_elcrn__lossy, b: cpu_none__ideal, cell: lossy__U}
+  - {text: "the default gains from the other vehicles under Lossy (vs the same model ego-only)", a: cpu_v2vam_elcrn__lossy, cell: lossy__U, b_cell: ego_only}
