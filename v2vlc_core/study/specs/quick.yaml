@@ -1,6 +1,8 @@
-# The quick profile of study v2 (about an hour on 2 CPU cores): one seed, 300 of the training
-# frames, shorter schedules, and only the rows that show Tables I and II's direction (No Fusion;
-# Scheme I V2VAM and F-Cooper collapse under Lossy; Scheme II V2VAM+LCRN and ours hold up).
+# The quick profile of study v2: one seed, 300 of the training frames, shorter schedules, and
+# only the rows that show Tables I and II's direction (No Fusion; Scheme I V2VAM and F-Cooper
+# collapse under Lossy; Scheme II V2VAM+LCRN and ours hold up). Measured 2026-12-22 on the 2-core
+# VM: 37 min from a fresh clone, and 3 of its 8 claims supported - too short to show the
+# direction yet (README, Study v2).
 name: quick
 description: "Tables I and II's direction in about an hour (1 seed, 300 training frames)"
 data:
