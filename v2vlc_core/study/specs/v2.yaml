@@ -66,6 +66,10 @@ runs:
   # F-Cooper's max has no weights of its own: on the frozen encoder only its head adapts (seed 0,
   # frozen: test AP@0.5 0.472, below No Fusion's 0.595 and its own ego-only 0.517)
   - {config: cpu_fcooper, scheme: ideal, tag: unfrozen, freeze_encoder: false}
+  # Scheme II F-Cooper on the frozen encoder does not train in the quick profile (best validation
+  # AP@0.5 0.001): its max of the clean ego feature and noise drawn over the feature's own range
+  # reaches the head with nothing before it that can learn; the paper trains it end to end
+  - {config: cpu_fcooper, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   - {config: cpu_none, scheme: ideal, tag: step, init: none, epochs: 12}
   # a finer output grid for AP@0.7 (1.2 m cells instead of 2.4 m: the shrink header keeps stride 1)
   - {config: cpu_none, scheme: ideal, tag: fine, init: none, epochs: 12, set: {backbone.shrink_stride: 1}}
@@ -124,6 +128,7 @@ claims:
   - {text: "the frozen shared encoder (the recipe) beats the paper's end-to-end training for Scheme I V2VAM", a: cpu_v2vam__ideal, b: cpu_v2vam__ideal__e2e, cell: ideal}
   - {text: "training the pretrained encoder too beats keeping it frozen (Scheme I V2VAM)", a: cpu_v2vam__ideal__unfrozen, b: cpu_v2vam__ideal, cell: ideal}
   - {text: "training the pretrained encoder too beats keeping it frozen (Scheme I F-Cooper)", a: cpu_fcooper__ideal__unfrozen, b: cpu_fcooper__ideal, cell: ideal}
+  - {text: "Scheme II F-Cooper with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_fcooper__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "the cosine schedule beats the paper's step schedule for the pretraining (No Fusion)", a: cpu_none__ideal, b: cpu_none__ideal__step, cell: ideal}
   - {text: "a finer output grid (1.2 m cells) improves No Fusion's AP@0.7", a: cpu_none__ideal__fine, b: cpu_none__ideal, cell: ideal, metrics: [ap_70]}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
