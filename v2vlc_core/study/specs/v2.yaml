@@ -20,6 +20,7 @@ records: docs/study/v2
 seeds: [0, 1, 2]
 pretrain: {config: cpu_none, scheme: ideal, epochs: 12, set: {train.schedule: cosine, train.warmup_epochs: 1}}
 fusion:
+  # 30 epochs for Scheme I V2VAM (seed 0): test ideal AP@0.5 +0.017, AP@0.7 +0.002 (README)
   epochs: 10
   freeze_encoder: true
   # the encoded training split of each frozen encoder, shared by its runs (speed only: not in the records' identity)
