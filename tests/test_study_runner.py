@@ -236,3 +236,12 @@ def test_report_from_the_records(finished):
 def test_claim_verdicts(diffs, expect, verdict):
     from v2vlc_core.study.report import claim_verdict
     assert claim_verdict(diffs, expect) == verdict
+
+
+def test_a_record_times_every_epoch_with_its_validation(finished):
+    tmp, spec, written, logs = finished
+    for rec in read_records(spec.records).values():
+        epochs = rec["train"]["epochs"]
+        assert epochs and all(e["wall_seconds"] >= e["seconds"] >= 0 for e in epochs)
+        # the training time is the sum of the epochs' (a resumed run counts every invocation's)
+        assert rec["train"]["seconds"] == pytest.approx(sum(e["wall_seconds"] for e in epochs), abs=0.1 * len(epochs))

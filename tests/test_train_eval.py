@@ -53,6 +53,9 @@ def test_train_resume_and_eval(tiny_data, tmp_path):
     assert "resumed" in res.stdout + res.stderr
     hist = json.loads((run / "history.json").read_text())
     assert [e["epoch"] for e in hist["epochs"]] == [1, 2]
+    # the training time counts both invocations' epochs, each with its validation
+    assert hist["train_seconds"] == pytest.approx(sum(e["wall_seconds"] for e in hist["epochs"]), abs=0.2)
+    assert all(e["wall_seconds"] >= e["seconds"] for e in hist["epochs"])
     # every checkpoint carries the feature range of its own weights (measured the trainer's way)
     from v2vlc_core.eval.evaluate import make_loader
     from v2vlc_core.train.trainer import measure_feature_range

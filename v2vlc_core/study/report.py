@@ -24,6 +24,7 @@ from ..viz import method_colour, pyplot
 from .paper import NAMES, PAPER
 from .records import MatchedRecord, matched_path, read_records
 from .spec import METRICS, TEST_SPLITS, StudySpec, packet_channel
+from .timing import study_time
 
 METRIC_INDEX = {"ap_30": 0, "ap_50": 1, "ap_70": 2}
 SPLIT_NAME = {"test": "twin test", "test_heldout": "held-out style"}
@@ -488,8 +489,7 @@ def _header(res: StudyResults) -> list[str]:
     spec, recs = res.spec, list(res.records.values())
     done = {r["run_id"] for r in recs}
     pending = [r.run_id for r in spec.runs if r.run_id not in done]
-    train_min = sum(r["train"]["seconds"] or 0 for r in recs) / 60
-    eval_min = sum(r.get("eval_seconds") or 0 for r in recs) / 60
+    time = study_time(spec, res.records)
     machines = sorted({f"{r['machine']['cpus']} CPUs, {r['machine']['platform']}, torch {r['machine']['torch']}"
                        + (", CUDA" if r["machine"]["cuda"] else "") for r in recs})
     lines = [f"# Results on the digital twin: study {spec.name} (generated)", "",
@@ -499,8 +499,12 @@ def _header(res: StudyResults) -> list[str]:
              "The twin's held-out town style plays the role of Culver City. AP: rotated-BEV IoU, VOC all-point "
              "interpolation, a global sort by score. Lossy and Ch-Lossy draw p ~ U[0,1] per CAV per frame (seeded).",
              "", *([f"{spec.description}.", ""] if spec.description else []),
-             f"State: {len(done)} of {len(spec.runs)} runs finished; training {train_min:.0f} min, evaluation "
-             f"{eval_min:.0f} min in total. Machines: {'; '.join(machines) or '–'}."]
+             f"State: {len(done)} of {len(spec.runs)} runs finished; training {time.train_wall_s / 60:.0f} min wall "
+             f"({time.train_paced_s / 60:.0f} min at each run's median epoch: the wall time also counts the study's "
+             f"pauses and a shared machine), evaluation {time.eval_s / 60:.0f} min in total"
+             + (f"; the {time.todo_estimated} runs to do with a finished run of the same cost per epoch need about "
+                f"{time.todo_s / 3600:.1f} h more" if time.todo_estimated else "")
+             + f". Machines: {'; '.join(machines) or '–'}."]
     if pending:
         lines += ["", f"Not finished yet ({len(pending)}; `v2vlc study run {spec.name}` continues): "
                   + ", ".join(f"`{p}`" for p in pending) + "."]

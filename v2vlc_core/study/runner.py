@@ -280,7 +280,8 @@ def finish_run(spec: StudySpec, run: RunSpec, datasets: dict, encoded: EncodedFr
         "data": {"root": spec.data_root, "commands": ["v2vlc " + cmd_str(spec.split_command(s)) for s in SPLITS]},
         "train": {"command": "v2vlc " + cmd_str(args), "seconds": hist.get("train_seconds"),
                   "best_val_ap_50": hist.get("best_ap_50"), "feature_range": hist.get("feature_range_best"),
-                  "epochs": [{k: e.get(k) for k in ("epoch", "lr", "seconds", "loss_total", "val_ap_50", "val_ap_70")}
+                  "epochs": [{k: e.get(k) for k in ("epoch", "lr", "seconds", "wall_seconds", "loss_total",
+                                                        "val_ap_50", "val_ap_70")}
                              for e in hist.get("epochs", [])]},
         "eval_seconds": round(time.perf_counter() - t0, 1), "evals": evals, "machine": _machine(),
         **({"repair": repair} if repair is not None else {}),

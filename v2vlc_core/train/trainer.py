@@ -104,8 +104,8 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
     # the ideal channel of Scheme I draws nothing, so train_ideal_share only acts in Scheme II
     channel = channel_step(cfg, channel_mode, p=train_p, generator=run.channel_gen,
                            ideal_share=cfg.channel.train_ideal_share, packet=packet)
-    t_start = time.perf_counter()
     for epoch in range(run.start_epoch, n_epochs):
+        t_epoch = time.perf_counter()
         if sampler is not None:
             sampler.set_epoch(epoch)
         batches = loader if frozen is None else frozen.epoch(cfg.train.batch_size, run.shuffle_gen)
@@ -117,11 +117,14 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
                                         progress=False, packet=packet)[0]
             val = summarise(frames)
             epoch_log.update({"val_ap_30": val["ap_30"], "val_ap_50": val["ap_50"], "val_ap_70": val["ap_70"]})
+        # the epoch's wall time with its validation; `seconds` is its training steps alone
+        epoch_log["wall_seconds"] = round(time.perf_counter() - t_epoch, 1)
         if is_main:
             _save_epoch(run, cfg, scheme, out_dir, epoch, epoch_log, validated=val_loader is not None)
             log(" ".join(f"{k}={v}" for k, v in epoch_log.items()))
     if is_main:
-        run.history["train_seconds"] = round(time.perf_counter() - t_start, 1)
+        # summed over the epochs, so that a resumed run counts the epochs of every invocation
+        run.history["train_seconds"] = round(sum(e.get("wall_seconds", e["seconds"]) for e in run.history["epochs"]), 1)
         _record_feature_ranges(run, cfg, data_dir, out_dir, max_frames, loader.dataset, device)
     if distributed:
         dist.barrier()
