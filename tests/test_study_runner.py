@@ -245,3 +245,47 @@ def test_a_record_times_every_epoch_with_its_validation(finished):
         assert epochs and all(e["wall_seconds"] >= e["seconds"] >= 0 for e in epochs)
         # the training time is the sum of the epochs' (a resumed run counts every invocation's)
         assert rec["train"]["seconds"] == pytest.approx(sum(e["wall_seconds"] for e in epochs), abs=0.1 * len(epochs))
+
+
+def test_a_study_adopts_the_same_finished_run_of_a_study_it_reuses(finished, tmp_path):
+    import yaml
+
+    from v2vlc_core.study.runner import adopt_run
+    from v2vlc_core.study.timing import study_time
+
+    tmp, spec, _, _ = finished
+    source = tmp_path / "tiny.yaml"
+    source.write_text(yaml.safe_dump(_raw(tmp)))
+
+    def reusing(**pretrain):
+        raw = {**_raw(tmp), "name": "reuser", "out": str(tmp_path / "runs"), "records": str(tmp_path / "records"),
+               "reuse": [str(source)], "runs": [{"config": "cpu_v2vam", "scheme": "ideal"}]}
+        raw["pretrain"] = {**raw["pretrain"], **pretrain}
+        return spec_from_dict(raw)
+
+    other = reusing(epochs=2)   # not the same pretraining: nothing to adopt
+    assert not adopt_run(other, other.runs[0], log=lambda _: None)
+    assert not record_path(other.records, "cpu_none__ideal__s0").exists()
+
+    mine = reusing()
+    logs = []
+    assert adopt_run(mine, mine.runs[0], log=logs.append) and "adopted from study tiny" in logs[0]
+    theirs = read_records(spec.records)["cpu_none__ideal__s0"]
+    adopted = read_records(mine.records)["cpu_none__ideal__s0"]
+    assert adopted["adopted_from"] == "tiny" and adopted["study"] == "reuser"
+    assert adopted["evals"] == theirs["evals"] and adopted["spec"] == theirs["spec"]
+    # its dependants start from the same weights; its matched frames pair it with this study's runs
+    assert checkpoint_copy_path(mine.records, "cpu_none__ideal__s0").read_bytes() == \
+        checkpoint_copy_path(spec.records, "cpu_none__ideal__s0").read_bytes()
+    assert MatchedRecord(tmp_path / "records/matched/cpu_none__ideal__s0.npz").groups("test")
+    assert run_state(mine, mine.runs[0]) == "done"
+    # its training and evaluation are not this study's time
+    t = study_time(mine, read_records(mine.records))
+    assert t.adopted == 1 and t.train_wall_s == 0.0 and t.eval_s == 0.0
+
+
+def test_a_study_cannot_reuse_itself_or_a_missing_study(tmp_path):
+    with pytest.raises(ConfigError, match="itself"):
+        spec_from_dict({**_raw(tmp_path), "reuse": ["tiny"]})
+    with pytest.raises(ConfigError, match="not found"):
+        spec_from_dict({**_raw(tmp_path), "reuse": ["no_such_study"]})

@@ -499,7 +499,10 @@ def _header(res: StudyResults) -> list[str]:
              "The twin's held-out town style plays the role of Culver City. AP: rotated-BEV IoU, VOC all-point "
              "interpolation, a global sort by score. Lossy and Ch-Lossy draw p ~ U[0,1] per CAV per frame (seeded).",
              "", *([f"{spec.description}.", ""] if spec.description else []),
-             f"State: {len(done)} of {len(spec.runs)} runs finished; training {time.train_wall_s / 60:.0f} min wall "
+             f"State: {len(done)} of {len(spec.runs)} runs finished"
+             + (f" ({time.adopted} adopted from {', '.join(f'study {s}' for s in spec.reuse)}: the same runs, "
+                "trained and evaluated there; their times are not counted)" if time.adopted else "")
+             + f"; training {time.train_wall_s / 60:.0f} min wall "
              f"({time.train_paced_s / 60:.0f} min at each run's median epoch: the wall time also counts the study's "
              f"pauses and a shared machine), evaluation {time.eval_s / 60:.0f} min in total"
              + (f"; the {time.todo_estimated} runs to do with a finished run of the same cost per epoch need about "

@@ -291,6 +291,38 @@ def finish_run(spec: StudySpec, run: RunSpec, datasets: dict, encoded: EncodedFr
     return record
 
 
+def adopt_run(spec: StudySpec, run: RunSpec, log=print) -> bool:
+    """Adopt ``run`` from a study of ``spec.reuse`` that finished the same run (the same identity,
+    every evaluation this spec asks for): its record, marked ``adopted_from``, its matched frames
+    and, where this spec's runs start from it, its kept checkpoint are copied into this study's
+    records (the record last: a copy cut short leaves the run to do). True when adopted."""
+    from .spec import load_spec
+
+    want = spec_of_run(spec, run)
+    needed = {job_tag(*job) for job in eval_jobs(spec, run)}
+    kept = any(spec.dependency(r) == run for r in spec.runs)
+    for name in spec.reuse:
+        other = load_spec(name)
+        src = record_path(other.records, run.run_id)
+        if not src.is_file():
+            continue
+        rec = read_record(src)
+        if rec.get("spec") != want or not needed <= set(rec["evals"]) or (run.repair and "repair" not in rec):
+            continue
+        files = [(matched_path(other.records, run.run_id), matched_path(spec.records, run.run_id))]
+        if kept:
+            files.append((checkpoint_copy_path(other.records, run.run_id), checkpoint_copy_path(spec.records, run.run_id)))
+        if not all(a.is_file() for a, _ in files):
+            continue
+        for a, b in files:
+            b.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(a, b)
+        write_record(spec.records, {**rec, "study": spec.name, "adopted_from": other.name})
+        log(f"[study] {run.run_id}: adopted from study {other.name} ({src}), not trained again")
+        return True
+    return False
+
+
 def select_runs(spec: StudySpec, only: list[str] | None, seeds: list[int] | None) -> list[RunSpec]:
     """The runs to do: all, or those whose key or run id is in ``only``, of ``seeds`` (all if None)."""
     known = {r.key for r in spec.runs} | {r.run_id for r in spec.runs}
@@ -313,7 +345,7 @@ def run_study(spec: StudySpec, only: list[str] | None = None, seeds: list[int] |
     written = []
     t0 = time.perf_counter()
     for i, run in enumerate(todo, 1):
-        if is_done(spec, run):
+        if is_done(spec, run) or adopt_run(spec, run, log=log):
             log(f"[study] {i}/{len(todo)} {run.run_id}: done ({record_path(spec.records, run.run_id)})")
             continue
         log(f"[study] {i}/{len(todo)} {run.run_id} ({(time.perf_counter() - t0) / 60:.1f} min into this call)")

@@ -7,6 +7,11 @@ study's pretraining run of the same seed: the shared encoder + head every fusion
 from) or the key ``config__scheme`` of another run of the same seed (e.g. the default
 cooperative model starts from Scheme I V2VAM). Runs keep the order of the file; every seed-0
 run comes before any seed-1 run, so the tables fill in early.
+
+``reuse`` names other studies whose finished runs this one adopts where a run is the same: same
+run id and the same identity (`runner.spec_of_run`: data, splits, seeds, epochs, overrides, ...),
+so that, e.g., the quick profile starts from the v2 study's committed pretraining instead of
+training a weaker one of its own.
 """
 
 from __future__ import annotations
@@ -93,6 +98,7 @@ class StudySpec:
     packet: PacketEval | None = None
     targets: tuple = ()     # TargetSpec: the issues' numeric targets, checked by the report
     repair_p: tuple = (0.3, 0.7)   # the fixed Lossy p of the repair-quality evaluations
+    reuse: tuple = ()       # names of studies whose identical finished runs are adopted
 
     def pretrain_run(self, seed: int) -> RunSpec:
         for run in self.runs:
@@ -313,6 +319,18 @@ def _check_runs(spec: StudySpec) -> None:
             raise ConfigError(f"study {spec.name}: {run.run_id} starts from {dep.run_id}, listed after it")
 
 
+def _reuse(raw, name, where: str) -> tuple:
+    if raw is None:
+        return ()
+    if not isinstance(raw, list) or not all(isinstance(r, str) for r in raw):
+        raise ConfigError(f"{where}.reuse: a list of study names, got {raw!r}")
+    for other in raw:
+        if other == name:
+            raise ConfigError(f"{where}.reuse: a study cannot reuse itself ({other!r})")
+        resolve_spec_path(other)   # a clear error now, not when the first run looks for it
+    return tuple(raw)
+
+
 def _splits(raw, where: str) -> dict:
     if not isinstance(raw, dict) or set(raw) != set(SPLITS):
         raise ConfigError(f"{where}: needs exactly the splits {list(SPLITS)}, got {raw!r}")
@@ -347,7 +365,7 @@ def spec_from_dict(raw: dict, where: str = "study") -> StudySpec:
     if not isinstance(raw, dict):
         raise ConfigError(f"{where}: top level must be a mapping")
     _check_keys(raw, {"name", "description", "data", "out", "records", "seeds", "pretrain", "fusion", "eval",
-                      "packet", "runs", "claims", "targets"}, where)
+                      "packet", "runs", "claims", "targets", "reuse"}, where)
     data = _need(raw, "data", dict, where)
     _check_keys(data, {"root", "seed", "splits", "max_train_frames"}, f"{where}.data")
     seeds = _need(raw, "seeds", list, where)
@@ -384,7 +402,7 @@ def spec_from_dict(raw: dict, where: str = "study") -> StudySpec:
         records=_need(raw, "records", str, where), max_train_frames=max_train,
         eval_seed=int(ev.get("seed", 0)), bootstrap=bootstrap, sweep_p=tuple(float(p) for p in sweep),
         runs=_order(runs), packet=_packet_eval(raw.get("packet"), f"{where}.packet"),
-        repair_p=tuple(float(p) for p in repair_p))
+        repair_p=tuple(float(p) for p in repair_p), reuse=_reuse(raw.get("reuse"), raw.get("name"), where))
     _check_runs(spec)
     if spec.packet is None and any(r.packet for r in spec.runs):
         raise ConfigError(f"{where}: runs with `packet: true` need the study's `packet` section (the rates)")

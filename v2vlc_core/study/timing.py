@@ -45,6 +45,7 @@ class StudyTime:
     """Finished runs (wall and paced training, evaluation) and the estimate for the rest."""
 
     done: int = 0
+    adopted: int = 0        # of the done: records adopted from another study (its times not counted)
     train_wall_s: float = 0.0
     train_paced_s: float = 0.0
     eval_s: float = 0.0
@@ -54,7 +55,8 @@ class StudyTime:
 
     def lines(self) -> list[str]:
         h = 3600.0
-        out = [f"finished {self.done} runs: training {self.train_wall_s / h:.1f} h wall, "
+        adopted = f" ({self.adopted} adopted from another study, not counted)" if self.adopted else ""
+        out = [f"finished {self.done} runs{adopted}: training {self.train_wall_s / h:.1f} h wall, "
                f"{self.train_paced_s / h:.1f} h at each run's median epoch; evaluation {self.eval_s / h:.1f} h"]
         if self.todo_estimated or self.todo_unknown:
             out.append(f"to do {self.todo_estimated + len(self.todo_unknown)} runs: about {self.todo_s / h:.1f} h "
@@ -74,9 +76,12 @@ def study_time(spec: StudySpec, records: dict[str, dict]) -> StudyTime:
     eval_by_kind: dict[tuple, list[float]] = {}
     t = StudyTime(done=len(done))
     for run, rec in done:
-        t.train_wall_s += float(rec["train"].get("seconds") or 0.0)
-        t.train_paced_s += paced_train_seconds(rec)
-        t.eval_s += float(rec.get("eval_seconds") or 0.0)
+        if rec.get("adopted_from"):   # trained and evaluated by another study, not by this one
+            t.adopted += 1
+        else:
+            t.train_wall_s += float(rec["train"].get("seconds") or 0.0)
+            t.train_paced_s += paced_train_seconds(rec)
+            t.eval_s += float(rec.get("eval_seconds") or 0.0)
         secs = epoch_seconds(rec)
         if secs:
             pace.setdefault(_cost_key(run), median(secs))
