@@ -223,6 +223,16 @@ def test_report_from_the_records(finished):
     assert rows["T-pending"].count("**pending**") == 2
     assert rows["T-repair"].count("**met**") == 2 and rows["T-repair-missed"].count("**not met**") == 2
     assert "## Repair quality" in text
+    # the cooperation table also compares each row with itself fed noise (p = 1) and with No Fusion
+    evals = read_records(spec.records)["cpu_v2vam__ideal__s0"]["evals"]
+    none_lossy = read_records(spec.records)["cpu_none__ideal__s0"]["evals"]["test__lossy__U"]["ap_50"]
+    (row,) = [line for line in text.splitlines() if line.startswith("| V2VAM (Scheme I) |")]
+    cells = row.strip("|").split(" | ")
+    assert len(cells) == 9
+    assert cells[7].startswith(f"{evals['test__lossy__U']['ap_50'] - evals['test__lossy__1.0']['ap_50']:+.3f}")
+    assert cells[8].startswith(f"{evals['test__lossy__U']['ap_50'] - none_lossy:+.3f}")
+    (ours,) = [line for line in text.splitlines() if line.startswith("| V2VAM+ELCRN (ours, default) (Scheme II) |")]
+    assert ours.strip("|").split(" | ")[7] == "–"   # not evaluated at fixed p
 
 
 @pytest.mark.parametrize("diffs, expect, verdict", [

@@ -182,15 +182,23 @@ def cooperation_lines(res: StudyResults) -> list[str]:
              "Gain = AP with the CAVs (on the ideal channel, or under Lossy with p ~ U[0,1]) minus the SAME "
              "model fed only the ego's feature, on the same frames; 95 % paired interval of the seed mean. "
              "\"(tie)\": the interval contains 0. A Scheme I row whose Lossy gain is a tie has learnt to "
-             "ignore what it cannot trust; a negative one is hurt by it.", "",
+             "ignore what it cannot trust; a negative one is hurt by it. A gain over the model's own ego-only "
+             "output also counts what its fusion loses when the CAVs are absent, so the last two columns "
+             "compare it with the same model when every CAV feature is noise (Lossy at p = 1, rows evaluated "
+             "at fixed p) and with No Fusion: a row that gains from its CAVs but not over noise, or not "
+             "over No Fusion, does not use what they see.", "",
              "| Row | seeds | ideal-channel gain, test AP@0.5 | Lossy gain, test AP@0.5 | AP@0.7 | "
-             "held-out AP@0.5 | AP@0.7 |", "|---|---|---|---|---|---|---|"]
+             "held-out AP@0.5 | AP@0.7 | Lossy minus every CAV noise, test AP@0.5 | Lossy minus No Fusion, "
+             "test AP@0.5 |", "|---|---|---|---|---|---|---|---|---|"]
     keys = dict.fromkeys(r.key for r in res.spec.runs if not r.pretrain and not r.tag)
+    no_fusion = res.spec.pretrain_run(res.spec.runs[0].seed).key
     for key in keys:
         diffs = [res.difference(key, "ideal", key, "ego_only", "test", "ap_50")]
         diffs += [res.difference(key, "lossy__U", key, "ego_only", s, m) for s in TEST_SPLITS for m in METRICS]
         if all(d is None for d in diffs):
             continue
+        diffs += [res.difference(key, "lossy__U", key, "lossy__1.0", "test", "ap_50"),
+                  res.difference(key, "lossy__U", no_fusion, "lossy__U", "test", "ap_50")]
         config, scheme = key.split("__")[:2]
         lines.append(f"| {NAMES.get(config, config)} ({'Scheme I' if scheme == 'ideal' else 'Scheme II'}) | "
                      f"{_seeds_text(res, key)} | " + " | ".join(_diff_text(d) for d in diffs) + " |")
@@ -199,7 +207,7 @@ def cooperation_lines(res: StudyResults) -> list[str]:
     diffs += [res.difference(DEFAULT_ROW, "lossy__U", ego_row, "lossy__U", s, m) for s in TEST_SPLITS for m in METRICS]
     if any(d is not None for d in diffs):
         lines.append("| default minus the capacity-matched model trained without CAVs | – | "
-                     + " | ".join(_diff_text(d) for d in diffs) + " |")
+                     + " | ".join(_diff_text(d) for d in diffs) + " | – | – |")
     ps = sorted({e["p"] for r in res.runs(DEFAULT_ROW) for e in r["evals"].values()
                  if e["p"] is not None and e["split"] == "test" and e["channel"] == "lossy"})
     if ps:
