@@ -3,7 +3,8 @@
 # Scheme II V2VAM, V2VAM+LCRN and ours hold up). Its pretraining is the v2 study's seed-0
 # pretraining, adopted from the committed records (`reuse`: the same run, so the same identity:
 # data, splits, epochs, schedule), not a weaker one of its own: with an 8-epoch pretraining on 300
-# frames the earlier profile supported 3 of its 8 claims (37 min on the 2-core VM; README).
+# frames the earlier profile supported 3 of its 8 claims. This one: 43 min from a fresh clone on
+# the 2-core VM, 5 of 8 supported, none contradicted, 3 ties at AP@0.7 or held-out (README).
 name: quick
 description: "Tables I and II's direction in about an hour (1 seed, v2's pretraining, 5 fusion epochs)"
 reuse: [v2]
