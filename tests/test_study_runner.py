@@ -165,6 +165,10 @@ def test_the_repair_quality_is_what_its_recorded_command_gives(finished, tmp_pat
      "one of at_least / at_most"),
     ({"targets": [{"text": "t", "kind": "repair", "a": "cpu_v2vam__ideal", "stat": "mse", "p": 0.3, "at_least": 0}]},
      "stat in"),
+    ({"targets": [{"text": "t", "kind": "value", "a": "cpu_v2vam__ideal", "at_least": 0, "base": "cpu_none__ideal"}]},
+     "only for the gain targets"),
+    ({"targets": [{"text": "t", "kind": "gain", "a": "cpu_v2vam__ideal", "at_least": 0, "base": "cpu_nope__ideal"}]},
+     "no row"),
     ({"eval": {"repair_p": [0.0]}}, "repair_p"),
     ({"packet": {"rates": [0.0]}}, "rates"),
     ({"packet": {"rates": [0.2], "burst": 0.5}}, "burst"),
@@ -194,6 +198,8 @@ def test_report_from_the_records(finished):
                 "at_least": -1.01, "splits": ["test"]},
                {"text": "T-gain-missed", "kind": "gain", "a": "cpu_v2vam_elcrn__lossy", "cell": "lossy__U", "at_least": 1.01},
                {"text": "T-ratio-self", "kind": "gain_ratio", "a": "cpu_v2vam__ideal", "cell": "ideal", "at_least": 1.0},
+               {"text": "T-gain-base", "kind": "gain", "a": "cpu_v2vam__ideal", "cell": "ideal", "base": "cpu_none__ideal",
+                "at_least": -2.0, "splits": ["test"]},
                {"text": "T-pending", "kind": "value", "a": "cpu_fcooper__ideal", "at_least": 0.1},
                {"text": "T-repair", "kind": "repair", "a": "cpu_v2vam_elcrn__lossy", "stat": "corr_repaired", "p": 0.5,
                 "at_least": -1.0},
@@ -221,6 +227,8 @@ def test_report_from_the_records(finished):
     assert rows["T-gain-missed"].count("**not met**") == 2
     assert rows["T-ratio-self"].count("**met**: 100%") + rows["T-ratio-self"].count("not positive") == 2
     assert rows["T-pending"].count("**pending**") == 2
+    none_ideal = read_records(spec.records)["cpu_none__ideal__s0"]["evals"]["test__ideal"]["ap_50"]
+    assert f"{rec['ap_50'] - none_ideal:+.3f} [" in rows["T-gain-base"]   # against No Fusion, not ego-only
     assert rows["T-repair"].count("**met**") == 2 and rows["T-repair-missed"].count("**not met**") == 2
     assert "## Repair quality" in text
     # the cooperation table also compares each row with itself fed noise (p = 1) and with No Fusion

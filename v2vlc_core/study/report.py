@@ -292,6 +292,8 @@ def repair_lines(res: StudyResults) -> list[str]:
 def target_check(res: StudyResults, t, split: str) -> tuple[str, str]:
     """(verdict "met" / "not met" / "pending", the numbers) of one target on one split."""
     def gain(key, cell):
+        if t.base:   # against another row's ideal channel (No Fusion: the paper's reference)
+            return res.difference(key, cell, t.base, "ideal", split, t.metric)
         return res.difference(key, cell, key, "ego_only", split, t.metric)
 
     if t.kind == "value":

@@ -176,7 +176,8 @@ REPAIR_STATS = ("corr_repaired", "repaired_over_zero")
 @dataclass(frozen=True)
 class TargetSpec:
     """A numeric target of an issue, checked by the report on every split listed (seed means,
-    paired 95 % intervals; a gain is a row's cell minus the same row ego-only):
+    paired 95 % intervals; a gain is a row's cell minus the same row ego-only, or with ``base``
+    minus that row's ideal-channel cell, e.g. No Fusion's as in the paper's ratios):
 
     * ``value``: row ``a``'s AP in ``cell`` >= ``at_least``;
     * ``gain``: its gain in ``cell`` >= ``at_least``, with the interval above 0;
@@ -202,6 +203,7 @@ class TargetSpec:
     stat: str = ""
     p: float = 0.0
     at_most: float | None = None
+    base: str = ""          # a row key: gains against its ideal cell instead of the same row ego-only
 
 
 def _target(raw, i: int, keys: set, where: str) -> TargetSpec:
@@ -209,13 +211,16 @@ def _target(raw, i: int, keys: set, where: str) -> TargetSpec:
     if not isinstance(raw, dict):
         raise ConfigError(f"{where}: expected a mapping, got {raw!r}")
     _check_keys(raw, {"text", "kind", "a", "at_least", "at_most", "cell", "cells", "b", "b_cell", "splits", "metric",
-                      "stat", "p"}, where)
+                      "stat", "p", "base"}, where)
     kind = _need(raw, "kind", str, where)
     if kind not in TARGET_KINDS:
         raise ConfigError(f"{where}.kind: one of {list(TARGET_KINDS)}, got {kind!r}")
     a = _need(raw, "a", str, where)
     b = raw.get("b", a)
-    for row in (a, b):
+    base = raw.get("base", "")
+    if base and kind not in ("gain", "gain_floor", "gain_ratio"):
+        raise ConfigError(f"{where}.base: only for the gain targets, not {kind!r}")
+    for row in (a, b) + ((base,) if base else ()):
         if row not in keys:
             raise ConfigError(f"{where}: no row {row!r} in the study; rows: {sorted(keys)}")
     bound, most = raw.get("at_least"), raw.get("at_most")
@@ -235,7 +240,8 @@ def _target(raw, i: int, keys: set, where: str) -> TargetSpec:
                         at_most=None if most is None else float(most), stat=raw.get("stat", ""),
                         p=float(raw.get("p", 0.0)),
                         cell=raw.get("cell", "ideal"), cells=tuple(cells), b=b, b_cell=raw.get("b_cell", "ideal"),
-                        splits=tuple(raw.get("splits", TEST_SPLITS)), metric=raw.get("metric", "ap_50"))
+                        splits=tuple(raw.get("splits", TEST_SPLITS)), metric=raw.get("metric", "ap_50"),
+                        base=base)
     if not set(target.splits) <= set(TEST_SPLITS) or target.metric not in METRICS:
         raise ConfigError(f"{where}: splits in {list(TEST_SPLITS)}, metric in {list(METRICS)}")
     return target

@@ -151,6 +151,10 @@ targets:
   - {text: "at p = 0.3 the default keeps >= 70 % of its ideal-channel gain, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: lossy__0.3, b_cell: ideal, at_least: 0.70, splits: [test]}
   - {text: "the default's ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
   - {text: "the default's ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
+  # the same ratio by the issue's own formula, the paper's: gains over No Fusion, not over each
+  # model's own ego-only output ((0.783 - 0.602) / (0.861 - 0.602), 0.602 = No Fusion's AP@0.7)
+  - {text: "the default's ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70}
+  - {text: "the default's ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70, metric: ap_70}
   - {text: "repair at p = 0.3: correlation with the clean feature >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
   - {text: "repair at p = 0.3: relative L1 <= 0.5 of the zero predictor's (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: repaired_over_zero, p: 0.3, at_most: 0.5}
   - {text: "repair at p = 0.7: correlation with the clean feature >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
