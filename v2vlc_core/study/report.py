@@ -499,7 +499,7 @@ def _header(res: StudyResults) -> list[str]:
     spec, recs = res.spec, list(res.records.values())
     done = {r["run_id"] for r in recs}
     pending = [r.run_id for r in spec.runs if r.run_id not in done]
-    time = study_time(spec, res.records)
+    spent = study_time(spec, res.records)
     machines = sorted({f"{r['machine']['cpus']} CPUs, {r['machine']['platform']}, torch {r['machine']['torch']}"
                        + (", CUDA" if r["machine"]["cuda"] else "") for r in recs})
     lines = [f"# Results on the digital twin: study {spec.name} (generated)", "",
@@ -510,13 +510,13 @@ def _header(res: StudyResults) -> list[str]:
              "interpolation, a global sort by score. Lossy and Ch-Lossy draw p ~ U[0,1] per CAV per frame (seeded).",
              "", *([f"{spec.description}.", ""] if spec.description else []),
              f"State: {len(done)} of {len(spec.runs)} runs finished"
-             + (f" ({time.adopted} adopted from {', '.join(f'study {s}' for s in spec.reuse)}: the same runs, "
-                "trained and evaluated there; their times are not counted)" if time.adopted else "")
-             + f"; training {time.train_wall_s / 60:.0f} min wall "
-             f"({time.train_paced_s / 60:.0f} min at each run's median epoch: the wall time also counts the study's "
-             f"pauses and a shared machine), evaluation {time.eval_s / 60:.0f} min in total"
-             + (f"; the {time.todo_estimated} runs to do with a finished run of the same cost per epoch need about "
-                f"{time.todo_s / 3600:.1f} h more" if time.todo_estimated else "")
+             + (f" ({spent.adopted} adopted from {', '.join(f'study {s}' for s in spec.reuse)}: the same runs, "
+                "trained and evaluated there; their times are not counted)" if spent.adopted else "")
+             + f"; training {spent.train_wall_s / 60:.0f} min wall "
+             f"({spent.train_paced_s / 60:.0f} min at each run's median epoch: the wall time also counts the study's "
+             f"pauses and a shared machine), evaluation {spent.eval_s / 60:.0f} min in total"
+             + (f"; the {spent.todo_estimated} runs to do with a finished run of the same cost per epoch need about "
+                f"{spent.todo_s / 3600:.1f} h more" if spent.todo_estimated else "")
              + f". Machines: {'; '.join(machines) or '–'}."]
     if pending:
         lines += ["", f"Not finished yet ({len(pending)}; `v2vlc study run {spec.name}` continues): "
