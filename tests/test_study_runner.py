@@ -307,3 +307,15 @@ def test_a_study_cannot_reuse_itself_or_a_missing_study(tmp_path):
         spec_from_dict({**_raw(tmp_path), "reuse": ["tiny"]})
     with pytest.raises(ConfigError, match="not found"):
         spec_from_dict({**_raw(tmp_path), "reuse": ["no_such_study"]})
+
+
+def test_the_shipped_specs_load_and_quick_reuses_v2s_very_pretraining():
+    from v2vlc_core.study.runner import spec_of_run
+    from v2vlc_core.study.spec import SPEC_DIR, load_spec
+
+    specs = {p.stem: load_spec(p.stem) for p in SPEC_DIR.glob("*.yaml")}
+    assert {"v2", "quick"} <= set(specs)
+    quick, v2 = specs["quick"], specs["v2"]
+    assert quick.reuse == ("v2",)
+    # the same identity, or `study run --quick` would train an 82-minute pretraining of its own
+    assert spec_of_run(quick, quick.pretrain_run(0)) == spec_of_run(v2, v2.pretrain_run(0))

@@ -74,6 +74,9 @@ runs:
   # Scheme II AttFuse on the frozen encoder fails the same way (seed 0: best validation AP@0.5
   # 0.072; 0.081 under Lossy on test against its own ego-only 0.390)
   - {config: cpu_attfuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
+  # Scheme II AveFuse (mean, then a 1x1 conv) on the frozen encoder fails too (seed 0: best
+  # validation AP@0.5 0.131; 0.168 under Lossy on test against its own ego-only 0.444)
+  - {config: cpu_avefuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   - {config: cpu_none, scheme: ideal, tag: step, init: none, epochs: 12}
   # a finer output grid for AP@0.7 (1.2 m cells instead of 2.4 m: the shrink header keeps stride 1)
   - {config: cpu_none, scheme: ideal, tag: fine, init: none, epochs: 12, set: {backbone.shrink_stride: 1}}
@@ -134,6 +137,7 @@ claims:
   - {text: "training the pretrained encoder too beats keeping it frozen (Scheme I F-Cooper)", a: cpu_fcooper__ideal__unfrozen, b: cpu_fcooper__ideal, cell: ideal}
   - {text: "Scheme II F-Cooper with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_fcooper__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II AttFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_attfuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
+  - {text: "Scheme II AveFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_avefuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "the cosine schedule beats the paper's step schedule for the pretraining (No Fusion)", a: cpu_none__ideal, b: cpu_none__ideal__step, cell: ideal}
   - {text: "a finer output grid (1.2 m cells) improves No Fusion's AP@0.7", a: cpu_none__ideal__fine, b: cpu_none__ideal, cell: ideal, metrics: [ap_70]}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
