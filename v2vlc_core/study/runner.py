@@ -268,7 +268,7 @@ def finish_run(spec: StudySpec, run: RunSpec, datasets: dict, encoded: EncodedFr
     evals, matched = evaluate_run(spec, run, folder / "best.pt", datasets, encoded, log=log)
     repair = repair_quality(spec, run, folder / "best.pt", datasets, encoded) if run.repair else None
     atomic_write_bytes(matched_path(spec.records, run.run_id), matched)
-    if any(spec.dependency(r) == run for r in spec.runs):
+    if spec.has_dependants(run):
         dest = checkpoint_copy_path(spec.records, run.run_id)
         dest.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(folder / "best.pt", dest)
@@ -300,7 +300,7 @@ def adopt_run(spec: StudySpec, run: RunSpec, log=print) -> bool:
 
     want = spec_of_run(spec, run)
     needed = {job_tag(*job) for job in eval_jobs(spec, run)}
-    kept = any(spec.dependency(r) == run for r in spec.runs)
+    kept = spec.has_dependants(run)
     for name in spec.reuse:
         other = load_spec(name)
         src = record_path(other.records, run.run_id)

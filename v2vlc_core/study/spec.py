@@ -120,6 +120,10 @@ class StudySpec:
             return self.pretrain_run(run.seed)
         return self.run_by_key(run.init, run.seed)
 
+    def has_dependants(self, run: RunSpec) -> bool:
+        """True when another run starts from ``run`` (its checkpoint is kept with the records)."""
+        return any(self.dependency(r) == run for r in self.runs)
+
     def split_command(self, split: str) -> list[str]:
         """The `v2vlc scenes generate` arguments that make one split of the study."""
         scenes, frames = self.splits[split]

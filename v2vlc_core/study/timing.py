@@ -76,17 +76,18 @@ def study_time(spec: StudySpec, records: dict[str, dict]) -> StudyTime:
     eval_by_kind: dict[tuple, list[float]] = {}
     t = StudyTime(done=len(done))
     for run, rec in done:
+        eval_s = float(rec.get("eval_seconds") or 0.0)
         if rec.get("adopted_from"):   # trained and evaluated by another study, not by this one
             t.adopted += 1
         else:
             t.train_wall_s += float(rec["train"].get("seconds") or 0.0)
             t.train_paced_s += paced_train_seconds(rec)
-            t.eval_s += float(rec.get("eval_seconds") or 0.0)
+            t.eval_s += eval_s
         secs = epoch_seconds(rec)
         if secs:
             pace.setdefault(_cost_key(run), median(secs))
-        eval_by_key.setdefault(run.key, float(rec.get("eval_seconds") or 0.0))
-        eval_by_kind.setdefault(_eval_key(run), []).append(float(rec.get("eval_seconds") or 0.0))
+        eval_by_key.setdefault(run.key, eval_s)
+        eval_by_kind.setdefault(_eval_key(run), []).append(eval_s)
     for run in spec.runs:
         if run.run_id in records:
             continue
