@@ -5,6 +5,7 @@ a finished run is never redone, a trained one is only evaluated, a changed spec 
 import json
 import os
 
+import numpy as np
 import pytest
 import torch
 
@@ -319,3 +320,21 @@ def test_the_shipped_specs_load_and_quick_reuses_v2s_very_pretraining():
     assert quick.reuse == ("v2",)
     # the same identity, or `study run --quick` would train an 82-minute pretraining of its own
     assert spec_of_run(quick, quick.pretrain_run(0)) == spec_of_run(v2, v2.pretrain_run(0))
+
+
+def test_the_report_caches_each_runs_resampled_ap_and_recomputes_a_damaged_entry(finished, tmp_path, monkeypatch):
+    from v2vlc_core.study import report
+    from v2vlc_core.study.report import write_study_report
+    tmp, _, _, _ = finished
+    spec = spec_from_dict({**_raw(tmp), "out": str(tmp_path / "runs")})   # a cache of this test's own
+    first = write_study_report(spec, tmp_path / "a" / "RESULTS.md").read_text()
+    cached = sorted((tmp_path / "runs" / "report_cache").glob("*.npy"))
+    assert cached and any(p.name.startswith("cpu_v2vam__ideal__s0__test__ideal__") for p in cached)
+    cached[0].write_bytes(b"not an array")   # damaged: recomputed, not trusted
+    calls = []
+    real = report.fast_ap
+    monkeypatch.setattr(report, "fast_ap", lambda *a: calls.append(1) or real(*a))
+    second = write_study_report(spec, tmp_path / "b" / "RESULTS.md").read_text()
+    assert second == first
+    assert len(calls) == spec.bootstrap   # only the damaged entry's resamples were recomputed
+    assert np.load(cached[0]).shape == (spec.bootstrap, 3)

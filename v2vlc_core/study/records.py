@@ -12,10 +12,12 @@ pair two runs frame by frame. About 15 kB per evaluation of 200 frames.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -113,9 +115,11 @@ class MatchedRecord:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         try:
-            with np.load(self.path, allow_pickle=False) as z:
+            data = self.path.read_bytes()
+            self.digest = hashlib.sha256(data).hexdigest()   # identifies the content (report cache)
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
                 self._arrays = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as err:
+        except (OSError, ValueError, zipfile.BadZipFile) as err:
             raise ResultsFormatError(f"{self.path}: not a readable matched-frames file ({err})") from err
 
     def tags(self) -> list[str]:

@@ -12,6 +12,8 @@ as "not supported".
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 from pathlib import Path
 
@@ -22,7 +24,7 @@ from ..errors import ResultsFormatError
 from ..eval.bootstrap import fast_ap, resample_indices
 from ..viz import method_colour, pyplot
 from .paper import NAMES, PAPER
-from .records import MatchedRecord, matched_path, read_records
+from .records import MatchedRecord, atomic_write_bytes, matched_path, read_records
 from .spec import METRICS, TEST_SPLITS, StudySpec, packet_channel
 from .timing import study_time
 
@@ -60,6 +62,7 @@ class StudyResults:
         self.records = read_records(spec.records)
         self._matched: dict[str, MatchedRecord] = {}
         self._resamples: dict[str, list] = {}
+        self._resample_ids: dict[str, str] = {}
         self._curves: dict[tuple, np.ndarray] = {}
 
     def runs(self, key: str) -> list[dict]:
@@ -77,8 +80,34 @@ class StudyResults:
 
     def _indices(self, split: str, rec: dict) -> list:
         if split not in self._resamples:
-            self._resamples[split] = resample_indices(self._matched_of(rec).groups(split), self.spec.bootstrap, 0)
+            groups = self._matched_of(rec).groups(split)
+            self._resamples[split] = resample_indices(groups, self.spec.bootstrap, 0)
+            self._resample_ids[split] = hashlib.sha256(b"".join(
+                [str(self.spec.bootstrap).encode()] + [g.astype(np.int64).tobytes() + b"|" for g in groups])).hexdigest()
         return self._resamples[split]
+
+    def _run_curve(self, rec: dict, tag: str, split: str) -> np.ndarray:
+        """(bootstrap, 3) AP per resample of one run's evaluation. Cached under the study's run folder,
+        keyed by the matched file's bytes and the resamples: a report after one new record recomputes
+        only that record's curves (each is 1,000 AP computations)."""
+        idx = self._indices(split, rec)
+        m = self._matched_of(rec)
+        digest = hashlib.sha256(f"{m.digest}|{tag}|{self._resample_ids[split]}".encode()).hexdigest()[:20]
+        path = Path(self.spec.out) / "report_cache" / f"{rec['run_id']}__{tag}__{digest}.npy"
+        try:
+            curve = np.load(path, allow_pickle=False)
+            if curve.shape == (len(idx), 3) and np.isfinite(curve).all():
+                return curve
+        except (OSError, ValueError):
+            pass   # absent or unreadable: recompute
+        curve = np.stack([fast_ap(m.matched(tag), i) for i in idx])
+        try:
+            buf = io.BytesIO()
+            np.save(buf, curve, allow_pickle=False)
+            atomic_write_bytes(path, buf.getvalue())
+        except OSError:
+            pass   # a read-only run folder only costs the recomputation
+        return curve
 
     def resampled(self, key: str, cell: str, split: str) -> np.ndarray | None:
         """(bootstrap, 3) seed-mean AP per resample of a row's cell (None when no run has it)."""
@@ -93,8 +122,8 @@ class StudyResults:
         for r in runs[1:]:
             if self._matched_of(r).keys(split) != keys:
                 raise ResultsFormatError(f"{r['run_id']}: evaluated on other {split} frames than {runs[0]['run_id']}")
-        idx = self._indices(split, runs[0])
-        per_seed = [np.stack([fast_ap(self._matched_of(r).matched(tag), i) for i in idx]) for r in runs]
+        self._indices(split, runs[0])
+        per_seed = [self._run_curve(r, tag, split) for r in runs]
         self._curves[memo] = np.mean(per_seed, axis=0)
         return self._curves[memo]
 
