@@ -113,6 +113,8 @@ claims:
   - {text: "V2VAM beats AveFuse", a: cpu_v2vam__lossy, b: cpu_avefuse__lossy, cell: lossy__U}
   - {text: "V2VAM beats V2VAM w/o Intra", a: cpu_v2vam__lossy, b: cpu_v2vam_wo_intra__lossy, cell: lossy__U}
   - {text: "V2VAM beats V2VAM w/o Inter", a: cpu_v2vam__lossy, b: cpu_v2vam_wo_inter__lossy, cell: lossy__U}
+  # the paper's Table IV also ranks the two ablations (w/o Intra 0.613 / 0.490, w/o Inter 0.641 / 0.494)
+  - {text: "V2VAM w/o Inter beats V2VAM w/o Intra", a: cpu_v2vam_wo_inter__lossy, b: cpu_v2vam_wo_intra__lossy, cell: lossy__U}
   - {text: "LCRN helps AveFuse (AveFuse+LCRN beats AveFuse)", a: cpu_avefuse_lcrn__lossy, b: cpu_avefuse__lossy, cell: lossy__U}
   - {text: "LCRN helps V2VAM (V2VAM+LCRN beats V2VAM)", a: cpu_v2vam_lcrn__lossy, b: cpu_v2vam__lossy, cell: lossy__U}
   - {text: "V2VAM+LCRN beats AveFuse+LCRN", a: cpu_v2vam_lcrn__lossy, b: cpu_avefuse_lcrn__lossy, cell: lossy__U}
