@@ -76,3 +76,16 @@ def test_bad_dumps_are_named(tmp_path, text, match):
     p.write_text(text)
     with pytest.raises(ResultsFormatError, match=match):
         read_detections(p)
+
+
+def test_every_method_of_the_study_has_a_colour_of_its_own():
+    from matplotlib.colors import to_rgb
+
+    from v2vlc_core.study.report import TABLES
+    from v2vlc_core.viz import METHOD_COLOURS, method_colour
+
+    methods = {m for _, _, rows, _ in TABLES.values() for m in rows} | {"cpu_v2vam_elcrn_ego"}
+    assert methods <= set(METHOD_COLOURS)   # none falls back to the hashed spare palette
+    rgb = {m: to_rgb(method_colour(m)) for m in methods}
+    assert len(set(rgb.values())) == len(methods), "two methods share a colour"
+    assert method_colour("cpu_v2vam_elcrn__lossy") == METHOD_COLOURS["cpu_v2vam_elcrn"]

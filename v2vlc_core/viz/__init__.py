@@ -25,10 +25,11 @@ def pyplot():
 
 # One colour per method in every figure (AP curves, cooperation gains), whatever else is plotted.
 METHOD_COLOURS = {
-    "cpu_none": "black", "cpu_fcooper": "tab:orange", "cpu_v2vnet": "tab:green", "cpu_attfuse": "tab:red",
+    "cpu_none": "black", "cpu_fcooper": "tab:orange", "cpu_v2vnet": "tab:green", "cpu_attfuse": "teal",
+    "cpu_cobevt": "goldenrod", "cpu_v2xvit": "navy",
     "cpu_v2vam": "tab:blue", "cpu_avefuse": "tab:brown", "cpu_v2vam_wo_intra": "tab:pink",
     "cpu_v2vam_wo_inter": "tab:olive", "cpu_avefuse_lcrn": "tab:cyan", "cpu_v2vam_lcrn": "tab:purple",
-    "cpu_v2vam_elcrn": "#d62728", "cpu_v2vam_elcrn_ego": "0.45", "cpu_v2vam_elcrn_nounc": "#e6ab02",
+    "cpu_v2vam_elcrn": "tab:red", "cpu_v2vam_elcrn_ego": "0.45", "cpu_v2vam_elcrn_nounc": "salmon",
 }
 _SPARE = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d")
 
