@@ -104,6 +104,8 @@ claims:
   - {text: "Scheme II V2VNet is above No Fusion under Lossy at AP@0.5", a: cpu_v2vnet__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II CoBEVT is above No Fusion under Lossy at AP@0.5", a: cpu_cobevt__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II V2X-ViT is above No Fusion under Lossy at AP@0.5", a: cpu_v2xvit__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
+  - {text: "Scheme II V2VAM beats Scheme I V2VAM under Lossy", a: cpu_v2vam__lossy, b: cpu_v2vam__ideal, cell: lossy__U}
+  - {text: "Scheme II V2VAM is above No Fusion under Lossy (Table IV: 0.709 against 0.679)", a: cpu_v2vam__lossy, b: cpu_none__ideal, cell: lossy__U}
   - {text: "Scheme II V2VAM+LCRN beats Scheme II F-Cooper under Lossy", a: cpu_v2vam_lcrn__lossy, b: cpu_fcooper__lossy, cell: lossy__U}
   - {text: "Scheme II V2VAM+LCRN beats Scheme II AttFuse under Lossy", a: cpu_v2vam_lcrn__lossy, b: cpu_attfuse__lossy, cell: lossy__U}
   - {text: "Scheme II V2VAM+LCRN beats Scheme II V2VNet under Lossy", a: cpu_v2vam_lcrn__lossy, b: cpu_v2vnet__lossy, cell: lossy__U}
