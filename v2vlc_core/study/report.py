@@ -392,11 +392,13 @@ def plot_sweep(res: StudyResults, out_png: Path) -> bool:
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for ax, metric in zip(axes, METRICS):
+        top = 0.0
         for key, ps in series.items():
             config, scheme = key.split("__")[:2]
             cells = [res.cell(key, f"lossy__{p}", "test", metric) for p in ps]
+            top = max([top] + [c["hi"] for c in cells])
             ax.plot(ps, [c["mean"] for c in cells], marker="o", ms=3, color=method_colour(config),
-                    ls=":" if scheme == "ideal" else "-",
+                    ls=":" if scheme == "ideal" else "-", lw=2.4 if key == DEFAULT_ROW else 1.4,
                     label=f"{NAMES.get(config, config)} ({'Scheme I' if scheme == 'ideal' else 'Scheme II'})")
             ax.fill_between(ps, [c["lo"] for c in cells], [c["hi"] for c in cells], color=method_colour(config),
                             alpha=0.12, lw=0)
@@ -409,7 +411,7 @@ def plot_sweep(res: StudyResults, out_png: Path) -> bool:
                 ax.axhspan(c["lo"], c["hi"], color="grey", alpha=0.08, lw=0)
         ax.set_xlabel("fixed loss probability p (Lossy)")
         ax.set_ylabel(METRIC_NAME[metric])
-        ax.set_ylim(0, 1)
+        ax.set_ylim(0, min(1.0, np.ceil((top + 0.05) * 10) / 10))   # the top curves are where the differences are
         ax.grid(alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
