@@ -51,4 +51,3 @@ def test_the_runs_to_do_are_estimated_from_runs_of_the_same_cost(tmp_path):
     assert t.todo_unknown == ["cpu_fcooper__ideal__unfrozen__s0"]
     text = "\n".join(t.lines())
     assert "finished 2 runs" in text and "no estimate yet for 1" in text
-

@@ -61,8 +61,7 @@ class StudyResults:
         self.spec = spec
         self.records = read_records(spec.records)
         self._matched: dict[str, MatchedRecord] = {}
-        self._resamples: dict[str, list] = {}
-        self._resample_ids: dict[str, str] = {}
+        self._resamples: dict[str, tuple[list, str]] = {}   # split -> (frame indices per resample, their digest)
         self._curves: dict[tuple, np.ndarray] = {}
 
     def runs(self, key: str) -> list[dict]:
@@ -78,21 +77,22 @@ class StudyResults:
             self._matched[rid] = MatchedRecord(path)
         return self._matched[rid]
 
-    def _indices(self, split: str, rec: dict) -> list:
+    def _indices(self, split: str, rec: dict) -> tuple[list, str]:
+        """The split's bootstrap resamples (drawn once, from the first run asked) and their digest."""
         if split not in self._resamples:
             groups = self._matched_of(rec).groups(split)
-            self._resamples[split] = resample_indices(groups, self.spec.bootstrap, 0)
-            self._resample_ids[split] = hashlib.sha256(b"".join(
+            digest = hashlib.sha256(b"".join(
                 [str(self.spec.bootstrap).encode()] + [g.astype(np.int64).tobytes() + b"|" for g in groups])).hexdigest()
+            self._resamples[split] = (resample_indices(groups, self.spec.bootstrap, 0), digest)
         return self._resamples[split]
 
     def _run_curve(self, rec: dict, tag: str, split: str) -> np.ndarray:
         """(bootstrap, 3) AP per resample of one run's evaluation. Cached under the study's run folder,
         keyed by the matched file's bytes and the resamples: a report after one new record recomputes
         only that record's curves (each is 1,000 AP computations)."""
-        idx = self._indices(split, rec)
+        idx, resample_digest = self._indices(split, rec)
         m = self._matched_of(rec)
-        digest = hashlib.sha256(f"{m.digest}|{tag}|{self._resample_ids[split]}".encode()).hexdigest()[:20]
+        digest = hashlib.sha256(f"{m.digest}|{tag}|{resample_digest}".encode()).hexdigest()[:20]
         path = Path(self.spec.out) / "report_cache" / f"{rec['run_id']}__{tag}__{digest}.npy"
         try:
             curve = np.load(path, allow_pickle=False)
@@ -122,8 +122,7 @@ class StudyResults:
         for r in runs[1:]:
             if self._matched_of(r).keys(split) != keys:
                 raise ResultsFormatError(f"{r['run_id']}: evaluated on other {split} frames than {runs[0]['run_id']}")
-        self._indices(split, runs[0])
-        per_seed = [self._run_curve(r, tag, split) for r in runs]
+        per_seed = [self._run_curve(r, tag, split) for r in runs]   # runs[0] first: it draws the resamples
         self._curves[memo] = np.mean(per_seed, axis=0)
         return self._curves[memo]
 
