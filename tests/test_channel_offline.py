@@ -165,6 +165,40 @@ def test_packet_loss_offline_with_the_sparse_codec_loses_whole_blocks():
     assert feature_head_bytes({"codec": "sparse+int8", "nnz": "A" * 200}) > FEATURE_HEADER_BYTES + 200
 
 
+def test_mixed_training_step_sends_each_cav_through_lossy_or_the_packet_channel():
+    """Scheme II on the mixed channel: each CAV row is exactly the packet channel's output or the
+    Lossy one's (both seeded as when run alone), about train_packet_share of them packet; the
+    receiver is told the erasures of packet rows only; egos untouched; the same seed repeats."""
+    from v2vlc_core.config import config_from_dict
+    from v2vlc_core.errors import ConfigError
+
+    raw = tiny_config().to_dict()
+    raw["channel"].update(train_mode="mixed", train_per_max=0.5, mtu=300, train_packet_share=0.5)
+    cfg = config_from_dict(raw, where="test")
+    feats = torch.rand((40, 4, 8, 8), generator=torch.Generator().manual_seed(1)) + 0.5
+    rl = torch.tensor([4] * 10)
+    egos = [0, 4, 8, 12, 16, 20, 24, 28, 32, 36]
+    outs = [channel_step(cfg, "mixed", generator=torch.Generator().manual_seed(7))(feats, rl) for _ in range(2)]
+    for key in ("received", "p_used", "lost_mask", "erased"):
+        assert torch.equal(outs[0][key], outs[1][key]), key
+    out = outs[0]
+    assert torch.equal(out["received"][egos], feats[egos]) and not out["lost_mask"][egos].any()
+    packet_rows = [i for i in range(40) if i not in egos and out["erased"][i].any()]
+    lossy_rows = [i for i in range(40) if i not in egos and not out["erased"][i].any()
+                  and out["lost_mask"][i].any()]
+    assert 6 <= len(packet_rows) <= 24 and 6 <= len(lossy_rows) <= 24
+    for i in packet_rows:   # a lost fragment zeroes its elements and the receiver knows which
+        assert torch.equal(out["erased"][i], out["lost_mask"][i]) and not out["received"][i][out["erased"][i]].any()
+    for i in lossy_rows:    # Lossy noise replaces elements by values in the feature's own range
+        assert out["received"][i][out["lost_mask"][i]].min() >= feats[i].min() - 1e-6
+        assert out["received"][i][out["lost_mask"][i]].ne(0).all()
+    for bad in (0.0, 1.0):
+        r = cfg.to_dict()
+        r["channel"]["train_packet_share"] = bad
+        with pytest.raises(ConfigError):
+            config_from_dict(r, where="test")
+
+
 def test_packet_training_step_draws_per_cav_and_repeats_with_the_seed():
     """Scheme II on the packet channel: per ~ U[0, train_per_max] per CAV from the step's generator
     (the same seed, the same losses), egos untouched; the config checks its keys."""

@@ -21,6 +21,7 @@ from .channel.spec import (
     FEATURE_MODES,
     HEADER_SIZE,
     LOSSY,
+    MIXED,
     MTU_MAX,
     PACKET,
     ChannelConfigError,
@@ -233,7 +234,7 @@ class LossConfig:
 class ChannelConfig:
     """The lossy channel used in Scheme II training (and by default in lossy evaluation)."""
 
-    train_mode: str = LOSSY  # the channel Scheme II trains with: spec.FEATURE_MODES or "packet"
+    train_mode: str = LOSSY  # the channel Scheme II trains with: spec.FEATURE_MODES, "packet" or "mixed"
     value_range: typing.Any = "auto"  # "auto" (each transmitted feature's own min/max) or [lo, hi]
     # Scheme II curriculum: the share of training CAV features that arrive intact (p = 0); the
     # rest draw p ~ U[0,1] (0: the paper's U[0,1]). Evaluation never uses it.
@@ -242,14 +243,18 @@ class ChannelConfig:
     # CAV feature, fragments of `mtu` bytes
     train_per_max: float = 0.6
     mtu: int = DEFAULT_MTU
+    # train_mode "mixed": the share of CAV features that take the packet channel (as above); the
+    # rest take Lossy with p ~ U[0,1]
+    train_packet_share: float = 0.5
     # `v2vlc train --channel`: the training channel in the --channel syntax (e.g. "lossy:p=0.3",
     # "packet:per=0.1,mtu=1200"; channel.spec.parse_train_channel); "" = the scheme's channel
     train_channel: str = ""
 
     def validate(self, where):
-        modes = (*FEATURE_MODES, PACKET)
+        modes = (*FEATURE_MODES, PACKET, MIXED)
         _check(self.train_mode in modes, where, "train_mode", f"must be one of {modes}")
         _check(0.0 < self.train_per_max <= 1.0, where, "train_per_max", "must be in (0, 1]")
+        _check(0.0 < self.train_packet_share < 1.0, where, "train_packet_share", "must be in (0, 1)")
         _check(HEADER_SIZE < self.mtu <= MTU_MAX, where, "mtu", f"must be in ({HEADER_SIZE}, {MTU_MAX}]")
         _check(0.0 <= self.train_ideal_share < 1.0, where, "train_ideal_share", "must be in [0, 1)")
         if self.train_channel:

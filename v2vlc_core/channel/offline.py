@@ -16,7 +16,7 @@ import torch
 
 from ..config import ExperimentConfig
 from .corruption import corrupt_shared, ego_indices
-from .spec import PACKET, ChannelSpec
+from .spec import LOSSY, MIXED, PACKET, ChannelSpec
 
 
 def _cav_rows(features: torch.Tensor, record_len: torch.Tensor):
@@ -104,7 +104,10 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
 
     Args:
         cfg: the experiment config (its ``channel.value_range``: ``"auto"`` or ``[lo, hi]``).
-        mode: ``"ideal"``, ``"lossy"`` or ``"ch_lossy"`` (checked by ``corrupt_shared`` on each call).
+        mode: ``"ideal"``, ``"lossy"`` or ``"ch_lossy"`` (checked by ``corrupt_shared`` on each call),
+            ``"packet"``, or ``"mixed"`` (training): each CAV feature takes the packet channel
+            (as below, ``packet`` None) with probability ``channel.train_packet_share``, else
+            Lossy with ``p``; the two are drawn for every row and one kept per row.
         p: loss probability; None draws p ~ U[0, 1] per CAV on every call (training).
         generator: the channel's torch.Generator (required unless ideal); each call draws from it
             in the order of the calls, so a seeded run repeats.
@@ -124,20 +127,35 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
     value_range = vr if vr == "auto" else tuple(vr)
 
     def step(clean: torch.Tensor, record_len: torch.Tensor) -> dict:
+        if mode == MIXED:
+            by_packet = torch.rand(clean.shape[0], generator=generator) < cfg.channel.train_packet_share
+            lossy, packet_out = lossy_step(clean, record_len), packet_step(clean, record_len)
+            rows = by_packet.view(-1, *([1] * (clean.dim() - 1))).to(clean.device)
+            # the receiver knows the packet rows' erasures; of a Lossy row it knows nothing
+            return {"received": torch.where(rows, packet_out["received"], lossy["received"]),
+                    "p_used": torch.where(by_packet.to(clean.device), packet_out["p_used"], lossy["p_used"]),
+                    "lost_mask": torch.where(rows, packet_out["lost_mask"], lossy["lost_mask"]),
+                    "erased": packet_out["erased"] & rows}
         if mode == PACKET:
-            seed = int(torch.randint(0, 2**62, (1,), generator=generator))
-            pers, spec = None, packet
-            if packet is None:   # training: per ~ U[0, train_per_max] per CAV, a share of them intact
-                spec = ChannelSpec(mode=PACKET, mtu=cfg.channel.mtu)
-                pers = torch.rand(clean.shape[0], generator=generator) * cfg.channel.train_per_max
-                if ideal_share > 0:
-                    pers = pers.masked_fill(torch.rand(clean.shape[0], generator=generator) < ideal_share, 0.0)
-            received, share, lost = packet_loss(clean, record_len, spec, np.random.default_rng(seed), codec,
-                                                None if pers is None else pers.tolist(), layout)
-            # the receiver knows which bytes never arrived (missing_ranges): its erasures
-            return {"received": received, "p_used": share, "lost_mask": lost, "erased": lost}
+            return packet_step(clean, record_len)
+        return lossy_step(clean, record_len, mode)
+
+    def packet_step(clean: torch.Tensor, record_len: torch.Tensor) -> dict:
+        seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+        pers, spec = None, packet
+        if packet is None:   # training: per ~ U[0, train_per_max] per CAV, a share of them intact
+            spec = ChannelSpec(mode=PACKET, mtu=cfg.channel.mtu)
+            pers = torch.rand(clean.shape[0], generator=generator) * cfg.channel.train_per_max
+            if ideal_share > 0:
+                pers = pers.masked_fill(torch.rand(clean.shape[0], generator=generator) < ideal_share, 0.0)
+        received, share, lost = packet_loss(clean, record_len, spec, np.random.default_rng(seed), codec,
+                                            None if pers is None else pers.tolist(), layout)
+        # the receiver knows which bytes never arrived (missing_ranges): its erasures
+        return {"received": received, "p_used": share, "lost_mask": lost, "erased": lost}
+
+    def lossy_step(clean: torch.Tensor, record_len: torch.Tensor, feature_mode: str = LOSSY) -> dict:
         sent = codec_round_trip(clean, record_len, codec)
-        received, p_used, lost = corrupt_shared(sent, record_len, mode, p=p, value_range=value_range,
+        received, p_used, lost = corrupt_shared(sent, record_len, feature_mode, p=p, value_range=value_range,
                                                 generator=generator, ideal_share=ideal_share)
         return {"received": received, "p_used": p_used, "lost_mask": lost}
 

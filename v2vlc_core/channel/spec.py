@@ -35,6 +35,9 @@ IDEAL, LOSSY, CH_LOSSY, PACKET = "ideal", "lossy", "ch_lossy", "packet"
 FEATURE_MODES = (LOSSY, CH_LOSSY)        # the paper's corruptions of the feature tensor
 MODEL_MODES = (IDEAL, *FEATURE_MODES)    # what the offline model applies (train, eval)
 LINK_MODES = (*MODEL_MODES, PACKET)      # what the V2V link applies
+# training only: each CAV feature through Lossy or through the packet channel, drawn per feature
+# (a model fine-tuned on packet loss alone forgets Lossy: README, study v2)
+MIXED = "mixed"
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 PARTIAL_OPTIONS = ("deliver", "drop")    # a packet-channel message with lost fragments
 AUTO = "auto"

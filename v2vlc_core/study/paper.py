@@ -8,7 +8,8 @@ NAMES = {"cpu_none": "No Fusion", "cpu_fcooper": "F-Cooper", "cpu_v2vnet": "V2VN
          "cpu_v2vam_elcrn_ego": "ours, trained ego-only (capacity-matched)",
          "cpu_v2vam_elcrn_nounc": "ours w/o uncertainty",
          "cpu_v2vam_lcrn_packet": "V2VAM+LCRN, packet fine-tune", "cpu_v2vam_elcrn_packet": "ours, packet fine-tune",
-         "cpu_v2vam_elcrn_known": "ours, known erasures (packet fine-tune)"}
+         "cpu_v2vam_elcrn_known": "ours, known erasures (packet fine-tune)",
+         "cpu_v2vam_elcrn_known_mixed": "ours, known erasures (Lossy + packet fine-tune)"}
 
 # Published AP@0.5 / AP@0.7: (CARLA towns, Culver City) per (table, method, channel).
 PAPER = {

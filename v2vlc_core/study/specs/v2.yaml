@@ -62,6 +62,8 @@ runs:
   - {config: cpu_v2vam_lcrn_packet, scheme: lossy, init: cpu_v2vam_lcrn__lossy, epochs: 4, packet: true, set: {train.warmup_epochs: 0}}
   - {config: cpu_v2vam_elcrn_packet, scheme: lossy, init: cpu_v2vam_elcrn__lossy, epochs: 4, packet: true, set: {train.warmup_epochs: 0}}
   - {config: cpu_v2vam_elcrn_known, scheme: lossy, init: cpu_v2vam_elcrn__lossy, epochs: 4, packet: true, set: {train.warmup_epochs: 0}}
+  # ... and on both channels mixed (the packet-only fine-tunes forget Lossy)
+  - {config: cpu_v2vam_elcrn_known_mixed, scheme: lossy, init: cpu_v2vam_elcrn__lossy, epochs: 4, packet: true, set: {train.warmup_epochs: 0}}
   # the recipe's choices, measured (seed 0)
   - {config: cpu_v2vam, scheme: ideal, tag: e2e, init: none, epochs: 12}
   - {config: cpu_v2vam, scheme: ideal, tag: unfrozen, freeze_encoder: false}
@@ -136,6 +138,11 @@ claims:
   - {text: "fine-tuning on packet loss helps ours at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_packet__lossy, b: cpu_v2vam_elcrn__lossy, cell: packet_bernoulli__0.2}
   - {text: "the erasure-aware repair (known erasures) beats its blind control at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_known__lossy, b: cpu_v2vam_elcrn_packet__lossy, cell: packet_bernoulli__0.2}
   - {text: "the erasure-aware repair beats its blind control at 40 % bursty fragment loss", a: cpu_v2vam_elcrn_known__lossy, b: cpu_v2vam_elcrn_packet__lossy, cell: packet_bursty__0.4}
+  # a tie with the Lossy-trained default under Lossy and with the packet-only fine-tune on packet
+  # loss is what the mixed fine-tune is for
+  - {text: "fine-tuned on both channels mixed, ours beats the packet-only fine-tune under Lossy", a: cpu_v2vam_elcrn_known_mixed__lossy, b: cpu_v2vam_elcrn_known__lossy, cell: lossy__U}
+  - {text: "fine-tuned on both channels mixed, ours beats the Lossy-trained default under Lossy", a: cpu_v2vam_elcrn_known_mixed__lossy, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
+  - {text: "fine-tuned on both channels mixed, ours beats the packet-only fine-tune at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_known_mixed__lossy, b: cpu_v2vam_elcrn_known__lossy, cell: packet_bernoulli__0.2}
   # the recipe's choices
   - {text: "the frozen shared encoder (the recipe) beats the paper's end-to-end training for Scheme I V2VAM", a: cpu_v2vam__ideal, b: cpu_v2vam__ideal__e2e, cell: ideal}
   - {text: "training the pretrained encoder too beats keeping it frozen (Scheme I V2VAM)", a: cpu_v2vam__ideal__unfrozen, b: cpu_v2vam__ideal, cell: ideal}
