@@ -338,3 +338,33 @@ def test_the_report_caches_each_runs_resampled_ap_and_recomputes_a_damaged_entry
     assert second == first
     assert len(calls) == spec.bootstrap   # only the damaged entry's resamples were recomputed
     assert np.load(cached[0]).shape == (spec.bootstrap, 3)
+
+
+def test_a_run_that_did_not_train_is_marked_in_its_tables_and_claims(finished, tmp_path):
+    """A run whose best validation AP@0.5 stays below half of its seed's pretraining's is listed
+    as one that did not train, marked in the tables and in every claim it enters; the others not."""
+    import shutil
+
+    from v2vlc_core.study.report import write_study_report
+    tmp, _, _, _ = finished
+    records = tmp_path / "records"
+    shutil.copytree(tmp / "records", records)
+    for run_id, best in (("cpu_none__ideal__s0", 0.6), ("cpu_v2vam__ideal__s0", 0.1),
+                         ("cpu_v2vam_elcrn__lossy__s0", 0.31)):
+        path = record_path(records, run_id)
+        rec = json.loads(path.read_text())
+        rec["train"]["best_val_ap_50"] = best
+        path.write_text(json.dumps(rec))
+    claims = [{"text": "ours beats Scheme I V2VAM", "a": "cpu_v2vam_elcrn__lossy", "b": "cpu_v2vam__ideal",
+               "cell": "ideal"},
+              {"text": "ours gains from the CAVs", "a": "cpu_v2vam_elcrn__lossy", "cell": "lossy__U", "b_cell": "ego_only"}]
+    spec = spec_from_dict({**_raw(tmp), "records": str(records), "out": str(tmp_path / "runs"), "claims": claims})
+    text = write_study_report(spec, tmp_path / "docs" / "RESULTS.md").read_text()
+    section = text.split("## Runs that did not train")[1].split("\n## ")[0]
+    assert "| `cpu_v2vam__ideal__s0` | 0.100 | 0.600 |" in section
+    assert "cpu_v2vam_elcrn__lossy__s0" not in section and "cpu_none" not in section.split("|---|")[1]
+    assert "| V2VAM (did not train) | ideal |" in text and "| V2VAM+ELCRN (ours, default) | ideal |" in text
+    (beats,) = [line for line in text.splitlines() if "ours beats Scheme I V2VAM" in line]
+    assert "compares with a run that did not train (`cpu_v2vam__ideal`)" in beats
+    (gains,) = [line for line in text.splitlines() if "ours gains from the CAVs" in line]
+    assert "did not train" not in gains

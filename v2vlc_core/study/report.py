@@ -44,6 +44,11 @@ TABLES = {
            ["cpu_none", "cpu_avefuse", "cpu_v2vam_wo_intra", "cpu_v2vam_wo_inter", "cpu_v2vam", "cpu_avefuse_lcrn",
             "cpu_v2vam_lcrn", "cpu_v2vam_elcrn", "cpu_v2vam_elcrn_nounc"], ("lossy__U",)),
 }
+# A run "did not train" when its best validation AP@0.5 stays below this share of its seed's
+# pretraining (No Fusion, the encoder + head every fusion run starts from): a fusion model can
+# always fall back on the ego's feature, so a run below that has failed, and is marked as a
+# failure wherever it appears, not read as a result (issue 16)
+DID_NOT_TRAIN_SHARE = 0.5
 METRIC_NAME = {"ap_50": "AP@0.5", "ap_70": "AP@0.7"}
 CHANNEL_NAME = {"ideal": "ideal", "lossy__U": "lossy", "ch_lossy__U": "ch_lossy", "ego_only": "ego only"}
 DEFAULT_ROW = "cpu_v2vam_elcrn__lossy"
@@ -126,6 +131,25 @@ class StudyResults:
         self._curves[memo] = np.mean(per_seed, axis=0)
         return self._curves[memo]
 
+    def untrained(self) -> dict[str, tuple[float, float]]:
+        """run_id -> (its best validation AP@0.5, its seed's pretraining's) for every finished run
+        below :data:`DID_NOT_TRAIN_SHARE` of the pretraining (runs without one are not judged)."""
+        out = {}
+        for run in self.spec.runs:
+            rec = self.records.get(run.run_id)
+            if rec is None or run.pretrain:
+                continue
+            pre = self.records.get(self.spec.pretrain_run(run.seed).run_id)
+            best, ref = rec["train"].get("best_val_ap_50"), pre and pre["train"].get("best_val_ap_50")
+            if best is not None and ref and best < DID_NOT_TRAIN_SHARE * ref:
+                out[run.run_id] = (best, ref)
+        return out
+
+    def untrained_rows(self, *keys: str) -> list[str]:
+        """Those of ``keys`` with a run that did not train."""
+        failed = {self.records[i]["key"] for i in self.untrained()}
+        return [k for k in dict.fromkeys(keys) if k in failed]
+
     def cell(self, key: str, cell: str, split: str, metric: str) -> dict | None:
         """{mean, sd, n, lo, hi} of a row's cell over its seeds (None when not done yet)."""
         tag = f"{split}__{cell}"
@@ -191,7 +215,8 @@ def table_lines(res: StudyResults, table: str) -> list[str]:
             paper = _paper(table, config, cell)
             texts = [_cell_text(res.cell(key, cell, split, m), paper[2 * s + k] if paper else None)
                      for s, split in enumerate(TEST_SPLITS) for k, m in enumerate(METRICS)]
-            lines.append(f"| {NAMES.get(config, config)} | {CHANNEL_NAME[cell]} | {_seeds_text(res, key)} | "
+            mark = " (did not train)" if res.untrained_rows(key) else ""
+            lines.append(f"| {NAMES.get(config, config)}{mark} | {CHANNEL_NAME[cell]} | {_seeds_text(res, key)} | "
                          + " | ".join(texts) + " |")
     return lines + [""]
 
@@ -291,7 +316,25 @@ def claims_lines(res: StudyResults) -> list[str]:
     for c in res.spec.claims:
         diffs = {(s, m): res.difference(c.a, c.cell, c.b, c.b_cell, s, m) for s in c.splits for m in c.metrics}
         nums = "; ".join(f"{SPLIT_NAME[s]} {METRIC_NAME[m]} {_diff_text(d)}" for (s, m), d in diffs.items())
-        lines.append(f"- **{claim_verdict(list(diffs.values()), c.expect)}**: {c.text} ({nums})")
+        failed = res.untrained_rows(c.a, c.b)
+        note = (f"; it compares with a run that did not train ({', '.join(f'`{k}`' for k in failed)})"
+                if failed else "")
+        lines.append(f"- **{claim_verdict(list(diffs.values()), c.expect)}**: {c.text} ({nums}{note})")
+    return lines + [""]
+
+
+def untrained_lines(res: StudyResults) -> list[str]:
+    """The runs that did not train (:data:`DID_NOT_TRAIN_SHARE`), with their validation APs."""
+    failed = res.untrained()
+    if not failed:
+        return []
+    lines = ["## Runs that did not train", "",
+             f"Generated: a run whose best validation AP@0.5 stays below {DID_NOT_TRAIN_SHARE:.0%} of its seed's "
+             "pretraining (No Fusion: the encoder + head it starts from, which it could fall back on) failed to "
+             "train. It is marked \"(did not train)\" in the tables and in every claim it enters: a failure to "
+             "explain or fix, not a result.", "",
+             "| run | best validation AP@0.5 | its pretraining's |", "|---|---|---|"]
+    lines += [f"| `{run_id}` | {best:.3f} | {ref:.3f} |" for run_id, (best, ref) in failed.items()]
     return lines + [""]
 
 
@@ -625,7 +668,8 @@ def write_study_report(spec: StudySpec, out_md: str | Path, cooperation: str | N
     lines += cooperation_lines(res)
     packet_png = out_md.parent / "figures" / f"packet_loss_{spec.name}.png"
     lines += study_packet_lines(res, f"figures/{packet_png.name}" if plot_packet(res, packet_png) else None)
-    lines += repair_lines(res) + choices_lines(res) + claims_lines(res) + targets_lines(res) + _commands(res)
+    lines += (repair_lines(res) + choices_lines(res) + untrained_lines(res) + claims_lines(res) + targets_lines(res)
+              + _commands(res))
     if cooperation:
         from .report_v1 import _cooperation_section
 
