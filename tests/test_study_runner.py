@@ -331,6 +331,8 @@ def test_the_report_caches_each_runs_resampled_ap_and_recomputes_a_damaged_entry
     cached = sorted((tmp_path / "runs" / "report_cache").glob("*.npy"))
     assert cached and any(p.name.startswith("cpu_v2vam__ideal__s0__test__ideal__") for p in cached)
     cached[0].write_bytes(b"not an array")   # damaged: recomputed, not trusted
+    stale = cached[0].with_name(cached[0].name[:-len("0" * 20 + ".npy")] + "f" * 20 + ".npy")
+    stale.write_bytes(cached[1].read_bytes())   # the same evaluation under an old digest: pruned
     calls = []
     real = report.fast_ap
     monkeypatch.setattr(report, "fast_ap", lambda *a: calls.append(1) or real(*a))
@@ -338,6 +340,7 @@ def test_the_report_caches_each_runs_resampled_ap_and_recomputes_a_damaged_entry
     assert second == first
     assert len(calls) == spec.bootstrap   # only the damaged entry's resamples were recomputed
     assert np.load(cached[0]).shape == (spec.bootstrap, 3)
+    assert not stale.exists() and sorted((tmp_path / "runs" / "report_cache").glob("*.npy")) == cached
 
 
 def test_a_run_that_did_not_train_is_marked_in_its_tables_and_claims(finished, tmp_path):

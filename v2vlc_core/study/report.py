@@ -110,6 +110,11 @@ class StudyResults:
             buf = io.BytesIO()
             np.save(buf, curve, allow_pickle=False)
             atomic_write_bytes(path, buf.getvalue())
+            # the same evaluation's entries under other digests (a record since rewritten, other
+            # resamples) can never be read again
+            for old in path.parent.glob(f"{rec['run_id']}__{tag}__*.npy"):
+                if old != path and len(old.stem) == len(path.stem):
+                    old.unlink(missing_ok=True)
         except OSError:
             pass   # a read-only run folder only costs the recomputation
         return curve
