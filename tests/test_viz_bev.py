@@ -82,9 +82,11 @@ def test_every_method_of_the_study_has_a_colour_of_its_own():
     from matplotlib.colors import to_rgb
 
     from v2vlc_core.study.report import TABLES
+    from v2vlc_core.study.spec import load_spec
     from v2vlc_core.viz import METHOD_COLOURS, method_colour
 
-    methods = {m for _, _, rows, _ in TABLES.values() for m in rows} | {"cpu_v2vam_elcrn_ego"}
+    packet_rows = {r.config for r in load_spec("v2").runs if r.packet}
+    methods = {m for _, _, rows, _ in TABLES.values() for m in rows} | {"cpu_v2vam_elcrn_ego"} | packet_rows
     assert methods <= set(METHOD_COLOURS)   # none falls back to the hashed spare palette
     rgb = {m: to_rgb(method_colour(m)) for m in methods}
     assert len(set(rgb.values())) == len(methods), "two methods share a colour"

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import itertools
 import json
 from pathlib import Path
 
@@ -537,7 +538,8 @@ def study_packet_lines(res: StudyResults, figure: str | None = None) -> list[str
 
 def plot_packet(res: StudyResults, out_png: Path) -> bool:
     """AP@0.5 / AP@0.7 versus the fragment loss rate, per test split: each packet row's seed mean
-    with its interval band, Bernoulli solid and bursty dashed, its ego-only output dotted."""
+    (a marker of its own), Bernoulli solid with its interval band and bursty dashed (its band
+    would cover nearly the same area twice), its ego-only output dotted."""
     keys = [k for k in packet_keys(res) if res.runs(k)]
     if res.spec.packet is None or not keys:
         return False
@@ -545,7 +547,7 @@ def plot_packet(res: StudyResults, out_png: Path) -> bool:
     fig, axes = plt.subplots(len(TEST_SPLITS), 2, figsize=(12, 4.2 * len(TEST_SPLITS)), squeeze=False)
     for row, split in enumerate(TEST_SPLITS):
         for ax, metric in zip(axes[row], METRICS):
-            for k in keys:
+            for k, marker in zip(keys, itertools.cycle("osD^vP")):
                 colour = method_colour(k.split("__")[0])
                 for kind, ls in zip(FRAGMENT_LOSS_KINDS, ("-", "--")):
                     pts = [(rate, c) for rate, cell in _packet_cells(res, kind)
@@ -553,10 +555,11 @@ def plot_packet(res: StudyResults, out_png: Path) -> bool:
                     if not pts:
                         continue
                     xs = [x for x, _ in pts]
-                    ax.plot(xs, [c["mean"] for _, c in pts], ls, marker="o", ms=3, color=colour,
+                    ax.plot(xs, [c["mean"] for _, c in pts], ls, marker=marker, ms=4, color=colour,
                             label=f"{_row_name(k)} ({kind})")
-                    ax.fill_between(xs, [c["lo"] for _, c in pts], [c["hi"] for _, c in pts], color=colour,
-                                    alpha=0.10, lw=0)
+                    if kind == FRAGMENT_LOSS_KINDS[0]:
+                        ax.fill_between(xs, [c["lo"] for _, c in pts], [c["hi"] for _, c in pts], color=colour,
+                                        alpha=0.08, lw=0)
                 alone = res.cell(k, "ego_only", split, metric)
                 if alone is not None:
                     ax.axhline(alone["mean"], color=colour, ls=":", lw=1, label=f"{_row_name(k)}: ego only")

@@ -30,6 +30,9 @@ METHOD_COLOURS = {
     "cpu_v2vam": "tab:blue", "cpu_avefuse": "tab:brown", "cpu_v2vam_wo_intra": "tab:pink",
     "cpu_v2vam_wo_inter": "tab:olive", "cpu_avefuse_lcrn": "tab:cyan", "cpu_v2vam_lcrn": "tab:purple",
     "cpu_v2vam_elcrn": "tab:red", "cpu_v2vam_elcrn_ego": "0.45", "cpu_v2vam_elcrn_nounc": "salmon",
+    # the packet fine-tunes: a darker or shifted hue of the row each starts from
+    "cpu_v2vam_lcrn_packet": "indigo", "cpu_v2vam_elcrn_packet": "maroon", "cpu_v2vam_elcrn_known": "orangered",
+    "cpu_v2vam_elcrn_known_mixed": "deeppink",
 }
 _SPARE = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d")
 
