@@ -72,7 +72,9 @@ runs:
   - {config: cpu_fcooper, scheme: ideal, tag: unfrozen, freeze_encoder: false}
   # Scheme II F-Cooper on the frozen encoder does not train in the quick profile (best validation
   # AP@0.5 0.001): its max of the clean ego feature and noise drawn over the feature's own range
-  # reaches the head with nothing before it that can learn; the paper trains it end to end
+  # reaches the head with nothing before it that can learn; the paper trains it end to end. With
+  # the encoder trained too it fails as well (seed 0: best validation AP@0.5 0.012; 0.019 under
+  # Lossy on test, 0.224 on the ideal channel): the noise wrecks the encoder's ego features
   - {config: cpu_fcooper, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   # Scheme II AttFuse on the frozen encoder fails the same way (seed 0: best validation AP@0.5
   # 0.072; 0.081 under Lossy on test against its own ego-only 0.390)
