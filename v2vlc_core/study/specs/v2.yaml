@@ -77,7 +77,9 @@ runs:
   # Lossy on test, 0.224 on the ideal channel): the noise wrecks the encoder's ego features
   - {config: cpu_fcooper, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   # Scheme II AttFuse on the frozen encoder fails the same way (seed 0: best validation AP@0.5
-  # 0.072; 0.081 under Lossy on test against its own ego-only 0.390)
+  # 0.072; 0.081 under Lossy on test against its own ego-only 0.390). With the encoder trained too
+  # it learns part of the way (seed 0: best validation AP@0.5 0.243, still rising at the last
+  # epoch; 0.311 under Lossy on test, its ego-only 0.360, No Fusion 0.595)
   - {config: cpu_attfuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   # Scheme II AveFuse (mean, then a 1x1 conv) on the frozen encoder fails too (seed 0: best
   # validation AP@0.5 0.131; 0.168 under Lossy on test against its own ego-only 0.444)
