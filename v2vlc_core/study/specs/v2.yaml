@@ -82,7 +82,9 @@ runs:
   # epoch; 0.311 under Lossy on test, its ego-only 0.360, No Fusion 0.595)
   - {config: cpu_attfuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   # Scheme II AveFuse (mean, then a 1x1 conv) on the frozen encoder fails too (seed 0: best
-  # validation AP@0.5 0.131; 0.168 under Lossy on test against its own ego-only 0.444)
+  # validation AP@0.5 0.131; 0.168 under Lossy on test against its own ego-only 0.444). With the
+  # encoder trained too it is no better off (seed 0: validation AP@0.5 0.274 after the first epoch,
+  # falling after; 0.299 under Lossy on test, its ego-only 0.203)
   - {config: cpu_avefuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   - {config: cpu_none, scheme: ideal, tag: step, init: none, epochs: 12}
   # a finer output grid for AP@0.7 (1.2 m cells instead of 2.4 m: the shrink header keeps stride 1)
