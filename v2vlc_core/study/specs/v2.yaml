@@ -68,7 +68,8 @@ runs:
   - {config: cpu_v2vam, scheme: ideal, tag: e2e, init: none, epochs: 12}
   - {config: cpu_v2vam, scheme: ideal, tag: unfrozen, freeze_encoder: false}
   # F-Cooper's max has no weights of its own: on the frozen encoder only its head adapts (seed 0,
-  # frozen: test AP@0.5 0.472, below No Fusion's 0.595 and its own ego-only 0.517)
+  # frozen: test AP@0.5 0.472, below No Fusion's 0.595 and its own ego-only 0.517); with the
+  # encoder trained too (seed 0) 0.808 / 0.599: the frozen encoder is what held it back
   - {config: cpu_fcooper, scheme: ideal, tag: unfrozen, freeze_encoder: false}
   # Scheme II F-Cooper on the frozen encoder does not train in the quick profile (best validation
   # AP@0.5 0.001): its max of the clean ego feature and noise drawn over the feature's own range
