@@ -69,6 +69,7 @@ class StudyResults:
         self._matched: dict[str, MatchedRecord] = {}
         self._resamples: dict[str, tuple[list, str]] = {}   # split -> (frame indices per resample, their digest)
         self._curves: dict[tuple, np.ndarray] = {}
+        self._untrained: dict[str, tuple[float, float]] | None = None
 
     def runs(self, key: str) -> list[dict]:
         """The finished runs of a row, by seed."""
@@ -139,7 +140,10 @@ class StudyResults:
 
     def untrained(self) -> dict[str, tuple[float, float]]:
         """run_id -> (its best validation AP@0.5, its seed's pretraining's) for every finished run
-        below :data:`DID_NOT_TRAIN_SHARE` of the pretraining (runs without one are not judged)."""
+        below :data:`DID_NOT_TRAIN_SHARE` of the pretraining (runs without one are not judged).
+        Judged once: every table row and claim asks."""
+        if self._untrained is not None:
+            return self._untrained
         out = {}
         for run in self.spec.runs:
             rec = self.records.get(run.run_id)
@@ -149,6 +153,7 @@ class StudyResults:
             best, ref = rec["train"].get("best_val_ap_50"), pre and pre["train"].get("best_val_ap_50")
             if best is not None and ref and best < DID_NOT_TRAIN_SHARE * ref:
                 out[run.run_id] = (best, ref)
+        self._untrained = out
         return out
 
     def untrained_rows(self, *keys: str) -> list[str]:
