@@ -87,6 +87,11 @@ runs:
   # encoder trained too it is no better off (seed 0: validation AP@0.5 0.274 after the first epoch,
   # falling after; 0.299 under Lossy on test, its ego-only 0.203)
   - {config: cpu_avefuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
+  # the default with its encoder trained too (issue 11), from Scheme I V2VAM's unfrozen run. On the
+  # frozen encoder even the ideal channel's gain over the same model's ego-only output (seed 0,
+  # AP@0.5: Scheme I V2VAM +0.091, the default +0.082) is below the +0.10 the issue asks of the
+  # default under Lossy
+  - {config: cpu_v2vam_elcrn, scheme: lossy, tag: unfrozen, init: cpu_v2vam__ideal__unfrozen, freeze_encoder: false, sweep: true, packet: true, repair: true}
   - {config: cpu_none, scheme: ideal, tag: step, init: none, epochs: 12}
   # a finer output grid for AP@0.7 (1.2 m cells instead of 2.4 m: the shrink header keeps stride 1)
   - {config: cpu_none, scheme: ideal, tag: fine, init: none, epochs: 12, set: {backbone.shrink_stride: 1}}
@@ -157,6 +162,7 @@ claims:
   - {text: "Scheme II F-Cooper with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_fcooper__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II AttFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_attfuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II AveFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_avefuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
+  - {text: "training the encoder too beats keeping it frozen (the default, under Lossy)", a: cpu_v2vam_elcrn__lossy__unfrozen, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
   - {text: "the cosine schedule beats the paper's step schedule for the pretraining (No Fusion)", a: cpu_none__ideal, b: cpu_none__ideal__step, cell: ideal}
   - {text: "a finer output grid (1.2 m cells) improves No Fusion's AP@0.7", a: cpu_none__ideal__fine, b: cpu_none__ideal, cell: ideal, metrics: [ap_70]}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
