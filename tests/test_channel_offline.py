@@ -220,3 +220,34 @@ def test_packet_training_step_draws_per_cav_and_repeats_with_the_seed():
         r["channel"].update(bad)
         with pytest.raises(ConfigError):
             config_from_dict(r, where="test")
+
+
+def test_the_reference_codes_lossy_repeats_its_draw_at_every_step():
+    """``lossy_repeat`` (the authors' code re-seeds its channel on every call): consecutive training
+    steps of one generator get the same p (one for all CAVs), the same mask and the same noise,
+    where the paper's Lossy draws afresh; egos untouched; the config takes it as a training mode."""
+    from v2vlc_core.channel.corruption import corrupt_shared
+    from v2vlc_core.config import config_from_dict
+    from v2vlc_core.errors import ConfigError
+
+    raw = tiny_config().to_dict()
+    raw["channel"].update(train_mode="lossy_repeat")
+    cfg = config_from_dict(raw, where="test")
+    feats = torch.rand((6, 4, 8, 8), generator=torch.Generator().manual_seed(1)) + 0.5
+    rl = torch.tensor([3, 3])
+    for mode, repeats in (("lossy_repeat", True), ("lossy", False)):
+        step = channel_step(cfg, mode, generator=torch.Generator().manual_seed(7))
+        first, second = step(feats, rl), step(feats, rl)
+        assert torch.equal(first["received"][[0, 3]], feats[[0, 3]]) and first["lost_mask"][[1, 2, 4, 5]].any()
+        assert torch.equal(first["lost_mask"], second["lost_mask"]) is repeats, mode
+        assert torch.equal(first["received"], second["received"]) is repeats, mode
+    cav_p = first["p_used"][[1, 2, 4, 5]]
+    assert len(set(cav_p.tolist())) == 4   # the paper's: one p per CAV feature
+    repeat = channel_step(cfg, "lossy_repeat", generator=torch.Generator().manual_seed(7))(feats, rl)
+    assert len(set(repeat["p_used"][[1, 2, 4, 5]].tolist())) == 1 and 0 < float(repeat["p_used"][1]) < 1
+    # a fixed p keeps its mask from frame to frame too, whatever the features and the channel seed
+    masks = [corrupt_shared(f, rl, "lossy_repeat", p=0.3, generator=torch.Generator().manual_seed(s))[2]
+             for f, s in ((feats, 0), (feats * 2, 5))]
+    assert torch.equal(masks[0], masks[1])
+    with pytest.raises(ConfigError, match="ideal_share"):
+        corrupt_shared(feats, rl, "lossy_repeat", generator=torch.Generator(), ideal_share=0.5)

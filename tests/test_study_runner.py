@@ -310,6 +310,25 @@ def test_a_study_cannot_reuse_itself_or_a_missing_study(tmp_path):
         spec_from_dict({**_raw(tmp_path), "reuse": ["no_such_study"]})
 
 
+def test_a_repeat_row_is_also_evaluated_under_the_reference_codes_draw(tmp_path):
+    """``repeat: true`` adds the ``lossy_repeat`` evaluation on both test splits and enters the
+    run's identity; the records of rows without it keep theirs."""
+    from v2vlc_core.study.runner import eval_args, spec_of_run
+    from v2vlc_core.study.spec import eval_jobs, job_tag
+
+    raw = _raw(tmp_path)
+    raw["runs"].append({"config": "cpu_fcooper", "scheme": "lossy", "tag": "repeat", "repeat": True,
+                        "set": {"channel.train_mode": "lossy_repeat"}})
+    spec = spec_from_dict(raw)
+    plain, repeat = spec.run_by_key("cpu_v2vam__ideal", 0), spec.run_by_key("cpu_fcooper__lossy__repeat", 0)
+    tags = {job_tag(*job) for job in eval_jobs(spec, repeat)}
+    assert {"test__lossy_repeat__U", "test_heldout__lossy_repeat__U", "test__lossy__U"} <= tags
+    assert not any("repeat" in job_tag(*job) for job in eval_jobs(spec, plain))
+    assert spec_of_run(spec, repeat)["repeat"] is True and "repeat" not in spec_of_run(spec, plain)
+    assert eval_args(spec, tmp_path / "best.pt", "test", "lossy_repeat", None, False)[-2:] == [
+        "--channel", "lossy_repeat"]
+
+
 def test_the_shipped_specs_load_and_quick_reuses_v2s_very_pretraining():
     from v2vlc_core.study.runner import spec_of_run
     from v2vlc_core.study.spec import SPEC_DIR, load_spec

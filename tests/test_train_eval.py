@@ -82,6 +82,16 @@ def test_train_resume_and_eval(tiny_data, tmp_path):
     _cli("eval", run / "last.pt", "--data", tiny_data / "validate", "--channel", "lossy", "--p", "0.5",
                 "--seed", "3", "--json", tmp_path / "eval2.json")
     assert json.loads((tmp_path / "eval2.json").read_text())["ap_30"] == result["ap_30"]
+    # the reference code's repeating draw ignores the channel seed: every seed, the same boxes
+    repeats = []
+    for seed in ("3", "4"):
+        res = _cli("eval", run / "last.pt", "--data", tiny_data / "validate", "--channel", "lossy_repeat",
+                   "--seed", seed, "--json", tmp_path / f"repeat{seed}.json", "--dump-detections",
+                   tmp_path / f"repeat{seed}_dets.json")
+        assert res.returncode == 0, res.stderr[-3000:]
+        assert json.loads((tmp_path / f"repeat{seed}.json").read_text())["channel"] == "lossy_repeat"
+        repeats.append(json.loads((tmp_path / f"repeat{seed}_dets.json").read_text()))
+    assert repeats[0] == repeats[1]
 
 
 def test_wrong_inputs_give_clear_errors(tiny_data, tmp_path):

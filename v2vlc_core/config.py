@@ -21,6 +21,7 @@ from .channel.spec import (
     FEATURE_MODES,
     HEADER_SIZE,
     LOSSY,
+    LOSSY_REPEAT,
     MIXED,
     MTU_MAX,
     PACKET,
@@ -234,7 +235,9 @@ class LossConfig:
 class ChannelConfig:
     """The lossy channel used in Scheme II training (and by default in lossy evaluation)."""
 
-    train_mode: str = LOSSY  # the channel Scheme II trains with: spec.FEATURE_MODES, "packet" or "mixed"
+    # the channel Scheme II trains with: spec.FEATURE_MODES, "packet", "mixed" or "lossy_repeat"
+    # (the reference code's repeating draw, a probe)
+    train_mode: str = LOSSY
     value_range: typing.Any = "auto"  # "auto" (each transmitted feature's own min/max) or [lo, hi]
     # Scheme II curriculum: the share of training CAV features that arrive intact (p = 0); the
     # rest draw p ~ U[0,1] (0: the paper's U[0,1]). Evaluation never uses it.
@@ -251,7 +254,7 @@ class ChannelConfig:
     train_channel: str = ""
 
     def validate(self, where):
-        modes = (*FEATURE_MODES, PACKET, MIXED)
+        modes = (*FEATURE_MODES, LOSSY_REPEAT, PACKET, MIXED)
         _check(self.train_mode in modes, where, "train_mode", f"must be one of {modes}")
         _check(0.0 < self.train_per_max <= 1.0, where, "train_per_max", "must be in (0, 1]")
         _check(0.0 < self.train_packet_share < 1.0, where, "train_packet_share", "must be in (0, 1)")

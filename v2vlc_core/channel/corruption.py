@@ -34,7 +34,17 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 import torch
 
-from v2vlc_core.channel.spec import AUTO, DRAW_P, IDEAL, LOSSY, MODEL_MODES, check_p, check_value_range
+from v2vlc_core.channel.spec import (
+    AUTO,
+    CH_LOSSY,
+    DRAW_P,
+    IDEAL,
+    LOSSY_REPEAT,
+    MODEL_MODES,
+    REPEAT_SEED,
+    check_p,
+    check_value_range,
+)
 from v2vlc_core.errors import ConfigError
 
 # floor(p*C) with a tiny slack so that e.g. p=0.29, C=100 gives 29 and not 28 because of
@@ -182,7 +192,9 @@ def corrupt_shared(
         features: ``(A, C, H, W)`` agents of all samples stacked; the first agent of each
             sample (per ``record_len``) is the ego and is returned bit-identical.
         record_len: ``(B,)`` number of agents per sample.
-        mode: ``"ideal"`` (nothing changes), ``"lossy"`` or ``"ch_lossy"``.
+        mode: ``"ideal"`` (nothing changes), ``"lossy"`` or ``"ch_lossy"``; or ``"lossy_repeat"``
+            (the reference code's Lossy, a probe: ``generator`` is replaced by one seeded with
+            ``spec.REPEAT_SEED`` on every call, and ``p=None`` draws one p for all CAVs).
         p: ``None`` draws p ~ U[0,1] independently for every CAV on every call (training);
             a float in [0,1] uses that p for every CAV (evaluation).
         value_range: ``(lo, hi)`` (measured, e.g. the paper's (0, 29.5)) or ``"auto"``
@@ -197,8 +209,9 @@ def corrupt_shared(
         replaced elements)``. In ``"ideal"`` mode ``corrupted`` is ``features`` itself.
     """
     where = "corruption.corrupt_shared"
-    if mode not in MODEL_MODES:
-        raise ConfigError(f"{where}: mode must be one of {MODEL_MODES}, got {mode!r}")
+    modes = (*MODEL_MODES, LOSSY_REPEAT)
+    if mode not in modes:
+        raise ConfigError(f"{where}: mode must be one of {modes}, got {mode!r}")
     if not isinstance(features, torch.Tensor) or features.dim() != 4:
         shape = tuple(features.shape) if isinstance(features, torch.Tensor) else type(features).__name__
         raise ConfigError(f"{where}: features must be an (A,C,H,W) tensor, got {shape}")
@@ -209,13 +222,19 @@ def corrupt_shared(
     if mode == IDEAL:
         return features, p_used, mask
     g = _check_generator(generator, where)
+    if mode == LOSSY_REPEAT:
+        if ideal_share > 0:
+            raise ConfigError(f"{where}: {LOSSY_REPEAT} draws one p per call; ideal_share does not apply")
+        g = torch.Generator(device=g.device).manual_seed(REPEAT_SEED)
     is_cav = torch.ones(a, dtype=torch.bool)
     is_cav[egos] = False
     cav_idx = torch.nonzero(is_cav).reshape(-1)
     n = int(cav_idx.numel())
     if n == 0:
         return features.clone(), p_used, mask
-    if p is DRAW_P:
+    if p is DRAW_P and mode == LOSSY_REPEAT:   # the reference code: one p per batch
+        ps = torch.rand(1, generator=g, device=g.device, dtype=torch.float32).cpu().expand(n)
+    elif p is DRAW_P:
         ps = torch.rand(n, generator=g, device=g.device, dtype=torch.float32).cpu()
         if ideal_share > 0:
             intact = torch.rand(n, generator=g, device=g.device, dtype=torch.float32).cpu() < ideal_share
@@ -223,7 +242,7 @@ def corrupt_shared(
     else:
         ps = torch.full((n,), check_p(p, where), dtype=torch.float32)
     idx = cav_idx.to(features.device)
-    fn = lossy if mode == LOSSY else ch_lossy
+    fn = ch_lossy if mode == CH_LOSSY else lossy
     corrupted_cav, mask_cav = fn(features[idx], ps, value_range, g, return_mask=True)
     # index_copy keeps the ego rows as exact copies and stays differentiable for the CAV rows.
     out = features.index_copy(0, idx, corrupted_cav)

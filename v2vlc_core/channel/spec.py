@@ -8,6 +8,8 @@ Modes:
 * ``lossy`` / ``ch_lossy`` - the paper's corruption of the shared feature (``corruption``):
   every element, or ``floor(p*C)`` whole channels, replaced by uniform noise over
   ``value_range``. Offline on the model's non-ego features, on the link on the decoded tensor.
+* ``lossy_repeat`` - offline only: Lossy as the authors' reference code draws it (one p per
+  call, the same mask and noise at every call; :data:`LOSSY_REPEAT`).
 * ``packet``   - the serialized message is cut into ``mtu``-byte fragments lost per
   ``loss_model`` and reassembled (``packet``, ``link``); ``envelope_copies: 2`` sends the
   fragments of its envelope (what a receiver cannot parse it without) twice.
@@ -38,6 +40,13 @@ LINK_MODES = (*MODEL_MODES, PACKET)      # what the V2V link applies
 # training only: each CAV feature through Lossy or through the packet channel, drawn per feature
 # (a model fine-tuned on packet loss alone forgets Lossy: README, study v2)
 MIXED = "mixed"
+# offline only (train, eval): the authors' reference code's Lossy, a probe of why the paper's
+# Scheme II baselines hold up (shared/notes/paper-vs-reference-code.md). Its generator is re-seeded
+# with REPEAT_SEED on every call, so the call's one p, its mask and its noise are the same at every
+# training step and every test frame
+LOSSY_REPEAT = "lossy_repeat"
+REPEAT_SEED = 0
+OFFLINE_MODES = (*LINK_MODES, LOSSY_REPEAT)   # what `v2vlc eval --channel` takes
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 PARTIAL_OPTIONS = ("deliver", "drop")    # a packet-channel message with lost fragments
 AUTO = "auto"

@@ -16,9 +16,10 @@ def register(sub):
     p.add_argument("checkpoint", help="checkpoint file (carries its config)")
     p.add_argument("--data", required=True, help="split folder (OPV2V layout)")
     p.add_argument("--channel", default=None, metavar="MODE[:key=value,...]",
-                   help=f"{' | '.join(spec.LINK_MODES)}, with keys as for `v2vlc up --channel`, e.g. "
+                   help=f"{' | '.join(spec.OFFLINE_MODES)}, with keys as for `v2vlc up --channel`, e.g. "
                    "'packet:per=0.1,mtu=1200' (the link's packet channel offline); default: ideal; lossy "
-                   "with --p-sweep or --repair-stats")
+                   f"with --p-sweep or --repair-stats; {spec.LOSSY_REPEAT}: Lossy drawn as the authors' "
+                   "reference code draws it (the same p, mask and noise on every frame; a probe)")
     p.add_argument("--p", type=float, default=None,
                    help="fixed loss probability; default: p ~ U[0,1] per CAV per frame (the paper's test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the channel's random generator")
@@ -79,8 +80,8 @@ def _channel_arg(args):
         return None, None
     values = spec.parse_override(args.channel)
     mode = values["mode"]
-    if mode not in spec.LINK_MODES:
-        raise ConfigError(f"--channel: mode must be one of {spec.LINK_MODES}, got {mode!r}")
+    if mode not in spec.OFFLINE_MODES:
+        raise ConfigError(f"--channel: mode must be one of {spec.OFFLINE_MODES}, got {mode!r}")
     if "p" in values:
         if args.p is not None:
             raise ConfigError("give p either in --channel or as --p, not both")

@@ -133,6 +133,8 @@ def spec_of_run(spec: StudySpec, run: RunSpec) -> dict:
         out["packet"] = spec.packet.as_dict()
     if run.repair:
         out["repair_p"] = list(spec.repair_p)
+    if run.repeat:
+        out["repeat"] = True
     return out
 
 

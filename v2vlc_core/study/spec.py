@@ -50,6 +50,7 @@ class RunSpec:
     pretrain: bool = False
     packet: bool = False   # also evaluated on the packet channel (the study's `packet` rates)
     repair: bool = False   # also its repair quality at the study's `eval.repair_p` (rows with an LCRN)
+    repeat: bool = False   # also evaluated under the reference code's repeating Lossy draw (a probe)
 
     @property
     def key(self) -> str:
@@ -140,7 +141,7 @@ class ClaimSpec:
     """A claim of the discussion: row ``a``'s AP in ``cell`` is greater (or less) than row ``b``'s
     in ``b_cell``, on every split and metric listed; the report checks it with the paired bootstrap
     interval of the seed-mean difference. A cell is ``ideal``, ``lossy__U``, ``ch_lossy__U``,
-    ``ego_only`` or ``lossy__<p>``."""
+    ``ego_only``, ``lossy__<p>``, ``packet_<kind>__<rate>`` or ``lossy_repeat__U``."""
 
     text: str
     a: str
@@ -274,7 +275,7 @@ def _overrides(raw, where: str) -> dict:
 
 
 _RUN_KEYS = {"config", "scheme", "seeds", "init", "freeze_encoder", "epochs", "set", "tag", "sweep", "packet",
-             "repair"}
+             "repair", "repeat"}
 
 
 def _expand_run(raw: dict, defaults: dict, seeds: list[int], where: str, pretrain: bool) -> list[RunSpec]:
@@ -307,7 +308,8 @@ def _expand_run(raw: dict, defaults: dict, seeds: list[int], where: str, pretrai
     overrides = {**defaults["set"], **_overrides(raw.get("set"), f"{where}.set")}
     return [RunSpec(config=config, scheme=scheme, seed=s, init=init, freeze_encoder=freeze, epochs=epochs,
                     overrides=overrides, tag=tag, sweep=bool(raw.get("sweep", False)), pretrain=pretrain,
-                    packet=bool(raw.get("packet", False)), repair=bool(raw.get("repair", False)))
+                    packet=bool(raw.get("packet", False)), repair=bool(raw.get("repair", False)),
+                    repeat=bool(raw.get("repeat", False)))
             for s in run_seeds]
 
 
@@ -449,8 +451,9 @@ def eval_jobs(spec: StudySpec, run: RunSpec) -> list[tuple[str, str, float | Non
     test splits, the same model ego-only (for fusion runs: the cooperation control), with
     ``run.sweep`` every fixed p of the sweep on the test split (p None: p ~ U[0,1] per CAV), and
     with ``run.packet`` each of the study's fragment loss rates, Bernoulli and bursty, on both
-    test splits (channel ``packet_<kind>``, p the rate)."""
-    from ..channel.spec import MODEL_MODES
+    test splits (channel ``packet_<kind>``, p the rate), and with ``run.repeat`` the reference
+    code's repeating Lossy draw (``lossy_repeat``) on both test splits."""
+    from ..channel.spec import LOSSY_REPEAT, MODEL_MODES
 
     jobs = [(split, ch, None, False) for split in TEST_SPLITS for ch in MODEL_MODES]
     if not run.pretrain:
@@ -460,6 +463,8 @@ def eval_jobs(spec: StudySpec, run: RunSpec) -> list[tuple[str, str, float | Non
     if run.packet:
         jobs += [(split, packet_channel(kind), rate, False) for split in TEST_SPLITS
                  for kind in FRAGMENT_LOSS_KINDS for rate in spec.packet.rates]
+    if run.repeat:
+        jobs += [(split, LOSSY_REPEAT, None, False) for split in TEST_SPLITS]
     return jobs
 
 

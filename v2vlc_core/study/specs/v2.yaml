@@ -87,6 +87,10 @@ runs:
   # encoder trained too it is no better off (seed 0: validation AP@0.5 0.274 after the first epoch,
   # falling after; 0.299 under Lossy on test, its ego-only 0.203)
   - {config: cpu_avefuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
+  # a probe of why the paper's Scheme II F-Cooper holds up (0.677) where ours fails: trained and
+  # tested under Lossy as the authors' reference code draws it, its generator re-seeded on every
+  # call (one p, the same mask and noise at every step and test frame; shared/notes)
+  - {config: cpu_fcooper, scheme: lossy, tag: repeat, freeze_encoder: false, repeat: true, set: {channel.train_mode: lossy_repeat}}
   # the default with its encoder trained too (issue 11), from Scheme I V2VAM's unfrozen run. On the
   # frozen encoder even the ideal channel's gain over the same model's ego-only output (seed 0,
   # AP@0.5: Scheme I V2VAM +0.091, the default +0.082) is below the +0.10 the issue asks of the
@@ -163,6 +167,8 @@ claims:
   - {text: "Scheme II AttFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_attfuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II AveFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_avefuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "training the encoder too beats keeping it frozen (the default, under Lossy)", a: cpu_v2vam_elcrn__lossy__unfrozen, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
+  - {text: "Scheme II F-Cooper trained under the reference code's repeating Lossy draw is above No Fusion under that draw at AP@0.5", a: cpu_fcooper__lossy__repeat, b: cpu_none__ideal, cell: lossy_repeat__U, b_cell: ideal, metrics: [ap_50]}
+  - {text: "Scheme II F-Cooper trained under the reference code's repeating Lossy draw is above No Fusion under the paper's Lossy at AP@0.5", a: cpu_fcooper__lossy__repeat, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "the cosine schedule beats the paper's step schedule for the pretraining (No Fusion)", a: cpu_none__ideal, b: cpu_none__ideal__step, cell: ideal}
   - {text: "a finer output grid (1.2 m cells) improves No Fusion's AP@0.7", a: cpu_none__ideal__fine, b: cpu_none__ideal, cell: ideal, metrics: [ap_70]}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
