@@ -97,6 +97,29 @@ def test_dependants_start_from_the_kept_checkpoints_with_the_encoder_frozen(fini
     assert all(torch.equal(ours["model"][k], v) for k, v in source.items() if k.startswith(("vfe.", "backbone.", "shrink.")))
 
 
+def test_a_finished_run_that_becomes_a_dependency_later_gets_its_checkpoint_kept(finished, tmp_path):
+    """A row added later that starts from a finished run with no kept copy: the copy is made from
+    the run's folder; without that folder (another machine) a clear error says how to go on."""
+    from v2vlc_core.study.runner import init_checkpoint, run_dir
+
+    tmp, spec, _, _ = finished
+    raw = _raw(tmp)
+    raw["runs"].append({"config": "cpu_v2vam_elcrn", "scheme": "lossy", "tag": "later",
+                        "init": "cpu_v2vam_elcrn__lossy"})
+    later = spec_from_dict(raw)
+    run, dep = later.run_by_key("cpu_v2vam_elcrn__lossy__later", 0), later.run_by_key("cpu_v2vam_elcrn__lossy", 0)
+    kept = checkpoint_copy_path(later.records, dep.run_id)
+    assert not kept.exists()
+    try:
+        assert init_checkpoint(later, run) == kept
+        assert kept.read_bytes() == (run_dir(later, dep) / "best.pt").read_bytes()
+    finally:
+        kept.unlink(missing_ok=True)
+    raw["out"] = str(tmp_path / "elsewhere")   # the run folders are not on this machine
+    with pytest.raises(ConfigError, match="finished before anything started from it"):
+        init_checkpoint(spec_from_dict(raw), run)
+
+
 def test_resume_redoes_nothing_done_and_refuses_a_changed_spec(finished):
     tmp, spec, _, _ = finished
     logs = []

@@ -70,15 +70,27 @@ def run_dir(spec: StudySpec, run: RunSpec) -> Path:
 
 
 def init_checkpoint(spec: StudySpec, run: RunSpec) -> Path | None:
-    """The checkpoint ``run`` starts from: its dependency's committed copy (None for init: none)."""
+    """The checkpoint ``run`` starts from: its dependency's committed copy (None for init: none).
+    A run that became a dependency after it finished (a row added to the spec later) has no copy:
+    it is made then from the run's own folder, where this machine still has it."""
     dep = spec.dependency(run)
     if dep is None:
         return None
     path = checkpoint_copy_path(spec.records, dep.run_id)
-    if not path.is_file():
-        raise ConfigError(f"study {spec.name}: {run.run_id} starts from {dep.run_id}, whose checkpoint {path} "
-                          "is missing (run the study without --only, or that run first)")
-    return path
+    if path.is_file():
+        return path
+    local = run_dir(spec, dep) / "best.pt"
+    if is_done(spec, dep):
+        if not local.is_file():
+            raise ConfigError(f"study {spec.name}: {run.run_id} starts from {dep.run_id}, which finished before "
+                              f"anything started from it: its checkpoint was not kept in {path.parent} and "
+                              f"{local} is not on this machine (delete {record_path(spec.records, dep.run_id)} "
+                              "to train it again)")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(local, path)
+        return path
+    raise ConfigError(f"study {spec.name}: {run.run_id} starts from {dep.run_id}, whose checkpoint {path} "
+                      "is missing (run the study without --only, or that run first)")
 
 
 def train_args(spec: StudySpec, run: RunSpec, init: Path | None) -> list[str]:
