@@ -196,6 +196,9 @@ def test_the_repair_quality_is_what_its_recorded_command_gives(finished, tmp_pat
     ({"eval": {"repair_p": [0.0]}}, "repair_p"),
     ({"packet": {"rates": [0.0]}}, "rates"),
     ({"packet": {"rates": [0.2], "burst": 0.5}}, "burst"),
+    ({"fusion": {"init": "none"}}, "fusion.init"),
+    ({"fusion": {"init": "cpu_nope__ideal"}}, "no run cpu_nope__ideal"),
+    ({"fusion": {"init": "cpu_v2vam__ideal"}}, "starts from itself"),
 ])
 def test_bad_specs_are_refused_on_load(tmp_path, patch, message):
     with pytest.raises(ConfigError, match=message):
@@ -352,16 +355,36 @@ def test_a_repeat_row_is_also_evaluated_under_the_reference_codes_draw(tmp_path)
         "--channel", "lossy_repeat"]
 
 
+def test_fusion_runs_start_from_the_studys_fusion_init_unless_their_row_says_otherwise(tmp_path):
+    """``fusion.init`` names the run every fusion run starts from by default (study v3: Scheme I
+    F-Cooper); a row's own ``init`` wins; the pretraining keeps its own."""
+    raw = _raw(tmp_path)
+    raw["fusion"]["init"] = "cpu_fcooper__ideal"
+    raw["runs"] = [{"config": "cpu_fcooper", "scheme": "ideal", "init": "pretrain", "freeze_encoder": False},
+                   {"config": "cpu_v2vam", "scheme": "ideal"},
+                   {"config": "cpu_v2vam_elcrn", "scheme": "lossy", "init": "cpu_v2vam__ideal"}]
+    spec = spec_from_dict(raw)
+    dep = {r.key: spec.dependency(r).key if spec.dependency(r) else None for r in spec.runs}
+    assert dep == {"cpu_none__ideal": None, "cpu_fcooper__ideal": "cpu_none__ideal",
+                   "cpu_v2vam__ideal": "cpu_fcooper__ideal", "cpu_v2vam_elcrn__lossy": "cpu_v2vam__ideal"}
+    frozen = {r.key: r.freeze_encoder for r in spec.runs}
+    assert frozen == {"cpu_none__ideal": False, "cpu_fcooper__ideal": False, "cpu_v2vam__ideal": True,
+                      "cpu_v2vam_elcrn__lossy": True}
+
+
 def test_the_shipped_specs_load_and_quick_reuses_v2s_very_pretraining():
     from v2vlc_core.study.runner import spec_of_run
     from v2vlc_core.study.spec import SPEC_DIR, load_spec
 
     specs = {p.stem: load_spec(p.stem) for p in SPEC_DIR.glob("*.yaml")}
-    assert {"v2", "quick"} <= set(specs)
-    quick, v2 = specs["quick"], specs["v2"]
-    assert quick.reuse == ("v2",)
+    assert {"v2", "v3", "quick"} <= set(specs)
+    quick, v2, v3 = specs["quick"], specs["v2"], specs["v3"]
+    assert quick.reuse == ("v2",) and v3.reuse == ("v2",)
     # the same identity, or `study run --quick` would train an 82-minute pretraining of its own
     assert spec_of_run(quick, quick.pretrain_run(0)) == spec_of_run(v2, v2.pretrain_run(0))
+    # v3 adopts v2's pretraining and its Scheme I V2VAM trained with its encoder
+    for key in ("cpu_none__ideal", "cpu_v2vam__ideal__unfrozen"):
+        assert spec_of_run(v3, v3.run_by_key(key, 0)) == spec_of_run(v2, v2.run_by_key(key, 0)), key
 
 
 def test_the_report_caches_each_runs_resampled_ap_and_recomputes_a_damaged_entry(finished, tmp_path, monkeypatch):

@@ -5,7 +5,9 @@ A run is one `v2vlc train` of one config under one scheme with one seed. Its ``i
 its weights start: ``none`` (its seeded init, the paper's end-to-end schedule), ``pretrain`` (the
 study's pretraining run of the same seed: the shared encoder + head every fusion run starts
 from) or the key ``config__scheme`` of another run of the same seed (e.g. the default
-cooperative model starts from Scheme I V2VAM). Runs keep the order of the file; every seed-0
+cooperative model starts from Scheme I V2VAM). ``fusion.init`` is the default of the fusion
+runs (``pretrain`` unless given: e.g. study v3's fusion runs start from Scheme I F-Cooper, which
+itself starts from the pretraining). Runs keep the order of the file; every seed-0
 run comes before any seed-1 run, so the tables fill in early.
 
 ``reuse`` names other studies whose finished runs this one adopts where a run is the same: same
@@ -327,6 +329,9 @@ def _check_runs(spec: StudySpec) -> None:
         seen.add(run.run_id)
     for run in spec.runs:
         dep = spec.dependency(run)
+        if dep == run:
+            raise ConfigError(f"study {spec.name}: {run.run_id} starts from itself (the fusion runs' default "
+                              "init: give it `init: pretrain`)")
         if dep is not None and spec.runs.index(dep) > spec.runs.index(run):
             raise ConfigError(f"study {spec.name}: {run.run_id} starts from {dep.run_id}, listed after it")
 
@@ -385,9 +390,12 @@ def spec_from_dict(raw: dict, where: str = "study") -> StudySpec:
         raise ConfigError(f"{where}.seeds: a list of distinct ints, got {seeds!r}")
     pre = _need(raw, "pretrain", dict, where)
     fusion = _need(raw, "fusion", dict, where)
-    _check_keys(fusion, {"epochs", "set", "freeze_encoder"}, f"{where}.fusion")
+    _check_keys(fusion, {"epochs", "set", "freeze_encoder", "init"}, f"{where}.fusion")
+    fusion_init = fusion.get("init", INIT_PRETRAIN)
+    if not isinstance(fusion_init, str) or fusion_init == INIT_NONE:
+        raise ConfigError(f"{where}.fusion.init: {INIT_PRETRAIN!r} or the key of a run, got {fusion_init!r}")
     fusion_defaults = {"epochs": fusion.get("epochs", 10), "set": _overrides(fusion.get("set"), f"{where}.fusion.set"),
-                       "init": INIT_PRETRAIN, "freeze_encoder": bool(fusion.get("freeze_encoder", True))}
+                       "init": fusion_init, "freeze_encoder": bool(fusion.get("freeze_encoder", True))}
     pre_defaults = {"epochs": 10, "set": {}, "init": INIT_NONE, "freeze_encoder": False}
     runs = _expand_run({"seeds": "all", **pre}, pre_defaults, seeds, f"{where}.pretrain", pretrain=True)
     for i, entry in enumerate(_need(raw, "runs", list, where)):

@@ -92,15 +92,10 @@ runs:
   # call (one p, the same mask and noise at every step and test frame; shared/notes)
   - {config: cpu_fcooper, scheme: lossy, tag: repeat, freeze_encoder: false, repeat: true, set: {channel.train_mode: lossy_repeat}}
   # a cooperative shared encoder, as cheap as the recipe's: Scheme I V2VAM on the frozen encoder of
-  # Scheme I F-Cooper trained end to end (an encoder trained for a fused map, not for the ego alone)
+  # Scheme I F-Cooper trained end to end (an encoder trained for a fused map, not for the ego alone).
+  # It lifts V2VAM past the frozen ego encoder's cap; study v3 (specs/v3.yaml) is built on it, and
+  # the default's runs on it and with its encoder trained too are v3's
   - {config: cpu_v2vam, scheme: ideal, tag: fcooper_encoder, init: cpu_fcooper__ideal__unfrozen}
-  # ... and the default on it (issue 11), from that run as the default starts from Scheme I V2VAM
-  - {config: cpu_v2vam_elcrn, scheme: lossy, tag: fcooper_encoder, init: cpu_v2vam__ideal__fcooper_encoder, sweep: true, packet: true, repair: true}
-  # the default with its encoder trained too (issue 11), from Scheme I V2VAM's unfrozen run. On the
-  # frozen encoder even the ideal channel's gain over the same model's ego-only output (seed 0,
-  # AP@0.5: Scheme I V2VAM +0.091, the default +0.082) is below the +0.10 the issue asks of the
-  # default under Lossy
-  - {config: cpu_v2vam_elcrn, scheme: lossy, tag: unfrozen, init: cpu_v2vam__ideal__unfrozen, freeze_encoder: false, sweep: true, packet: true, repair: true}
   - {config: cpu_none, scheme: ideal, tag: step, init: none, epochs: 12}
   # a finer output grid for AP@0.7 (1.2 m cells instead of 2.4 m: the shrink header keeps stride 1)
   - {config: cpu_none, scheme: ideal, tag: fine, init: none, epochs: 12, set: {backbone.shrink_stride: 1}}
@@ -173,8 +168,6 @@ claims:
   - {text: "Scheme II AveFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_avefuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme I V2VAM on the frozen encoder of Scheme I F-Cooper trained end to end beats it on the frozen No Fusion encoder", a: cpu_v2vam__ideal__fcooper_encoder, b: cpu_v2vam__ideal, cell: ideal}
   - {text: "Scheme I V2VAM with its encoder trained too beats it on the frozen encoder of Scheme I F-Cooper", a: cpu_v2vam__ideal__unfrozen, b: cpu_v2vam__ideal__fcooper_encoder, cell: ideal}
-  - {text: "the default on the frozen encoder of Scheme I F-Cooper beats the default on the frozen No Fusion encoder, under Lossy", a: cpu_v2vam_elcrn__lossy__fcooper_encoder, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
-  - {text: "training the encoder too beats keeping it frozen (the default, under Lossy)", a: cpu_v2vam_elcrn__lossy__unfrozen, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
   - {text: "Scheme II F-Cooper trained under the reference code's repeating Lossy draw is above No Fusion under that draw at AP@0.5", a: cpu_fcooper__lossy__repeat, b: cpu_none__ideal, cell: lossy_repeat__U, b_cell: ideal, metrics: [ap_50]}
   - {text: "Scheme II F-Cooper trained under the reference code's repeating Lossy draw is above No Fusion under the paper's Lossy at AP@0.5", a: cpu_fcooper__lossy__repeat, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "the cosine schedule beats the paper's step schedule for the pretraining (No Fusion)", a: cpu_none__ideal, b: cpu_none__ideal__step, cell: ideal}
