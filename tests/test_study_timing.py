@@ -51,3 +51,23 @@ def test_the_runs_to_do_are_estimated_from_runs_of_the_same_cost(tmp_path):
     assert t.todo_unknown == ["cpu_fcooper__ideal__unfrozen__s0"]
     text = "\n".join(t.lines())
     assert "finished 2 runs" in text and "no estimate yet for 1" in text
+
+
+def test_a_new_study_is_estimated_from_the_runs_of_a_study_it_reuses(tmp_path):
+    """Another study's finished runs give the paces this one has not measured, never its own count,
+    and never override a pace of its own."""
+    spec, other = _spec(tmp_path / "mine"), _spec(tmp_path / "other")
+    theirs = {"cpu_none__ideal__s0": _record([100.0] * 4, 30.0), "cpu_v2vam__ideal__s0": _record([20.0, 40.0], 60.0),
+              "cpu_fcooper__ideal__unfrozen__s0": _record([50.0, 50.0], 10.0)}
+    alone = study_time(spec, {})
+    assert alone.todo_estimated == 0 and alone.paces_from == ()
+    t = study_time(spec, {}, [(other, theirs)])
+    assert t.done == 0 and t.train_wall_s == 0.0 and t.paces_from == (other.name,)
+    assert t.todo_estimated == 6 and t.todo_unknown == []
+    assert t.todo_s == pytest.approx(2 * (4 * 100.0 + 30.0) + 2 * (2 * 30.0 + 60.0) + (2 * 30.0 + 60.0)
+                                     + (2 * 50.0 + 10.0))
+    assert "paces also from study timing" in "\n".join(t.lines())
+    # a pace of its own wins over the other study's
+    mine = study_time(spec, {"cpu_v2vam__ideal__s0": _record([5.0, 5.0], 60.0)}, [(other, theirs)])
+    assert mine.todo_s == pytest.approx(2 * (4 * 100.0 + 30.0) + (2 * 5.0 + 60.0) + (2 * 5.0 + 60.0)
+                                        + (2 * 50.0 + 10.0))

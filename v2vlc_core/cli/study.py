@@ -56,12 +56,12 @@ def _run(args):
 def _list(args):
     from ..study.records import read_records
     from ..study.runner import run_state
-    from ..study.timing import study_time
+    from ..study.timing import reused_studies, study_time
 
     spec = _load(args)
     for run in spec.runs:
         print(f"{run_state(spec, run):8s} {run.run_id}")
-    for line in study_time(spec, read_records(spec.records)).lines():
+    for line in study_time(spec, read_records(spec.records), reused_studies(spec)).lines():
         print(line)
     return 0
 

@@ -27,7 +27,7 @@ from ..viz import method_colour, pyplot
 from .paper import NAMES, PAPER
 from .records import MatchedRecord, atomic_write_bytes, matched_path, read_records
 from .spec import METRICS, TEST_SPLITS, StudySpec, packet_channel
-from .timing import study_time
+from .timing import reused_studies, study_time
 
 METRIC_INDEX = {"ap_30": 0, "ap_50": 1, "ap_70": 2}
 SPLIT_NAME = {"test": "twin test", "test_heldout": "held-out style"}
@@ -585,7 +585,7 @@ def _header(res: StudyResults) -> list[str]:
     spec, recs = res.spec, list(res.records.values())
     done = {r["run_id"] for r in recs}
     pending = [r.run_id for r in spec.runs if r.run_id not in done]
-    spent = study_time(spec, res.records)
+    spent = study_time(spec, res.records, reused_studies(spec))
     machines = sorted({f"{r['machine']['cpus']} CPUs, {r['machine']['platform']}, torch {r['machine']['torch']}"
                        + (", CUDA" if r["machine"]["cuda"] else "") for r in recs})
     lines = [f"# Results on the digital twin: study {spec.name} (generated)", "",

@@ -5,7 +5,8 @@ was shared with another job or the study was paused (a stopped process's epochs 
 Pausing hits a few epochs of a run, not all of them, so each run is also timed at its median
 epoch: ``paced`` = median epoch x epochs. A run not done yet is estimated from a finished run that
 costs the same per epoch (same config, same frozen / trained encoder, same model overrides) and
-from the evaluation time of a finished run with the same evaluations.
+from the evaluation time of a finished run with the same evaluations; the finished runs of the
+studies it reuses count for that too (a new study on the same data has no pace of its own yet).
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ class StudyTime:
     todo_estimated: int = 0
     todo_s: float = 0.0
     todo_unknown: list[str] = field(default_factory=list)
+    paces_from: tuple = ()  # the other studies whose finished runs gave paces
 
     def lines(self) -> list[str]:
         h = 3600.0
@@ -61,33 +63,49 @@ class StudyTime:
         if self.todo_estimated or self.todo_unknown:
             out.append(f"to do {self.todo_estimated + len(self.todo_unknown)} runs: about {self.todo_s / h:.1f} h "
                        f"for the {self.todo_estimated} with a finished run of the same cost per epoch"
+                       + (f" (paces also from study {', '.join(self.paces_from)})" if self.paces_from else "")
                        + (f"; no estimate yet for {len(self.todo_unknown)} ({', '.join(self.todo_unknown)})"
                           if self.todo_unknown else ""))
         return out
 
 
-def study_time(spec: StudySpec, records: dict[str, dict]) -> StudyTime:
-    """The time of ``spec``'s finished runs (``records``: run id -> record) and an estimate of
-    the rest at the finished runs' paces."""
+def _finished(spec: StudySpec, records: dict[str, dict]) -> list[tuple[RunSpec, dict]]:
     runs = {r.run_id: r for r in spec.runs}
-    done = [(runs[i], rec) for i, rec in records.items() if i in runs]
+    return [(runs[i], rec) for i, rec in records.items() if i in runs]
+
+
+def study_time(spec: StudySpec, records: dict[str, dict], reused: list | tuple = ()) -> StudyTime:
+    """The time of ``spec``'s finished runs (``records``: run id -> record) and an estimate of
+    the rest at the finished runs' paces; ``reused``: ``(spec, records)`` of other studies (those
+    ``spec`` reuses, :func:`reused_studies`), whose finished runs give the paces this one lacks."""
+    done = _finished(spec, records)
     pace: dict[tuple, float] = {}       # cost key -> median epoch seconds
     eval_by_key: dict[str, float] = {}  # row key -> evaluation seconds
     eval_by_kind: dict[tuple, list[float]] = {}
     t = StudyTime(done=len(done))
-    for run, rec in done:
-        eval_s = float(rec.get("eval_seconds") or 0.0)
+    for _, rec in done:
         if rec.get("adopted_from"):   # trained and evaluated by another study, not by this one
             t.adopted += 1
         else:
             t.train_wall_s += float(rec["train"].get("seconds") or 0.0)
             t.train_paced_s += paced_train_seconds(rec)
-            t.eval_s += eval_s
-        secs = epoch_seconds(rec)
-        if secs:
-            pace.setdefault(_cost_key(run), median(secs))
-        eval_by_key.setdefault(run.key, eval_s)
-        eval_by_kind.setdefault(_eval_key(run), []).append(eval_s)
+            t.eval_s += float(rec.get("eval_seconds") or 0.0)
+    # this study's own paces first; another study's fill only what this one has not timed
+    for other, other_records in [(spec, records), *reused]:
+        kinds: dict[tuple, list[float]] = {}
+        used = False
+        for run, rec in _finished(other, other_records):
+            eval_s = float(rec.get("eval_seconds") or 0.0)
+            secs = epoch_seconds(rec)
+            if secs and _cost_key(run) not in pace:
+                pace[_cost_key(run)] = median(secs)
+                used = used or other is not spec
+            eval_by_key.setdefault(run.key, eval_s)
+            kinds.setdefault(_eval_key(run), []).append(eval_s)
+        for kind, secs in kinds.items():
+            eval_by_kind.setdefault(kind, secs)
+        if used:
+            t.paces_from += (other.name,)
     for run in spec.runs:
         if run.run_id in records:
             continue
@@ -101,3 +119,11 @@ def study_time(spec: StudySpec, records: dict[str, dict]) -> StudyTime:
         t.todo_estimated += 1
         t.todo_s += per_epoch * run.epochs + ev
     return t
+
+
+def reused_studies(spec: StudySpec) -> list[tuple[StudySpec, dict]]:
+    """``(spec, records)`` of each study ``spec`` reuses (its ``reuse``), for :func:`study_time`."""
+    from .records import read_records
+    from .spec import load_spec
+
+    return [(other, read_records(other.records)) for other in map(load_spec, spec.reuse)]
