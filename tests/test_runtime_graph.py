@@ -310,6 +310,10 @@ def test_a_partitioned_vehicle_is_answered_without_and_fused_again_when_it_is_ba
     fused = [cav in fr["fused_ids"] for fr in res["frames"]]
     print(state, "".join("F" if f else "." for f in fused))
     assert state["back_at"] - state["cut_at"] >= 6   # 2 s at 5 Hz: frames to look at
-    assert all(fused[:state["cut_at"] - 1])                   # fused before the cut
+    # fused before the cut; on a loaded machine a frame may go out on its deadline before the
+    # feature came (seen once in CI beside a training), never for another reason
+    before = res["frames"][:state["cut_at"] - 1]
+    assert all(fr["reason"] == "deadline" for fr, f in zip(before, fused) if not f)
+    assert sum(fused[:len(before)]) > len(before) / 2
     assert not any(fused[state["cut_at"] + 1:state["back_at"] - 1])   # answered without it meanwhile
     assert any(fused[state["back_at"] + 2:])                  # and fused again once it is back
