@@ -46,9 +46,9 @@ TABLES = {
             "cpu_v2vam_lcrn", "cpu_v2vam_elcrn", "cpu_v2vam_elcrn_nounc"], ("lossy__U",)),
 }
 # A run "did not train" when its best validation AP@0.5 stays below this share of its seed's
-# pretraining (No Fusion, the encoder + head every fusion run starts from): a fusion model can
-# always fall back on the ego's feature, so a run below that has failed, and is marked as a
-# failure wherever it appears, not read as a result (issue 16)
+# pretraining (No Fusion, the ego's feature alone; in v2 the encoder + head every fusion run starts
+# from): a fusion model can always fall back on the ego's feature, so a run below that has failed,
+# and is marked as a failure wherever it appears, not read as a result (issue 16)
 DID_NOT_TRAIN_SHARE = 0.5
 METRIC_NAME = {"ap_50": "AP@0.5", "ap_70": "AP@0.7"}
 CHANNEL_NAME = {"ideal": "ideal", "lossy__U": "lossy", "ch_lossy__U": "ch_lossy", "ego_only": "ego only"}
@@ -341,8 +341,8 @@ def untrained_lines(res: StudyResults) -> list[str]:
         return []
     lines = ["## Runs that did not train", "",
              f"Generated: a run whose best validation AP@0.5 stays below {DID_NOT_TRAIN_SHARE:.0%} of its seed's "
-             "pretraining (No Fusion: the encoder + head it starts from, which it could fall back on) failed to "
-             "train. It is marked \"(did not train)\" in the tables and in every claim it enters: a failure to "
+             "pretraining (No Fusion, the ego's feature alone: a fusion model can always fall back on it) failed "
+             "to train. It is marked \"(did not train)\" in the tables and in every claim it enters: a failure to "
              "explain or fix, not a result.", "",
              "| run | best validation AP@0.5 | its pretraining's |", "|---|---|---|"]
     lines += [f"| `{run_id}` | {best:.3f} | {ref:.3f} |" for run_id, (best, ref) in failed.items()]
