@@ -329,6 +329,38 @@ def test_a_study_adopts_the_same_finished_run_of_a_study_it_reuses(finished, tmp
     assert t.adopted == 1 and t.train_wall_s == 0.0 and t.eval_s == 0.0
 
 
+def test_a_run_of_the_same_identity_but_another_lineage_is_not_adopted(finished, tmp_path):
+    """A record names its init by row: ours starts from ``cpu_v2vam__ideal`` in both studies, but
+    where that row starts from another run (study v3: F-Cooper, not the pretraining) it is not the
+    same run and is trained again; with the same chain it is adopted."""
+    import yaml
+
+    from v2vlc_core.study.runner import adopt_run, same_lineage, spec_of_run
+
+    tmp, spec, _, _ = finished
+    source = tmp_path / "tiny.yaml"
+    source.write_text(yaml.safe_dump(_raw(tmp)))
+
+    def reusing(name, **fusion):
+        raw = {**_raw(tmp), "name": name, "out": str(tmp_path / name), "records": str(tmp_path / name / "records"),
+               "reuse": [str(source)]}
+        raw["fusion"] = {**raw["fusion"], **fusion}
+        if fusion:
+            raw["runs"] = [{"config": "cpu_fcooper", "scheme": "ideal", "init": "pretrain", "freeze_encoder": False},
+                           *raw["runs"]]
+        return spec_from_dict(raw)
+
+    ours = "cpu_v2vam_elcrn__lossy"
+    other = reusing("elsewhere", init="cpu_fcooper__ideal")
+    run = other.run_by_key(ours, 0)
+    assert spec_of_run(other, run) == read_records(spec.records)[f"{ours}__s0"]["spec"]   # the same identity
+    assert not same_lineage(other, run, spec) and not adopt_run(other, run, log=lambda _: None)
+    assert not record_path(other.records, f"{ours}__s0").exists()
+    same = reusing("same")
+    assert same_lineage(same, same.run_by_key(ours, 0), spec)
+    assert adopt_run(same, same.run_by_key(ours, 0), log=lambda _: None)
+
+
 def test_a_study_cannot_reuse_itself_or_a_missing_study(tmp_path):
     with pytest.raises(ConfigError, match="itself"):
         spec_from_dict({**_raw(tmp_path), "reuse": ["tiny"]})

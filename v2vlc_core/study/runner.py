@@ -305,9 +305,24 @@ def finish_run(spec: StudySpec, run: RunSpec, datasets: dict, encoded: EncodedFr
     return record
 
 
+def same_lineage(spec: StudySpec, run: RunSpec, other: StudySpec) -> bool:
+    """True when ``run`` starts from the same chain of runs in ``spec`` as in ``other``: a record's
+    identity names its init by row (``init: cpu_v2vam__ideal``), and that row may itself start
+    elsewhere in another study (v3's Scheme I V2VAM starts from F-Cooper, v2's from No Fusion)."""
+    dep = spec.dependency(run)
+    try:
+        theirs = other.dependency(other.run_by_key(run.key, run.seed))
+    except ConfigError:
+        return False
+    if dep is None or theirs is None:
+        return dep is None and theirs is None
+    return (dep.run_id == theirs.run_id and spec_of_run(spec, dep) == spec_of_run(other, theirs)
+            and same_lineage(spec, dep, other))
+
+
 def adopt_run(spec: StudySpec, run: RunSpec, log=print) -> bool:
     """Adopt ``run`` from a study of ``spec.reuse`` that finished the same run (the same identity,
-    every evaluation this spec asks for): its record, marked ``adopted_from``, its matched frames
+    started from the same chain of runs, every evaluation this spec asks for): its record, marked ``adopted_from``, its matched frames
     and, where this spec's runs start from it, its kept checkpoint are copied into this study's
     records (the record last: a copy cut short leaves the run to do). True when adopted."""
     from .spec import load_spec
@@ -321,7 +336,8 @@ def adopt_run(spec: StudySpec, run: RunSpec, log=print) -> bool:
         if not src.is_file():
             continue
         rec = read_record(src)
-        if rec.get("spec") != want or not needed <= set(rec["evals"]) or (run.repair and "repair" not in rec):
+        if (rec.get("spec") != want or not needed <= set(rec["evals"]) or (run.repair and "repair" not in rec)
+                or not same_lineage(spec, run, other)):
             continue
         files = [(matched_path(other.records, run.run_id), matched_path(spec.records, run.run_id))]
         if kept:
