@@ -322,9 +322,10 @@ def same_lineage(spec: StudySpec, run: RunSpec, other: StudySpec) -> bool:
 
 def adopt_run(spec: StudySpec, run: RunSpec, log=print) -> bool:
     """Adopt ``run`` from a study of ``spec.reuse`` that finished the same run (the same identity,
-    started from the same chain of runs, every evaluation this spec asks for): its record, marked ``adopted_from``, its matched frames
-    and, where this spec's runs start from it, its kept checkpoint are copied into this study's
-    records (the record last: a copy cut short leaves the run to do). True when adopted."""
+    started from the same chain of runs, every evaluation this spec asks for): its record, marked
+    ``adopted_from``, its matched frames and, where this spec's runs start from it, its kept
+    checkpoint are copied into this study's records (the record last: a copy cut short leaves the
+    run to do). True when adopted."""
     from .spec import load_spec
 
     want = spec_of_run(spec, run)
