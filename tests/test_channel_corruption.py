@@ -219,3 +219,25 @@ def test_corrupt_shared_ideal_share_curriculum():
     assert 0.18 < float(intact.float().mean()) < 0.32  # ~ a quarter of the CAVs arrive intact
     assert torch.equal(out[1:][intact], feats[1:][intact]) and not mask[1:][intact].any()
     assert float(p_used[1:][~intact].mean()) == pytest.approx(0.5, abs=0.06)  # the rest: U[0,1]
+
+
+def test_corrupt_shared_ideal_share_per_frame():
+    """``ideal_unit="frame"``: every CAV of a frame arrives intact together (as on the ideal
+    channel at test time), about ``ideal_share`` of the frames; "cav" is the default draw."""
+    feats = torch.rand(1000, 2, 3, 3, generator=torch.Generator().manual_seed(1))
+    rl = torch.tensor([5] * 200)  # ego + 4 CAVs per frame
+    default = corrupt_shared(feats, rl, "lossy", generator=torch.Generator().manual_seed(2), ideal_share=0.25)
+    per_cav = corrupt_shared(feats, rl, "lossy", generator=torch.Generator().manual_seed(2), ideal_share=0.25,
+                             ideal_unit="cav")
+    assert torch.equal(default[0], per_cav[0]) and torch.equal(default[1], per_cav[1])
+    out, p_used, mask = corrupt_shared(feats, rl, "lossy", generator=torch.Generator().manual_seed(2),
+                                       ideal_share=0.25, ideal_unit="frame")
+    intact = (p_used.view(200, 5)[:, 1:] == 0)
+    assert bool((intact.all(1) | ~intact.any(1)).all())   # all of a frame's CAVs, or none
+    assert 0.17 < float(intact.all(1).float().mean()) < 0.33
+    whole = intact.all(1).repeat_interleave(5)
+    assert torch.equal(out[whole], feats[whole]) and not mask[whole].any()
+    # per CAV, all four CAVs of a frame are intact together about 0.25^4 of the time
+    assert float((default[1].view(200, 5)[:, 1:] == 0).all(1).float().mean()) < 0.03
+    with pytest.raises(V2VLCError, match="train_ideal_unit"):
+        corrupt_shared(feats, rl, "lossy", generator=torch.Generator(), ideal_share=0.25, ideal_unit="agent")

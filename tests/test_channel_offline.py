@@ -215,11 +215,35 @@ def test_packet_training_step_draws_per_cav_and_repeats_with_the_seed():
     assert torch.equal(outs[0]["received"], outs[1]["received"]) and torch.equal(outs[0]["lost_mask"], outs[1]["lost_mask"])
     assert torch.equal(outs[0]["received"][0], feats[0]) and outs[0]["p_used"][0] == 0
     assert outs[0]["lost_mask"][1:].any()
-    for bad in ({"train_mode": "radio"}, {"train_per_max": 0.0}, {"mtu": 10}):
+    for bad in ({"train_mode": "radio"}, {"train_per_max": 0.0}, {"mtu": 10}, {"train_ideal_unit": "agent"}):
         r = cfg.to_dict()
         r["channel"].update(bad)
         with pytest.raises(ConfigError):
             config_from_dict(r, where="test")
+
+
+def test_packet_training_step_intact_per_frame():
+    """The packet channel's training curriculum with ``ideal_unit="frame"``: the CAVs of a frame
+    arrive intact together or not at all; "cav" is the default draw."""
+    cfg = tiny_config()
+    raw = cfg.to_dict()
+    raw["channel"].update(train_mode="packet", train_per_max=0.5, mtu=300)
+    from v2vlc_core.config import config_from_dict
+
+    cfg = config_from_dict(raw, where="test")
+    # 16 kB a CAV: about 55 fragments, so a CAV not drawn intact loses at least one w.h.p.
+    feats = torch.rand((240, 16, 16, 16), generator=torch.Generator().manual_seed(1)) + 0.5
+    rl = torch.tensor([4] * 60)
+
+    def whole_frames_intact(**kw):
+        out = channel_step(cfg, "packet", generator=torch.Generator().manual_seed(7), ideal_share=0.3, **kw)(feats, rl)
+        return int((~out["lost_mask"].view(60, 4, -1)[:, 1:].any(2)).all(1).sum()), out["received"]
+
+    n_default, received = whole_frames_intact()
+    n_cav, received_cav = whole_frames_intact(ideal_unit="cav")
+    n_frame, _ = whole_frames_intact(ideal_unit="frame")
+    assert torch.equal(received, received_cav) and n_default == n_cav
+    assert n_cav <= 6 and 10 <= n_frame <= 30   # 0.3^3 of 60 frames per CAV, 0.3 of them per frame
 
 
 def test_the_reference_codes_lossy_repeats_its_draw_at_every_step():

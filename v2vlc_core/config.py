@@ -20,6 +20,7 @@ from .channel.spec import (
     DEFAULT_MTU,
     FEATURE_MODES,
     HEADER_SIZE,
+    IDEAL_UNITS,
     LOSSY,
     LOSSY_REPEAT,
     MIXED,
@@ -242,6 +243,10 @@ class ChannelConfig:
     # Scheme II curriculum: the share of training CAV features that arrive intact (p = 0); the
     # rest draw p ~ U[0,1] (0: the paper's U[0,1]). Evaluation never uses it.
     train_ideal_share: float = 0.0
+    # what one intact draw covers: "cav" (each CAV feature on its own) or "frame" (every CAV of the
+    # frame together; with "cav" a frame of 4 CAVs is all intact only 0.25^4 of the time, while the
+    # ideal channel at test time sends every CAV intact)
+    train_ideal_unit: str = "cav"
     # train_mode "packet": the link's packet channel, fragment loss per ~ U[0, train_per_max] per
     # CAV feature, fragments of `mtu` bytes
     train_per_max: float = 0.6
@@ -260,6 +265,7 @@ class ChannelConfig:
         _check(0.0 < self.train_packet_share < 1.0, where, "train_packet_share", "must be in (0, 1)")
         _check(HEADER_SIZE < self.mtu <= MTU_MAX, where, "mtu", f"must be in ({HEADER_SIZE}, {MTU_MAX}]")
         _check(0.0 <= self.train_ideal_share < 1.0, where, "train_ideal_share", "must be in [0, 1)")
+        _check(self.train_ideal_unit in IDEAL_UNITS, where, "train_ideal_unit", f"must be one of {IDEAL_UNITS}")
         if self.train_channel:
             try:
                 parse_train_channel(self.train_channel, f"{where}.train_channel")

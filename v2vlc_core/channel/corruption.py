@@ -39,6 +39,7 @@ from v2vlc_core.channel.spec import (
     CH_LOSSY,
     DRAW_P,
     IDEAL,
+    IDEAL_UNITS,
     LOSSY_REPEAT,
     MODEL_MODES,
     REPEAT_SEED,
@@ -177,6 +178,22 @@ def ego_indices(record_len: torch.Tensor, num_agents: int) -> torch.Tensor:
     return torch.cumsum(rl, 0) - rl
 
 
+def draw_intact(record_len: torch.Tensor, rows: torch.Tensor, share: float, unit: str,
+                generator: torch.Generator) -> torch.Tensor:
+    """Which of the stacked agent ``rows`` arrive intact in the training curriculum (bool, one per
+    row): each with probability ``share``, drawn per row (``unit`` "cav") or once per sample and
+    given to all its rows (``unit`` "frame"). "cav" draws exactly what earlier runs drew."""
+    if unit not in IDEAL_UNITS:
+        raise ConfigError(f"channel.train_ideal_unit: must be one of {IDEAL_UNITS}, got {unit!r}")
+    g = generator
+    if unit == "cav":
+        return torch.rand(int(rows.numel()), generator=g, device=g.device, dtype=torch.float32).cpu() < share
+    rl = torch.as_tensor(record_len).detach().to("cpu", torch.long).reshape(-1)
+    per_sample = torch.rand(int(rl.numel()), generator=g, device=g.device, dtype=torch.float32).cpu() < share
+    sample_of_row = torch.repeat_interleave(torch.arange(rl.numel()), rl)
+    return per_sample[sample_of_row[rows.detach().to("cpu", torch.long)]]
+
+
 def corrupt_shared(
     features: torch.Tensor,
     record_len: torch.Tensor,
@@ -185,6 +202,7 @@ def corrupt_shared(
     value_range="auto",
     generator: torch.Generator | None = None,
     ideal_share: float = 0.0,
+    ideal_unit: str = "cav",
 ):
     """Apply a lossy channel to the shared features of every non-ego agent.
 
@@ -203,6 +221,8 @@ def corrupt_shared(
         ideal_share: with ``p=None``, each CAV's p is 0 (its feature arrives intact) with this
             probability and ~ U[0,1] otherwise (a training curriculum; 0: the paper's U[0,1], and
             then no extra numbers are drawn, so earlier seeded runs repeat exactly).
+        ideal_unit: what one intact draw covers (:func:`draw_intact`): a CAV ("cav") or every
+            CAV of a sample ("frame").
 
     Returns:
         ``(corrupted (A,C,H,W), p_used (A,) float32 with 0 for egos, mask (A,C,H,W) bool of
@@ -237,8 +257,7 @@ def corrupt_shared(
     elif p is DRAW_P:
         ps = torch.rand(n, generator=g, device=g.device, dtype=torch.float32).cpu()
         if ideal_share > 0:
-            intact = torch.rand(n, generator=g, device=g.device, dtype=torch.float32).cpu() < ideal_share
-            ps = ps.masked_fill(intact, 0.0)
+            ps = ps.masked_fill(draw_intact(record_len, cav_idx, ideal_share, ideal_unit, g), 0.0)
     else:
         ps = torch.full((n,), check_p(p, where), dtype=torch.float32)
     idx = cav_idx.to(features.device)

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from ..config import ExperimentConfig
-from .corruption import corrupt_shared, ego_indices
+from .corruption import corrupt_shared, draw_intact, ego_indices
 from .spec import LOSSY, MIXED, PACKET, ChannelSpec
 
 
@@ -99,7 +99,7 @@ def packet_loss(features: torch.Tensor, record_len: torch.Tensor, spec, rng: np.
 
 def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = None,
                  generator: torch.Generator | None = None, ideal_share: float = 0.0, codec: str = "raw",
-                 packet=None, layout: str = "chw"):
+                 packet=None, layout: str = "chw", ideal_unit: str = "cav"):
     """The ``channel`` argument of ``CooperativeDetector.forward`` / ``forward_features``.
 
     Args:
@@ -111,7 +111,8 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
         p: loss probability; None draws p ~ U[0, 1] per CAV on every call (training).
         generator: the channel's torch.Generator (required unless ideal); each call draws from it
             in the order of the calls, so a seeded run repeats.
-        ideal_share: with ``p=None``, the share of CAVs that arrive intact (training curriculum).
+        ideal_share: with ``p=None``, the share of CAVs that arrive intact (training curriculum);
+            ``ideal_unit``: drawn per CAV or per frame (``corruption.draw_intact``).
         codec: the feature codec the CAVs send with (:func:`codec_round_trip` before the channel);
             ``layout``: its element order on the wire (what a lost fragment takes; packet mode).
         packet: for mode ``"packet"``, its ``channel.spec.ChannelSpec`` (per / Gilbert-Elliott, mtu):
@@ -147,7 +148,8 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
             spec = ChannelSpec(mode=PACKET, mtu=cfg.channel.mtu)
             pers = torch.rand(clean.shape[0], generator=generator) * cfg.channel.train_per_max
             if ideal_share > 0:
-                pers = pers.masked_fill(torch.rand(clean.shape[0], generator=generator) < ideal_share, 0.0)
+                rows = torch.arange(clean.shape[0])
+                pers = pers.masked_fill(draw_intact(record_len, rows, ideal_share, ideal_unit, generator), 0.0)
         received, share, lost = packet_loss(clean, record_len, spec, np.random.default_rng(seed), codec,
                                             None if pers is None else pers.tolist(), layout)
         # the receiver knows which bytes never arrived (missing_ranges): its erasures
@@ -156,7 +158,7 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
     def lossy_step(clean: torch.Tensor, record_len: torch.Tensor, feature_mode: str = LOSSY) -> dict:
         sent = codec_round_trip(clean, record_len, codec)
         received, p_used, lost = corrupt_shared(sent, record_len, feature_mode, p=p, value_range=value_range,
-                                                generator=generator, ideal_share=ideal_share)
+                                                generator=generator, ideal_share=ideal_share, ideal_unit=ideal_unit)
         return {"received": received, "p_used": p_used, "lost_mask": lost}
 
     return step

@@ -51,6 +51,9 @@ LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 PARTIAL_OPTIONS = ("deliver", "drop")    # a packet-channel message with lost fragments
 AUTO = "auto"
 DRAW_P = None                            # p ~ U[0, 1] per CAV feature / per message
+# the training curriculum's intact draw (channel.train_ideal_unit): per CAV feature, or per frame
+# (every CAV of the frame intact together, as on the ideal channel at test time)
+IDEAL_UNITS = ("cav", "frame")
 DRAW_P_LABEL = "U[0,1]"                  # how results records write DRAW_P
 # the link's ROS parameter name of a key where it differs (the node already has a "mode"-free
 # namespace and the supervisor has always called it "channel")

@@ -103,7 +103,8 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
     channel_mode, train_p, packet = training_channel(cfg, scheme)
     # the ideal channel of Scheme I draws nothing, so train_ideal_share only acts in Scheme II
     channel = channel_step(cfg, channel_mode, p=train_p, generator=run.channel_gen,
-                           ideal_share=cfg.channel.train_ideal_share, packet=packet)
+                           ideal_share=cfg.channel.train_ideal_share, packet=packet,
+                           ideal_unit=cfg.channel.train_ideal_unit)
     for epoch in range(run.start_epoch, n_epochs):
         t_epoch = time.perf_counter()
         if sampler is not None:

@@ -76,6 +76,11 @@ runs:
   - {config: cpu_v2vam, scheme: ideal, tag: e2e, init: none, epochs: 12}
   - {config: cpu_v2vam, scheme: ideal, tag: unfrozen, init: pretrain, freeze_encoder: false}
   - {config: cpu_v2vam_elcrn, scheme: lossy, tag: unfrozen, init: cpu_v2vam__ideal__unfrozen, freeze_encoder: false, sweep: true, packet: true, repair: true}
+  # the default's curriculum with its intact draw per frame instead of per CAV (seed 0): drawn per
+  # CAV, a frame's 4 CAVs are all intact 0.25^4 of the time, and on held-out the default's AP@0.7
+  # is 0.473 on the ideal channel against 0.538 under Lossy, the loss at p = 0 in the 4-5 agent
+  # scenes (README)
+  - {config: cpu_v2vam_elcrn, scheme: lossy, tag: frame_ideal, init: cpu_v2vam__ideal, set: {channel.train_ideal_unit: frame}, sweep: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes).
 claims:
@@ -140,6 +145,8 @@ claims:
   - {text: "the frozen cooperative encoder (the recipe) beats the paper's end-to-end training for Scheme I V2VAM", a: cpu_v2vam__ideal, b: cpu_v2vam__ideal__e2e, cell: ideal}
   - {text: "training the encoder too beats the frozen cooperative encoder (Scheme I V2VAM)", a: cpu_v2vam__ideal__unfrozen, b: cpu_v2vam__ideal, cell: ideal}
   - {text: "training the encoder too beats the frozen cooperative encoder (the default, under Lossy)", a: cpu_v2vam_elcrn__lossy__unfrozen, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
+  - {text: "the intact curriculum drawn per frame beats it drawn per CAV on the ideal channel (the default)", a: cpu_v2vam_elcrn__lossy__frame_ideal, b: cpu_v2vam_elcrn__lossy, cell: ideal}
+  - {text: "the intact curriculum drawn per frame beats it drawn per CAV under Lossy (the default)", a: cpu_v2vam_elcrn__lossy__frame_ideal, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
 targets:
   # issue 16
