@@ -270,6 +270,19 @@ def test_report_from_the_records(finished):
     assert ours.strip("|").split(" | ")[7] == "–"   # not evaluated at fixed p
 
 
+def test_the_report_cli_writes_the_studys_own_page_by_default(finished, tmp_path, monkeypatch):
+    """docs/RESULTS.md is the index of the study pages: `study report` without --out must not overwrite it."""
+    import yaml
+
+    tmp = finished[0]
+    spec_file = tmp_path / "tiny.yaml"
+    spec_file.write_text(yaml.safe_dump(_raw(tmp)))
+    monkeypatch.chdir(tmp_path)
+    assert cli(["study", "report", str(spec_file)]) == 0
+    assert (tmp_path / "docs" / "RESULTS_tiny.md").read_text().startswith("# Results on the digital twin: study tiny")
+    assert not (tmp_path / "docs" / "RESULTS.md").exists()
+
+
 @pytest.mark.parametrize("diffs, expect, verdict", [
     ([{"lo": 0.01, "hi": 0.05}, {"lo": 0.02, "hi": 0.03}], "greater", "supported"),
     ([{"lo": 0.01, "hi": 0.05}, {"lo": -0.01, "hi": 0.03}], "greater", "not supported (tie)"),

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+# the study whose records are being completed (docs/RESULTS.md says which page is which)
+CURRENT_STUDY = "v3"
+
 
 def register(sub):
     p = sub.add_parser("study", help="reproduce the paper's tables on the digital twin",
                        description="`run` trains and evaluates every run of a study spec "
                        "(v2vlc_core/study/specs/*.yaml; resumable, one committed record per finished run); "
-                       "`list` shows each run's state; `report` writes docs/RESULTS.md from the records.")
+                       "`list` shows each run's state; `report` writes the study's page (docs/RESULTS_<name>.md) "
+                       "from the records.")
     g = p.add_subparsers(dest="study_command", metavar="SUBCOMMAND")
     p.set_defaults(group_parser=p)
     r = g.add_parser("run", help="train + evaluate every run not done yet (resumable)")
@@ -20,9 +24,10 @@ def register(sub):
     _spec_args(ls)
     ls.set_defaults(func=_list)
     rep = g.add_parser("report", help="write the results page (the study's records, or a v1 results.json)")
-    rep.add_argument("source", nargs="?", default="v2",
-                     help="a study spec name or path (its records), or a study v1 results.json (default: v2)")
-    rep.add_argument("--out", default="docs/RESULTS.md")
+    rep.add_argument("source", nargs="?", default=CURRENT_STUDY,
+                     help=f"a study spec name or path (its records), or a study v1 results.json (default: {CURRENT_STUDY})")
+    rep.add_argument("--out", default=None,
+                     help="the page to write (default: docs/RESULTS_<study name>.md; docs/RESULTS_v1.md for a results.json)")
     rep.add_argument("--discussion", default="docs/results_discussion.md",
                      help="v1 only: a hand-written discussion to include (skipped if missing)")
     rep.add_argument("--longer", default=None,
@@ -35,7 +40,8 @@ def register(sub):
 
 
 def _spec_args(parser):
-    parser.add_argument("spec", nargs="?", default="v2", help="study spec name or path (default: v2)")
+    parser.add_argument("spec", nargs="?", default=CURRENT_STUDY,
+                        help=f"study spec name or path (default: {CURRENT_STUDY})")
     parser.add_argument("--quick", action="store_true",
                         help="the quick profile (spec `quick`: Tables I and II's direction in about an hour)")
 
@@ -73,12 +79,13 @@ def _report(args):
         from ..study.report_v1 import write_report
 
         disc = Path(args.discussion)
-        out = write_report(args.source, args.out, discussion=disc.read_text() if disc.is_file() else None,
+        out = write_report(args.source, args.out or "docs/RESULTS_v1.md", discussion=disc.read_text() if disc.is_file() else None,
                            longer=args.longer, cooperation=args.cooperation)
     else:
         from ..study.report import write_study_report
         from ..study.spec import load_spec
 
-        out = write_study_report(load_spec(args.source), args.out, cooperation=args.cooperation, packet=args.packet)
+        spec = load_spec(args.source)
+        out = write_study_report(spec, args.out or f"docs/RESULTS_{spec.name}.md", cooperation=args.cooperation, packet=args.packet)
     print(f"wrote {out}")
     return 0

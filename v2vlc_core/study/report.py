@@ -1,4 +1,4 @@
-"""docs/RESULTS.md from a study's committed records (study.records): Tables I-IV with a 95 %
+"""docs/RESULTS_<study>.md from a study's committed records (study.records): Tables I-IV with a 95 %
 interval in every cell, the seed mean and spread where a row has several training seeds, the
 paper's number beside ours, the cooperation controls, the recipe's measured choices, the
 AP-versus-p figure with interval bands, and the spec's claims checked against the intervals.

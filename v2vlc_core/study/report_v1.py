@@ -1,4 +1,4 @@
-"""docs/RESULTS.md from a study's results.json: the paper's four tables with our numbers next to
+"""docs/RESULTS_v1.md from a study v1 results.json: the paper's four tables with our numbers next to
 the paper's, and the AP-versus-loss curves as a PNG. Nothing here is typed by hand except the
 paper's published numbers (study.paper.PAPER)."""
 

@@ -4,7 +4,7 @@ With ``train.freeze_encoder`` the encoder (pillar VFE, scatter, BEV backbone, sh
 ``train.init_from`` stays fixed, so each frame's clean shared features are the same in every
 epoch. They are encoded once, kept in memory (about 0.3 MB per agent at CPU scale), and every
 epoch only the channel, repair, fusion and head run - about 4x (V2VAM) to 14x (No Fusion head)
-less time per step on this CPU than encoding the points again (measured, docs/RESULTS.md).
+less time per step on this CPU than encoding the points again (measured; README, study v2).
 
 A frame is encoded alone, so when a scan has more pillars than ``pillars.max_pillars_train``
 the random subset is drawn from a generator seeded by the config's seed and that frame only
