@@ -1,6 +1,7 @@
 """Train (if needed) and ship the default checkpoints with their recorded AP.
 
     .venv/bin/python bench/ship_checkpoints.py [--data data/twin] [--epochs N] [--runs runs/ship]
+    .venv/bin/python bench/ship_checkpoints.py --data data/twin2 --from-study v3 --only NAME ...
 
 One documented command for the shipped models (README "Shipped checkpoints"):
 - cpu_v2vam_elcrn__lossy.pt : the default, ours: V2VAM + element-aware LCRN, fine-tuned in Scheme II
@@ -22,6 +23,11 @@ evaluated on DATA/test and DATA/test_heldout (ideal and lossy with p ~ U[0,1], s
 tests/fixtures/twin_small/test (the figure tests/test_shipped_checkpoints.py reproduces). The
 weights are stored without optimiser state in v2vlc_core/checkpoints/, the figures in
 v2vlc_core/checkpoints/recorded_ap.json.
+
+With --from-study, a checkpoint is not trained here but adopted from a finished run of that study
+(its seed --seed): the committed copy under the study's records, or the run's own folder on this
+machine; its entry records the study's training command and the record it comes from, and it is
+evaluated on the same splits as the others, so the table compares like with like.
 """
 
 from __future__ import annotations
@@ -40,6 +46,24 @@ SHIPPED = [("cpu_v2vam_lcrn", "lossy"), ("cpu_none", "ideal"), ("cpu_v2vam", "id
            ("cpu_rt_v2vam_lcrn", "lossy"), ("cpu_rt_none", "ideal"), ("cpu_rt_v2vam", "ideal")]
 
 
+def study_checkpoint(study: str, name: str, seed: int) -> tuple[Path, str, str]:
+    """(checkpoint, record path, training command) of study ``study``'s finished run ``name`` at
+    ``seed``; a clear error where the run has not finished or its checkpoint is not here."""
+    from v2vlc_core.study.records import checkpoint_copy_path, read_record, record_path
+    from v2vlc_core.study.spec import load_spec
+
+    spec = load_spec(study)
+    run_id = f"{name}__s{seed}"
+    rec = record_path(spec.records, run_id)
+    if not rec.is_file():
+        sys.exit(f"ship: study {spec.name} has no finished run {run_id} ({rec} missing)")
+    for path in (checkpoint_copy_path(spec.records, run_id), Path(spec.out) / "runs" / run_id / "best.pt"):
+        if path.is_file():
+            return path, str(rec), read_record(rec)["train"]["command"]
+    sys.exit(f"ship: {run_id} finished in study {spec.name}, but its checkpoint is neither committed "
+             f"({checkpoint_copy_path(spec.records, run_id)}) nor on this machine ({spec.out}/runs/{run_id})")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default="data/twin")
@@ -47,13 +71,17 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs", type=int, default=None, help="override the configs' train.epochs")
     ap.add_argument("--only", nargs="*", default=None, help="config__scheme names to (re)ship")
     ap.add_argument("--skip-train", action="store_true", help="ship what the run folders hold now")
+    ap.add_argument("--from-study", default=None, metavar="STUDY",
+                    help="adopt each checkpoint from this study's finished run instead of training it")
+    ap.add_argument("--seed", type=int, default=0, help="with --from-study: the training seed of the run adopted")
+    ap.add_argument("--ship-dir", default=str(SHIP_DIR), help="where the checkpoints and recorded_ap.json go")
     args = ap.parse_args(argv)
     from v2vlc_core.checkpoint import read_checkpoint, write_checkpoint
     from v2vlc_core.eval.evaluate import evaluate_checkpoint
 
-    data, runs = Path(args.data), Path(args.runs)
-    SHIP_DIR.mkdir(parents=True, exist_ok=True)
-    rec_path = SHIP_DIR / "recorded_ap.json"
+    data, runs, ship_dir = Path(args.data), Path(args.runs), Path(args.ship_dir).resolve()
+    ship_dir.mkdir(parents=True, exist_ok=True)
+    rec_path = ship_dir / "recorded_ap.json"
     recorded = json.loads(rec_path.read_text()) if rec_path.is_file() else {}
     for config, scheme in SHIPPED:
         name = f"{config}__{scheme}"
@@ -64,19 +92,30 @@ def main(argv=None) -> int:
                str(data / "train"), "--val", str(data / "validate"), "--out", str(run)]
         if args.epochs:
             cmd += ["--epochs", str(args.epochs)]
-        if not args.skip_train:
-            print("[ship]", " ".join(cmd[2:]).replace("v2vlc_core.cli.main", "v2vlc"), flush=True)
-            subprocess.run(cmd, check=True)
-        state = read_checkpoint(run / "best.pt")
+        train_command = f"v2vlc train {config} --scheme {scheme} --data {data}/train --val {data}/validate --out " \
+                        f"{run}" + (f" --epochs {args.epochs}" if args.epochs else "")
+        adopted = None
+        if args.from_study:
+            source, adopted, train_command = study_checkpoint(args.from_study, name, args.seed)
+        else:
+            source = run / "best.pt"
+            if not args.skip_train:
+                print("[ship]", " ".join(cmd[2:]).replace("v2vlc_core.cli.main", "v2vlc"), flush=True)
+                subprocess.run(cmd, check=True)
+        state = read_checkpoint(source)
         slim = {k: v for k, v in state.items() if k in ("format", "config", "model", "scheme", "epoch",
                                                           "feature_range")}
         slim["history"] = {k: v for k, v in state["history"].items() if k != "config"}
-        target = SHIP_DIR / f"{name}.pt"
+        if adopted:
+            # the study's cache of encoded training frames is a speed setting of its machine, not the model's
+            slim["config"] = {**slim["config"], "train": {**slim["config"]["train"], "feature_cache": ""}}
+        target = ship_dir / f"{name}.pt"
         write_checkpoint(target, slim)
-        entry = {"checkpoint": str(target.relative_to(REPO)), "config": config, "scheme": scheme,
-                 "train_command": f"v2vlc train {config} --scheme {scheme} --data {data}/train --val "
-                                  f"{data}/validate --out {run}" + (f" --epochs {args.epochs}" if args.epochs else ""),
-                 "epoch": state["epoch"] + 1, "feature_range": state.get("feature_range")}
+        entry = {"checkpoint": str(target.relative_to(REPO)) if target.is_relative_to(REPO) else str(target), "config": config, "scheme": scheme,
+                 "train_command": train_command, "epoch": state["epoch"] + 1,
+                 "feature_range": state.get("feature_range")}
+        if adopted:
+            entry["study_record"] = adopted
         for split_name, split_dir in (("test", data / "test"), ("heldout", data / "test_heldout"), ("fixture", FIXTURE)):
             if not split_dir.is_dir():
                 continue

@@ -4,6 +4,7 @@ a finished run is never redone, a trained one is only evaluated, a changed spec 
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,8 @@ from v2vlc_core.eval.bootstrap import fast_ap
 from v2vlc_core.study.records import MatchedRecord, checkpoint_copy_path, read_records, record_path
 from v2vlc_core.study.runner import run_state, run_study
 from v2vlc_core.study.spec import spec_from_dict
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _raw(tmp_path, epochs=1):
@@ -481,3 +484,36 @@ def test_a_run_that_did_not_train_is_marked_in_its_tables_and_claims(finished, t
     assert "compares with a run that did not train (`cpu_v2vam__ideal`)" in beats
     (gains,) = [line for line in text.splitlines() if "ours gains from the CAVs" in line]
     assert "did not train" not in gains
+
+
+def test_a_finished_run_is_shipped_with_its_study_command_and_recorded_ap(finished, tmp_path):
+    """bench/ship_checkpoints.py --from-study adopts a study's run instead of training one: the same
+    weights, the study's training command and record, AP on the shipping splits; a run the study has
+    not finished is a clear error."""
+    import importlib.util
+
+    import yaml
+
+    from v2vlc_core.study.runner import run_dir
+
+    tmp, spec, _, _ = finished
+    module = importlib.util.spec_from_file_location("ship_checkpoints", REPO / "bench" / "ship_checkpoints.py")
+    ship = importlib.util.module_from_spec(module)
+    module.loader.exec_module(ship)
+    spec_file = tmp_path / "tiny.yaml"
+    spec_file.write_text(yaml.safe_dump(_raw(tmp)))
+    out = tmp_path / "shipped"
+    assert ship.main(["--data", str(tmp / "data"), "--from-study", str(spec_file), "--ship-dir", str(out),
+                      "--only", "cpu_v2vam_elcrn__lossy"]) == 0
+    entry = json.loads((out / "recorded_ap.json").read_text())["cpu_v2vam_elcrn__lossy"]
+    record = read_records(spec.records)["cpu_v2vam_elcrn__lossy__s0"]
+    assert entry["train_command"] == record["train"]["command"]
+    assert entry["study_record"] == str(record_path(spec.records, "cpu_v2vam_elcrn__lossy__s0"))
+    assert {"test_ideal", "test_lossy", "heldout_ideal", "fixture_lossy"} <= set(entry)
+    shipped, source = read_checkpoint(out / "cpu_v2vam_elcrn__lossy.pt"), read_checkpoint(
+        run_dir(spec, spec.run_by_key("cpu_v2vam_elcrn__lossy", 0)) / "best.pt")
+    assert all(torch.equal(shipped["model"][k], v) for k, v in source["model"].items())
+    assert shipped["config"]["train"]["feature_cache"] == ""
+    with pytest.raises(SystemExit, match="has no finished run cpu_v2vam_lcrn__lossy__s0"):
+        ship.main(["--data", str(tmp / "data"), "--from-study", str(spec_file), "--ship-dir", str(out),
+                   "--only", "cpu_v2vam_lcrn__lossy"])
