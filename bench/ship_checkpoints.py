@@ -92,15 +92,14 @@ def main(argv=None) -> int:
                str(data / "train"), "--val", str(data / "validate"), "--out", str(run)]
         if args.epochs:
             cmd += ["--epochs", str(args.epochs)]
-        train_command = f"v2vlc train {config} --scheme {scheme} --data {data}/train --val {data}/validate --out " \
-                        f"{run}" + (f" --epochs {args.epochs}" if args.epochs else "")
+        train_command = "v2vlc " + " ".join(cmd[3:])
         adopted = None
         if args.from_study:
             source, adopted, train_command = study_checkpoint(args.from_study, name, args.seed)
         else:
             source = run / "best.pt"
             if not args.skip_train:
-                print("[ship]", " ".join(cmd[2:]).replace("v2vlc_core.cli.main", "v2vlc"), flush=True)
+                print("[ship]", train_command, flush=True)
                 subprocess.run(cmd, check=True)
         state = read_checkpoint(source)
         slim = {k: v for k, v in state.items() if k in ("format", "config", "model", "scheme", "epoch",
@@ -111,7 +110,8 @@ def main(argv=None) -> int:
             slim["config"] = {**slim["config"], "train": {**slim["config"]["train"], "feature_cache": ""}}
         target = ship_dir / f"{name}.pt"
         write_checkpoint(target, slim)
-        entry = {"checkpoint": str(target.relative_to(REPO)) if target.is_relative_to(REPO) else str(target), "config": config, "scheme": scheme,
+        shown = target.relative_to(REPO) if target.is_relative_to(REPO) else target
+        entry = {"checkpoint": str(shown), "config": config, "scheme": scheme,
                  "train_command": train_command, "epoch": state["epoch"] + 1,
                  "feature_range": state.get("feature_range")}
         if adopted:
