@@ -50,6 +50,7 @@ def study_checkpoint(study: str, name: str, seed: int) -> tuple[Path, str, str]:
     """(checkpoint, record path, training command) of study ``study``'s finished run ``name`` at
     ``seed``; a clear error where the run has not finished or its checkpoint is not here."""
     from v2vlc_core.study.records import checkpoint_copy_path, read_record, record_path
+    from v2vlc_core.study.runner import run_dir
     from v2vlc_core.study.spec import load_spec
 
     spec = load_spec(study)
@@ -57,11 +58,12 @@ def study_checkpoint(study: str, name: str, seed: int) -> tuple[Path, str, str]:
     rec = record_path(spec.records, run_id)
     if not rec.is_file():
         sys.exit(f"ship: study {spec.name} has no finished run {run_id} ({rec} missing)")
-    for path in (checkpoint_copy_path(spec.records, run_id), Path(spec.out) / "runs" / run_id / "best.pt"):
+    folder = run_dir(spec, spec.run_by_key(name, seed))
+    for path in (checkpoint_copy_path(spec.records, run_id), folder / "best.pt"):
         if path.is_file():
             return path, str(rec), read_record(rec)["train"]["command"]
     sys.exit(f"ship: {run_id} finished in study {spec.name}, but its checkpoint is neither committed "
-             f"({checkpoint_copy_path(spec.records, run_id)}) nor on this machine ({spec.out}/runs/{run_id})")
+             f"({checkpoint_copy_path(spec.records, run_id)}) nor on this machine ({folder})")
 
 
 def main(argv=None) -> int:
