@@ -136,6 +136,8 @@ claims:
   - {text: "fine-tuning on packet loss helps ours at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_packet__lossy, b: cpu_v2vam_elcrn__lossy, cell: packet_bernoulli__0.2}
   - {text: "the erasure-aware repair (known erasures) beats its blind control at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_known__lossy, b: cpu_v2vam_elcrn_packet__lossy, cell: packet_bernoulli__0.2}
   - {text: "the erasure-aware repair beats its blind control at 40 % bursty fragment loss", a: cpu_v2vam_elcrn_known__lossy, b: cpu_v2vam_elcrn_packet__lossy, cell: packet_bursty__0.4}
+  # issue 13 item 4: the erasure-aware repair next to the paper's LCRN fine-tuned on the same packet loss
+  - {text: "the erasure-aware repair beats the paper's V2VAM+LCRN fine-tuned on packet loss at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_known__lossy, b: cpu_v2vam_lcrn_packet__lossy, cell: packet_bernoulli__0.2}
   # a tie with the Lossy-trained default under Lossy and with the packet-only fine-tune on packet
   # loss is what the mixed fine-tune is for
   - {text: "fine-tuned on both channels mixed, ours beats the packet-only fine-tune under Lossy", a: cpu_v2vam_elcrn_known_mixed__lossy, b: cpu_v2vam_elcrn_known__lossy, cell: lossy__U}
