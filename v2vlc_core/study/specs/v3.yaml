@@ -76,6 +76,14 @@ runs:
   - {config: cpu_v2vam, scheme: ideal, tag: e2e, init: none, epochs: 12}
   - {config: cpu_v2vam, scheme: ideal, tag: unfrozen, init: pretrain, freeze_encoder: false}
   - {config: cpu_v2vam_elcrn, scheme: lossy, tag: unfrozen, init: cpu_v2vam__ideal__unfrozen, freeze_encoder: false, sweep: true, packet: true, repair: true}
+  # Scheme II F-Cooper, AttFuse and AveFuse on the frozen encoder did not train (seed 0): nothing
+  # with weights lies between the channel and the head's 1x1 convs (F-Cooper, AttFuse) or only one
+  # 1x1 conv (AveFuse), so they can learn no spatial filtering of the noise. The paper trains
+  # Scheme II end to end, where the encoder can learn a code that survives a max or a mean of noise:
+  # these rows train the encoder too (from Scheme I F-Cooper, seed 0)
+  - {config: cpu_fcooper, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
+  - {config: cpu_attfuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
+  - {config: cpu_avefuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   # the default's curriculum with its intact draw per frame instead of per CAV (seed 0): drawn per
   # CAV, a frame's 4 CAVs are all intact 0.25^4 of the time, and on held-out the default's AP@0.7
   # is 0.473 on the ideal channel against 0.538 under Lossy, the loss at p = 0 in the 4-5 agent
@@ -102,6 +110,9 @@ claims:
   - {text: "Scheme II V2VAM+LCRN beats No Fusion under Lossy", a: cpu_v2vam_lcrn__lossy, b: cpu_none__ideal, cell: lossy__U}
   - {text: "Scheme II F-Cooper is above No Fusion under Lossy at AP@0.5", a: cpu_fcooper__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II AttFuse is above No Fusion under Lossy at AP@0.5", a: cpu_attfuse__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
+  - {text: "Scheme II F-Cooper with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_fcooper__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
+  - {text: "Scheme II AttFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_attfuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
+  - {text: "Scheme II AveFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_avefuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II V2VNet is above No Fusion under Lossy at AP@0.5", a: cpu_v2vnet__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II CoBEVT is above No Fusion under Lossy at AP@0.5", a: cpu_cobevt__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II V2X-ViT is above No Fusion under Lossy at AP@0.5", a: cpu_v2xvit__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
