@@ -88,7 +88,9 @@ runs:
   # CAV, a frame's 4 CAVs are all intact 0.25^4 of the time, and on held-out the default's AP@0.7
   # is 0.473 on the ideal channel against 0.538 under Lossy, the loss at p = 0 in the 4-5 agent
   # scenes (README)
-  - {config: cpu_v2vam_elcrn, scheme: lossy, tag: frame_ideal, init: cpu_v2vam__ideal, set: {channel.train_ideal_unit: frame}, sweep: true}
+  # Seed 0 lifted the ideal-channel AP@0.7 (+0.022 test, held-out 0.473 -> 0.562) and tied or
+  # helped elsewhere: a candidate default, so it gets the claim rows' three seeds
+  - {config: cpu_v2vam_elcrn, scheme: lossy, tag: frame_ideal, seeds: all, init: cpu_v2vam__ideal, set: {channel.train_ideal_unit: frame}, sweep: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes).
 claims:
