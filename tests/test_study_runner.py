@@ -461,7 +461,7 @@ def test_a_run_that_did_not_train_is_marked_in_its_tables_and_claims(finished, t
     as one that did not train, marked in the tables and in every claim it enters; the others not."""
     import shutil
 
-    from v2vlc_core.study.report import write_study_report
+    from v2vlc_core.study.report import weights_after_channel, write_study_report
     tmp, _, _, _ = finished
     records = tmp_path / "records"
     shutil.copytree(tmp / "records", records)
@@ -478,6 +478,11 @@ def test_a_run_that_did_not_train_is_marked_in_its_tables_and_claims(finished, t
     text = write_study_report(spec, tmp_path / "docs" / "RESULTS.md").read_text()
     section = text.split("## Runs that did not train")[1].split("\n## ")[0]
     assert "| `cpu_v2vam__ideal__s0` | 0.100 | 0.600 |" in section
+    (row,) = [line for line in section.splitlines() if "`cpu_v2vam__ideal__s0`" in line]
+    rec = json.loads(record_path(records, "cpu_v2vam__ideal__s0").read_text())
+    weights = weights_after_channel(rec["config"], rec["spec"]["overrides"])
+    encoder = "frozen" if rec["spec"]["freeze_encoder"] else "trained"
+    assert weights > 0 and row.endswith(f"| {encoder} | {weights:,} | – |")
     assert "cpu_v2vam_elcrn__lossy__s0" not in section and "cpu_none" not in section.split("|---|")[1]
     assert "| V2VAM (did not train) | ideal |" in text and "| V2VAM+ELCRN (ours, default) | ideal |" in text
     (beats,) = [line for line in text.splitlines() if "ours beats Scheme I V2VAM" in line]
@@ -517,3 +522,34 @@ def test_a_finished_run_is_shipped_with_its_study_command_and_recorded_ap(finish
     with pytest.raises(SystemExit, match="has no finished run cpu_v2vam_lcrn__lossy__s0"):
         ship.main(["--data", str(tmp / "data"), "--from-study", str(spec_file), "--ship-dir", str(out),
                    "--only", "cpu_v2vam_lcrn__lossy"])
+
+
+def test_weights_after_the_channel_count_the_repair_and_fusion_modules():
+    """What a frozen-encoder run can train between the channel and the head: nothing for F-Cooper's
+    max and AttFuse's parameter-free attention, one 1x1 conv for AveFuse, more with an LCRN."""
+    from v2vlc_core.config import load_config
+    from v2vlc_core.study.report import weights_after_channel
+
+    c = load_config("cpu_avefuse").backbone.shrink_channels
+    assert weights_after_channel("cpu_fcooper", {}) == 0 == weights_after_channel("cpu_attfuse", {})
+    assert weights_after_channel("cpu_avefuse", {"train.schedule": "cosine"}) == c * c + c
+    assert weights_after_channel("cpu_v2vam_lcrn", {}) > weights_after_channel("cpu_v2vam", {}) > 0
+
+
+def test_the_encoder_trained_sibling_of_a_frozen_run():
+    """The run the untrained table points to: same config, scheme and seed, its encoder trained."""
+    from types import SimpleNamespace
+
+    from v2vlc_core.study.report import _encoder_trained_sibling
+
+    def rec(run_id, seed, frozen, scheme="lossy"):
+        return {"run_id": run_id, "config": "cpu_fcooper", "scheme": scheme, "seed": seed,
+                "spec": {"freeze_encoder": frozen}}
+
+    frozen, trained = rec("f__s0", 0, True), rec("f__unfrozen__s0", 0, False)
+    others = [rec("f__unfrozen__s1", 1, False), rec("f__ideal__s0", 0, False, scheme="ideal")]
+    res = SimpleNamespace(records={r["run_id"]: r for r in [frozen, *others, trained]})
+    assert _encoder_trained_sibling(res, frozen) is trained
+    assert _encoder_trained_sibling(res, trained) is None   # a run that trained its encoder has none
+    assert _encoder_trained_sibling(SimpleNamespace(records={"f__s0": frozen, **{r["run_id"]: r for r in others}}),
+                                    frozen) is None

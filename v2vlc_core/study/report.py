@@ -334,8 +334,31 @@ def claims_lines(res: StudyResults) -> list[str]:
     return lines + [""]
 
 
+def weights_after_channel(config: str, overrides: dict) -> int:
+    """The weights a model has between the channel and its head's 1x1 convs: its repair and fusion
+    modules' parameters (the encoder is before the channel). Built from the config, not trained."""
+    from ..config import load_config, with_overrides
+    from ..models.detector import CooperativeDetector
+    nested: dict = {}
+    for key, value in overrides.items():   # the record's "section.key" overrides (spec.RunSpec)
+        section, _, name = key.partition(".")
+        nested.setdefault(section, {})[name] = value
+    model = CooperativeDetector(with_overrides(load_config(config), nested, where=f"{config} overrides"))
+    return sum(p.numel() for m in (model.lcrn, model.fusion) if m is not None for p in m.parameters())
+
+
+def _encoder_trained_sibling(res: StudyResults, rec: dict) -> dict | None:
+    """A finished run of the same config, scheme and seed that trained its encoder, when ``rec`` froze it."""
+    if not rec["spec"].get("freeze_encoder"):
+        return None
+    return next((r for r in res.records.values()
+                 if (r["config"], r["scheme"], r["seed"]) == (rec["config"], rec["scheme"], rec["seed"])
+                 and r["run_id"] != rec["run_id"] and not r["spec"].get("freeze_encoder")), None)
+
+
 def untrained_lines(res: StudyResults) -> list[str]:
-    """The runs that did not train (:data:`DID_NOT_TRAIN_SHARE`), with their validation APs."""
+    """The runs that did not train (:data:`DID_NOT_TRAIN_SHARE`), with their validation APs, what
+    they could train after the channel, and the same run with its encoder trained where there is one."""
     failed = res.untrained()
     if not failed:
         return []
@@ -343,9 +366,20 @@ def untrained_lines(res: StudyResults) -> list[str]:
              f"Generated: a run whose best validation AP@0.5 stays below {DID_NOT_TRAIN_SHARE:.0%} of its seed's "
              "pretraining (No Fusion, the ego's feature alone: a fusion model can always fall back on it) failed "
              "to train. It is marked \"(did not train)\" in the tables and in every claim it enters: a failure to "
-             "explain or fix, not a result.", "",
-             "| run | best validation AP@0.5 | its pretraining's |", "|---|---|---|"]
-    lines += [f"| `{run_id}` | {best:.3f} | {ref:.3f} |" for run_id, (best, ref) in failed.items()]
+             "explain or fix, not a result. *Weights after the channel*: the parameters of its repair and fusion "
+             "modules, all that lies between the lossy channel and the head's 1x1 convs; with the encoder frozen "
+             "they and the head are all it trains, and with none of them it can only fit a per-location linear "
+             "map to the fused noise. The last column is the same config, scheme and seed with its encoder "
+             "trained too (the paper's end-to-end Scheme II), where that run is done.", "",
+             "| run | best validation AP@0.5 | its pretraining's | encoder | weights after the channel "
+             "| with its encoder trained: run, best validation AP@0.5 |", "|---|---|---|---|---|---|"]
+    for run_id, (best, ref) in failed.items():
+        rec = res.records[run_id]
+        sibling = _encoder_trained_sibling(res, rec)
+        other = (f"`{sibling['run_id']}`, {sibling['train']['best_val_ap_50']:.3f}" if sibling else "–")
+        encoder = "frozen" if rec["spec"].get("freeze_encoder") else "trained"
+        weights = weights_after_channel(rec["config"], rec["spec"].get("overrides", {}))
+        lines.append(f"| `{run_id}` | {best:.3f} | {ref:.3f} | {encoder} | {weights:,} | {other} |")
     return lines + [""]
 
 
