@@ -79,11 +79,16 @@ runs:
   # Scheme II F-Cooper, AttFuse and AveFuse on the frozen encoder did not train (seed 0): nothing
   # with weights lies between the channel and the head's 1x1 convs (F-Cooper, AttFuse) or only one
   # 1x1 conv (AveFuse), so they can learn no spatial filtering of the noise. The paper trains
-  # Scheme II end to end, where the encoder can learn a code that survives a max or a mean of noise:
-  # these rows train the encoder too (from Scheme I F-Cooper, seed 0)
-  - {config: cpu_fcooper, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
+  # Scheme II end to end, where the encoder could learn a code that survives a max or a mean of
+  # noise: these rows train the encoder too, from Scheme I F-Cooper (in v2, from the No Fusion
+  # pretraining, F-Cooper and AveFuse still failed and AttFuse was still rising after 10 epochs)
   - {config: cpu_attfuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
+  - {config: cpu_fcooper, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   - {config: cpu_avefuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
+  # a probe of why the paper's Scheme II F-Cooper holds up (0.677) where ours fails: trained and
+  # tested under Lossy as the authors' reference code draws it, its generator re-seeded on every
+  # call (one p, the same mask and noise at every step and test frame; shared/notes)
+  - {config: cpu_fcooper, scheme: lossy, tag: repeat, freeze_encoder: false, repeat: true, set: {channel.train_mode: lossy_repeat}}
   # the default's curriculum with its intact draw per frame instead of per CAV (seed 0): drawn per
   # CAV, a frame's 4 CAVs are all intact 0.25^4 of the time, and on held-out the default's AP@0.7
   # is 0.473 on the ideal channel against 0.538 under Lossy, the loss at p = 0 in the 4-5 agent
@@ -115,6 +120,8 @@ claims:
   - {text: "Scheme II F-Cooper with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_fcooper__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II AttFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_attfuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II AveFuse with its encoder trained too is above No Fusion under Lossy at AP@0.5", a: cpu_avefuse__lossy__unfrozen, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
+  - {text: "Scheme II F-Cooper trained under the reference code's repeating Lossy draw is above No Fusion under that draw at AP@0.5", a: cpu_fcooper__lossy__repeat, b: cpu_none__ideal, cell: lossy_repeat__U, b_cell: ideal, metrics: [ap_50]}
+  - {text: "Scheme II F-Cooper trained under the reference code's repeating Lossy draw is above No Fusion under the paper's Lossy at AP@0.5", a: cpu_fcooper__lossy__repeat, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II V2VNet is above No Fusion under Lossy at AP@0.5", a: cpu_v2vnet__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II CoBEVT is above No Fusion under Lossy at AP@0.5", a: cpu_cobevt__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
   - {text: "Scheme II V2X-ViT is above No Fusion under Lossy at AP@0.5", a: cpu_v2xvit__lossy, b: cpu_none__ideal, cell: lossy__U, metrics: [ap_50]}
