@@ -542,13 +542,14 @@ def test_the_encoder_trained_sibling_of_a_frozen_run():
 
     from v2vlc_core.study.report import _encoder_trained_sibling
 
-    def rec(run_id, seed, frozen, scheme="lossy"):
+    def rec(run_id, seed, frozen, scheme="lossy", overrides=None):
         return {"run_id": run_id, "config": "cpu_fcooper", "scheme": scheme, "seed": seed,
-                "spec": {"freeze_encoder": frozen}}
+                "spec": {"freeze_encoder": frozen, "overrides": overrides or {"train.schedule": "cosine"}}}
 
     frozen, trained = rec("f__s0", 0, True), rec("f__unfrozen__s0", 0, False)
-    others = [rec("f__unfrozen__s1", 1, False), rec("f__ideal__s0", 0, False, scheme="ideal")]
-    res = SimpleNamespace(records={r["run_id"]: r for r in [frozen, *others, trained]})
+    others = [rec("f__unfrozen__s1", 1, False), rec("f__ideal__s0", 0, False, scheme="ideal"),
+              rec("f__repeat__s0", 0, False, overrides={"channel.train_mode": "lossy_repeat"})]
+    res = SimpleNamespace(records={r["run_id"]: r for r in [frozen, *others, trained]})   # another channel: not it
     assert _encoder_trained_sibling(res, frozen) is trained
     assert _encoder_trained_sibling(res, trained) is None   # a run that trained its encoder has none
     assert _encoder_trained_sibling(SimpleNamespace(records={"f__s0": frozen, **{r["run_id"]: r for r in others}}),

@@ -348,12 +348,14 @@ def weights_after_channel(config: str, overrides: dict) -> int:
 
 
 def _encoder_trained_sibling(res: StudyResults, rec: dict) -> dict | None:
-    """A finished run of the same config, scheme and seed that trained its encoder, when ``rec`` froze it."""
+    """A finished run of the same config, scheme, seed and overrides (so the same channel) that
+    trained its encoder, when ``rec`` froze it."""
     if not rec["spec"].get("freeze_encoder"):
         return None
+    same = ("config", "scheme", "seed")
     return next((r for r in res.records.values()
-                 if (r["config"], r["scheme"], r["seed"]) == (rec["config"], rec["scheme"], rec["seed"])
-                 and r["run_id"] != rec["run_id"] and not r["spec"].get("freeze_encoder")), None)
+                 if all(r[k] == rec[k] for k in same) and not r["spec"].get("freeze_encoder")
+                 and r["spec"].get("overrides", {}) == rec["spec"].get("overrides", {})), None)
 
 
 def untrained_lines(res: StudyResults) -> list[str]:
