@@ -81,13 +81,15 @@ runs:
   # 1x1 conv (AveFuse), so they can learn no spatial filtering of the noise. The paper trains
   # Scheme II end to end, where the encoder could learn a code that survives a max or a mean of
   # noise: these rows train the encoder too, from Scheme I F-Cooper (in v2, from the No Fusion
-  # pretraining, F-Cooper and AveFuse still failed and AttFuse was still rising after 10 epochs)
+  # pretraining, F-Cooper and AveFuse still failed and AttFuse was still rising after 10 epochs).
+  # Seed 0 here: AttFuse and F-Cooper fail again (best validation AP@0.5 0.270 at epoch 1, 0.012)
   - {config: cpu_attfuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   - {config: cpu_fcooper, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   - {config: cpu_avefuse, scheme: lossy, tag: unfrozen, freeze_encoder: false, sweep: true}
   # a probe of why the paper's Scheme II F-Cooper holds up (0.677) where ours fails: trained and
   # tested under Lossy as the authors' reference code draws it, its generator re-seeded on every
-  # call (one p, the same mask and noise at every step and test frame; shared/notes)
+  # call (one p, the same mask and noise at every step and test frame; shared/notes). Seed 0: it
+  # fails too (0.007 AP@0.5 on test under that very draw)
   - {config: cpu_fcooper, scheme: lossy, tag: repeat, freeze_encoder: false, repeat: true, set: {channel.train_mode: lossy_repeat}}
   # the default's curriculum with its intact draw per frame instead of per CAV (seed 0): drawn per
   # CAV, a frame's 4 CAVs are all intact 0.25^4 of the time, and on held-out the default's AP@0.7
