@@ -492,16 +492,26 @@ def config_from_dict(data: dict, where: str = "config") -> ExperimentConfig:
 def parse_set_options(items: list[str]) -> dict:
     """``["train.seed=1", "fusion.null_key=true"]`` (``--set`` options) -> nested overrides for
     :func:`with_overrides`; each value is read as YAML (numbers, booleans, lists)."""
-    out: dict = {}
+    flat: dict = {}
     for item in items:
         key, sep, value = item.partition("=")
         section, dot, name = key.strip().partition(".")
         if not sep or not dot or not section or not name or "." in name:
             raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. train.schedule=cosine")
         try:
-            out.setdefault(section, {})[name] = yaml.safe_load(value) if value.strip() else ""
+            flat[key.strip()] = yaml.safe_load(value) if value.strip() else ""
         except yaml.YAMLError as err:
             raise ConfigError(f"--set {item!r}: the value is not valid YAML: {err}") from err
+    return nested_overrides(flat)
+
+
+def nested_overrides(flat: dict) -> dict:
+    """``{"train.seed": 1}`` ("SECTION.KEY" -> value, as ``--set`` and the study's records give
+    them) -> ``{"train": {"seed": 1}}`` for :func:`with_overrides`."""
+    out: dict = {}
+    for key, value in flat.items():
+        section, _, name = key.partition(".")
+        out.setdefault(section, {})[name] = value
     return out
 
 

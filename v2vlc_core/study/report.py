@@ -337,13 +337,10 @@ def claims_lines(res: StudyResults) -> list[str]:
 def weights_after_channel(config: str, overrides: dict) -> int:
     """The weights a model has between the channel and its head's 1x1 convs: its repair and fusion
     modules' parameters (the encoder is before the channel). Built from the config, not trained."""
-    from ..config import load_config, with_overrides
+    from ..config import load_config, nested_overrides, with_overrides
     from ..models.detector import CooperativeDetector
-    nested: dict = {}
-    for key, value in overrides.items():   # the record's "section.key" overrides (spec.RunSpec)
-        section, _, name = key.partition(".")
-        nested.setdefault(section, {})[name] = value
-    model = CooperativeDetector(with_overrides(load_config(config), nested, where=f"{config} overrides"))
+    cfg = with_overrides(load_config(config), nested_overrides(overrides), where=f"{config} overrides")
+    model = CooperativeDetector(cfg)
     return sum(p.numel() for m in (model.lcrn, model.fusion) if m is not None for p in m.parameters())
 
 
