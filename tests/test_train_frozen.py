@@ -183,3 +183,37 @@ def test_the_encoded_split_is_kept_on_disk_and_keyed_by_what_it_depends_on(tiny_
     assert encoder_key(model, ds) != key
     path.write_bytes(b"not a tensor file")   # a broken file is encoded again
     assert len(FrozenFeatures.cached(seeded_detector(cfg, 0).eval(), ds, "cpu", tmp_path, progress=False)) == 3
+
+
+V2VAM_CKPT = REPO / "v2vlc_core/checkpoints/cpu_v2vam__ideal.pt"
+
+
+def test_trainable_names_are_checked():
+    cfg = load_config("cpu_v2vam_elcrn_keep")
+    with pytest.raises(ConfigError, match="trainable"):
+        with_overrides(cfg, {"train": {"trainable": "lcrn"}})  # a list, not a string
+    with pytest.raises(ConfigError, match="trainable"):
+        with_overrides(load_config("cpu_v2vam"), {"train": {"trainable": ["fusion"]}})  # nothing to keep fixed
+    model = seeded_detector(cfg, 0)
+    with pytest.raises(ConfigError, match="'fusion.no_such_weight'"):
+        model.train_only(["lcrn", "fusion.no_such_weight"])
+    # a prefix stops at a dot: "fusion.inter" names no parameter (the module is fusion.inter_att)
+    with pytest.raises(ConfigError, match="'fusion.inter'"):
+        model.train_only(["fusion.inter"])
+
+
+def test_trainable_trains_only_what_it_names(tiny_train, tmp_path):
+    """The keep variant: repair, uncertainty scale and null logits move; every other tensor of the
+    Scheme I V2VAM it starts from - weights and batch-norm statistics - stays bit-exact."""
+    from v2vlc_core.train.trainer import train
+
+    cfg = with_overrides(load_config("cpu_v2vam_elcrn_keep"), {"train": {"init_from": str(V2VAM_CKPT), "seed": 1}})
+    train(cfg, "lossy", tiny_train, tmp_path / "run", epochs=1, progress=False, log=lambda *_: None)
+    state = read_checkpoint(tmp_path / "run" / "last.pt")["model"]
+    source = read_checkpoint(V2VAM_CKPT)["model"]
+    kept = [k for k in source if k in state]
+    assert any(k.startswith("fusion.out_norm.running") for k in kept) and any(k.startswith("anchor_head") for k in kept)
+    assert all(torch.equal(state[k], source[k]) for k in kept), [k for k in kept if not torch.equal(state[k], source[k])]
+    assert float(state["fusion.inter_att.blocks.0.null_logit"]) != 0.0  # started at 0, trained
+    fresh = seeded_detector(cfg, 1).state_dict()  # the repair has no Scheme I weights: its seeded init moved
+    assert not torch.equal(state["lcrn.fill_head.weight"], fresh["lcrn.fill_head.weight"])

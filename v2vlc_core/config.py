@@ -307,6 +307,9 @@ class TrainConfig:
     # with freeze_encoder: a folder where the encoded training split is kept (keyed by encoder,
     # pillars, seed and frames), so the runs sharing one frozen encoder encode it once; "" = none
     feature_cache: str = ""
+    # names (or dotted prefixes) of the only parameters that train, e.g. [lcrn, fusion.uncertainty_alpha];
+    # [] = every parameter a frozen encoder leaves. A batch norm left with none keeps its statistics
+    trainable: list[str] = field(default_factory=list)
     # learning-rate schedule per epoch: "step" (x lr_gamma every lr_step_epochs, the paper's) or
     # "cosine" (decay to lr_min_ratio * lr over the run after warmup_epochs of linear warm-up)
     schedule: str = "step"
@@ -319,6 +322,10 @@ class TrainConfig:
                f"got {self.schedule!r}")
         _check(self.warmup_epochs >= 0 and 0 <= self.lr_min_ratio <= 1, where, "warmup_epochs/lr_min_ratio",
                "warmup_epochs >= 0, 0 <= lr_min_ratio <= 1")
+        _check(isinstance(self.trainable, list) and all(isinstance(n, str) and n for n in self.trainable),
+               where, "trainable", f"must be a list of parameter names or prefixes, got {self.trainable!r}")
+        _check(not self.trainable or self.init_from, where, "trainable",
+               "needs train.init_from (the checkpoint whose other weights stay fixed)")
         _check(not self.freeze_encoder or self.init_from, where, "freeze_encoder",
                "needs train.init_from (the checkpoint whose encoder stays fixed)")
         _check(self.lr > 0 and self.lr_step_epochs >= 1 and 0 < self.lr_gamma <= 1, where,

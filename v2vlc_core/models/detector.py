@@ -38,6 +38,7 @@ A sample with ``record_len == 1`` is ego-only (No Fusion for that sample).
 
 from __future__ import annotations
 
+import fnmatch
 from collections.abc import Callable
 
 import torch
@@ -57,6 +58,12 @@ from .repair.lcrn import ElementLCRN, build_lcrn, lost_mask_bce, repair_l1_loss,
 # What a detector is handed between encode and fuse: (clean (A, C, H, W), record_len (B,)) ->
 # {"received": (A, C, H, W), ...}; further entries (p_used, lost_mask) go to the output as they are.
 ChannelStep = Callable[[torch.Tensor, torch.Tensor], dict]
+
+
+def _names_parameter(name: str, parameter: str) -> bool:
+    """``train.trainable``'s rule: a name is the parameter's full name, a dotted prefix of it or a
+    shell pattern matching it."""
+    return parameter == name or parameter.startswith(name + ".") or fnmatch.fnmatchcase(parameter, name)
 
 
 class CooperativeDetector(nn.Module):
@@ -90,6 +97,30 @@ class CooperativeDetector(nn.Module):
         """Stop gradients into the encoder (its weights stay those it was initialised with)."""
         for module in self.encoder_modules():
             module.requires_grad_(False)
+
+    def train_only(self, names) -> int:
+        """Stop gradients into every parameter but those named: a name is a parameter's full name,
+        a dotted prefix of it (``lcrn``) or a shell pattern (``fusion.inter_att.blocks.*.null_logit``);
+        what a frozen encoder already fixed stays fixed. Returns how many parameter tensors still
+        train; a name that matches no parameter raises ``ConfigError`` (``train.trainable``)."""
+        names = list(names)
+        params = dict(self.named_parameters())
+        unmatched = [n for n in names if not any(_names_parameter(n, k) for k in params)]
+        if unmatched:
+            raise ConfigError(f"train.trainable: no parameter named {', '.join(map(repr, unmatched))} in "
+                              f"{self.cfg.name} (top-level modules: {', '.join(sorted({k.split('.')[0] for k in params}))})")
+        kept = 0
+        for k, q in params.items():
+            q.requires_grad_(q.requires_grad and any(_names_parameter(n, k) for n in names))
+            kept += int(q.requires_grad)
+        return kept
+
+    def fixed_norms(self) -> list[nn.Module]:
+        """The batch norms whose affine parameters do not train (a frozen encoder's, or those
+        ``train.trainable`` leaves out): training keeps them in eval mode, so their running
+        statistics stay those of the weights they belong to."""
+        return [m for m in self.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)
+                and m.weight is not None and not m.weight.requires_grad]
 
     def encode(self, voxels, num_points, coords, num_agents: int) -> torch.Tensor:
         """Pillars of all agents -> shared features (A, C, H, W); coords (P, 3) [agent, iy, ix]."""

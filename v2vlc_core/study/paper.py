@@ -7,6 +7,7 @@ NAMES = {"cpu_none": "No Fusion", "cpu_fcooper": "F-Cooper", "cpu_v2vnet": "V2VN
          "cpu_cobevt": "CoBEVT", "cpu_v2xvit": "V2X-ViT", "cpu_v2vam_elcrn": "V2VAM+ELCRN (ours, default)",
          "cpu_v2vam_elcrn_ego": "ours, trained ego-only (capacity-matched)",
          "cpu_v2vam_elcrn_nounc": "ours w/o uncertainty",
+         "cpu_v2vam_elcrn_keep": "ours, Scheme I fusion and head kept",
          "cpu_v2vam_lcrn_packet": "V2VAM+LCRN, packet fine-tune", "cpu_v2vam_elcrn_packet": "ours, packet fine-tune",
          "cpu_v2vam_elcrn_known": "ours, known erasures (packet fine-tune)",
          "cpu_v2vam_elcrn_known_mixed": "ours, known erasures (Lossy + packet fine-tune)"}

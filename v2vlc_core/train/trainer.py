@@ -157,6 +157,10 @@ def _start_run(cfg: ExperimentConfig, scheme: str, last: Path, device, rank: int
             log(f"initialised {loaded} tensors from {tc.init_from}; {kept} keep their seeded init")
     if tc.freeze_encoder:
         model.freeze_encoder()
+    if tc.trainable:
+        kept = model.train_only(tc.trainable)
+        if is_main:
+            log(f"train.trainable: {kept} parameter tensors train ({', '.join(tc.trainable)}); the rest stay fixed")
     optim = torch.optim.Adam([q for q in model.parameters() if q.requires_grad], lr=tc.lr,
                              weight_decay=tc.weight_decay)
     sched = lr_schedule(optim, tc, n_epochs)
@@ -205,9 +209,8 @@ def _train_epoch(run: _Run, train_model, batches, channel, device, grad_clip: fl
     scheduler step. Returns the epoch's log entry (steps, learning rate, seconds, mean loss parts)."""
     model, optim = run.model, run.optim
     model.train()
-    if model.cfg.train.freeze_encoder:
-        for module in model.encoder_modules():  # fixed batch-norm statistics too
-            module.eval()
+    for norm in model.fixed_norms():  # frozen weights keep their batch-norm statistics too
+        norm.eval()
     trained = [q for q in model.parameters() if q.requires_grad]
     sums: dict[str, float] = {}
     steps = 0

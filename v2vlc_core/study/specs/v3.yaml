@@ -98,6 +98,12 @@ runs:
   # Seed 0 lifted the ideal-channel AP@0.7 (+0.022 test, held-out 0.473 -> 0.562) and tied or
   # helped elsewhere: a candidate default, so it gets the claim rows' three seeds
   - {config: cpu_v2vam_elcrn, scheme: lossy, tag: frame_ideal, seeds: all, init: cpu_v2vam__ideal, set: {channel.train_ideal_unit: frame}, sweep: true}
+  # the default with Scheme I V2VAM's fusion and head kept fixed (only the repair, the uncertainty
+  # scale and the null keys train; configs/cpu_v2vam_elcrn_keep.yaml): on the default the repair
+  # passes clean features through (held-out correlation 0.999) yet its ideal-channel AP@0.7 there
+  # is 0.473 against Scheme I's 0.583, so the fine-tuned fusion and head lose the clean path's
+  # localisation; this row measures what keeping them fixed costs under Lossy
+  - {config: cpu_v2vam_elcrn_keep, scheme: lossy, init: cpu_v2vam__ideal, sweep: true, repair: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes).
 claims:
@@ -171,6 +177,9 @@ claims:
   - {text: "training the encoder too beats the frozen cooperative encoder (the default, under Lossy)", a: cpu_v2vam_elcrn__lossy__unfrozen, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
   - {text: "the intact curriculum drawn per frame beats it drawn per CAV on the ideal channel (the default)", a: cpu_v2vam_elcrn__lossy__frame_ideal, b: cpu_v2vam_elcrn__lossy, cell: ideal}
   - {text: "the intact curriculum drawn per frame beats it drawn per CAV under Lossy (the default)", a: cpu_v2vam_elcrn__lossy__frame_ideal, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
+  - {text: "keeping Scheme I V2VAM's fusion and head beats fine-tuning them, on the ideal channel (the default)", a: cpu_v2vam_elcrn_keep__lossy, b: cpu_v2vam_elcrn__lossy, cell: ideal}
+  - {text: "keeping Scheme I V2VAM's fusion and head beats fine-tuning them, under Lossy (the default)", a: cpu_v2vam_elcrn_keep__lossy, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
+  - {text: "with Scheme I V2VAM's fusion and head kept, ours gains from the other vehicles under Lossy", a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, b_cell: ego_only}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
 targets:
   # issue 16
@@ -190,6 +199,10 @@ targets:
   # model's own ego-only output ((0.783 - 0.602) / (0.861 - 0.602), 0.602 = No Fusion's AP@0.7)
   - {text: "the default's ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70}
   - {text: "the default's ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70, metric: ap_70}
+  # the same ratios for the candidate with Scheme I's fusion and head kept
+  - {text: "kept fusion and head: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_keep__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
+  - {text: "kept fusion and head: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, at_least: 0.10}
+  - {text: "kept fusion and head: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
   - {text: "repair at p = 0.3: correlation with the clean feature >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
   - {text: "repair at p = 0.3: relative L1 <= 0.5 of the zero predictor's (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: repaired_over_zero, p: 0.3, at_most: 0.5}
   - {text: "repair at p = 0.7: correlation with the clean feature >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
