@@ -180,6 +180,8 @@ claims:
   - {text: "keeping Scheme I V2VAM's fusion and head beats fine-tuning them, on the ideal channel (the default)", a: cpu_v2vam_elcrn_keep__lossy, b: cpu_v2vam_elcrn__lossy, cell: ideal}
   - {text: "keeping Scheme I V2VAM's fusion and head beats fine-tuning them, under Lossy (the default)", a: cpu_v2vam_elcrn_keep__lossy, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
   - {text: "with Scheme I V2VAM's fusion and head kept, ours gains from the other vehicles under Lossy", a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, b_cell: ego_only}
+  - {text: "keeping Scheme I V2VAM's fusion and head beats the per-frame intact curriculum on the ideal channel", a: cpu_v2vam_elcrn_keep__lossy, b: cpu_v2vam_elcrn__lossy__frame_ideal, cell: ideal}
+  - {text: "the per-frame intact curriculum beats keeping Scheme I V2VAM's fusion and head under Lossy", a: cpu_v2vam_elcrn__lossy__frame_ideal, b: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
 targets:
   # issue 16
@@ -200,7 +202,13 @@ targets:
   - {text: "the default's ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70}
   - {text: "the default's ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70, metric: ap_70}
   # the same ratios for the candidate with Scheme I's fusion and head kept
+  - {text: "kept fusion and head: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_keep__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
   - {text: "kept fusion and head: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_keep__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
+  - {text: "kept fusion and head: at every fixed p never below its own ego-only output, AP@0.5 (lower bound >= -0.01; issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_keep__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test]}
+  - {text: "kept fusion and head: at every fixed p never below its own ego-only output, AP@0.7 (issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_keep__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test], metric: ap_70}
+  - {text: "kept fusion and head: at p = 0.3 keeps >= 70 % of its ideal-channel gain, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__0.3, b_cell: ideal, at_least: 0.70, splits: [test]}
+  - {text: "kept fusion and head: repair at p = 0.3, correlation >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn_keep__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
+  - {text: "kept fusion and head: repair at p = 0.7, correlation >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn_keep__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
   - {text: "kept fusion and head: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, at_least: 0.10}
   - {text: "kept fusion and head: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
   - {text: "repair at p = 0.3: correlation with the clean feature >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
