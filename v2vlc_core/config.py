@@ -307,8 +307,9 @@ class TrainConfig:
     # with freeze_encoder: a folder where the encoded training split is kept (keyed by encoder,
     # pillars, seed and frames), so the runs sharing one frozen encoder encode it once; "" = none
     feature_cache: str = ""
-    # names (or dotted prefixes) of the only parameters that train, e.g. [lcrn, fusion.uncertainty_alpha];
-    # [] = every parameter a frozen encoder leaves. A batch norm left with none keeps its statistics
+    # the only parameters that train: full names, dotted prefixes or shell patterns, e.g. [lcrn,
+    # "fusion.inter_att.blocks.*.null_logit"]; [] = all that a frozen encoder leaves. A batch norm
+    # whose weights do not train keeps its running statistics
     trainable: list[str] = field(default_factory=list)
     # learning-rate schedule per epoch: "step" (x lr_gamma every lr_step_epochs, the paper's) or
     # "cosine" (decay to lr_min_ratio * lr over the run after warmup_epochs of linear warm-up)
