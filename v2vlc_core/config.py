@@ -324,7 +324,7 @@ class TrainConfig:
         _check(self.warmup_epochs >= 0 and 0 <= self.lr_min_ratio <= 1, where, "warmup_epochs/lr_min_ratio",
                "warmup_epochs >= 0, 0 <= lr_min_ratio <= 1")
         _check(isinstance(self.trainable, list) and all(isinstance(n, str) and n for n in self.trainable),
-               where, "trainable", f"must be a list of parameter names or prefixes, got {self.trainable!r}")
+               where, "trainable", f"must be a list of parameter names, prefixes or patterns, got {self.trainable!r}")
         _check(not self.trainable or self.init_from, where, "trainable",
                "needs train.init_from (the checkpoint whose other weights stay fixed)")
         _check(not self.freeze_encoder or self.init_from, where, "freeze_encoder",

@@ -6,8 +6,8 @@
 # feature through (correlation 0.999 with it) and at AP@0.5 it matches Scheme I V2VAM (0.778 /
 # 0.776), but its AP@0.7 there is 0.473 against Scheme I's 0.583 and below its own 0.538 under
 # Lossy: fine-tuning fusion and head on mostly damaged CAV features costs the clean path its
-# localisation. Kept fixed, the clean path is Scheme I's by construction; what it costs under
-# Lossy is the question this row answers.
+# localisation. Kept fixed, the clean path is Scheme I's by construction. Seed 0 (study v3): ideal
+# AP@0.7 +0.030 test / +0.096 held-out over the default, but 0.02-0.04 below it under Lossy.
 base: cpu_v2vam_elcrn.yaml
 name: cpu_v2vam_elcrn_keep
 description: "Ours, Scheme I V2VAM's fusion and head kept (only the repair, the uncertainty scale and the null keys train)"

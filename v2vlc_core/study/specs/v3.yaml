@@ -98,11 +98,8 @@ runs:
   # Seed 0 lifted the ideal-channel AP@0.7 (+0.022 test, held-out 0.473 -> 0.562) and tied or
   # helped elsewhere: a candidate default, so it gets the claim rows' three seeds
   - {config: cpu_v2vam_elcrn, scheme: lossy, tag: frame_ideal, seeds: all, init: cpu_v2vam__ideal, set: {channel.train_ideal_unit: frame}, sweep: true}
-  # the default with Scheme I V2VAM's fusion and head kept fixed (only the repair, the uncertainty
-  # scale and the null keys train; configs/cpu_v2vam_elcrn_keep.yaml): on the default the repair
-  # passes clean features through (held-out correlation 0.999) yet its ideal-channel AP@0.7 there
-  # is 0.473 against Scheme I's 0.583, so the fine-tuned fusion and head lose the clean path's
-  # localisation; this row measures what keeping them fixed costs under Lossy
+  # the default with Scheme I V2VAM's fusion and head kept fixed (why: configs/cpu_v2vam_elcrn_keep.yaml).
+  # Seed 0: ties the per-frame curriculum on the ideal channel, 0.02-0.05 below it under Lossy
   - {config: cpu_v2vam_elcrn_keep, scheme: lossy, init: cpu_v2vam__ideal, sweep: true, repair: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes).
