@@ -96,7 +96,9 @@ runs:
   # is 0.473 on the ideal channel against 0.538 under Lossy, the loss at p = 0 in the 4-5 agent
   # scenes (README)
   # Seed 0 lifted the ideal-channel AP@0.7 (+0.022 test, held-out 0.473 -> 0.562) and tied or
-  # helped elsewhere: a candidate default, so it gets the claim rows' three seeds
+  # helped elsewhere: a candidate default, so it gets the claim rows' three seeds. Seed 1 did not
+  # repeat it (held-out ideal AP@0.7 0.470 against 0.441, under Lossy 0.542): the default keeps
+  # the per-CAV draw (README, "On study v3's cooperative encoder")
   - {config: cpu_v2vam_elcrn, scheme: lossy, tag: frame_ideal, seeds: all, init: cpu_v2vam__ideal, set: {channel.train_ideal_unit: frame}, sweep: true}
   # the default with Scheme I V2VAM's fusion and head kept fixed (why: configs/cpu_v2vam_elcrn_keep.yaml).
   # Seed 0: ties the per-frame curriculum on the ideal channel, 0.02-0.05 below it under Lossy
