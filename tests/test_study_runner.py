@@ -293,10 +293,32 @@ def test_the_report_cli_writes_the_studys_own_page_by_default(finished, tmp_path
     ([{"lo": -0.05, "hi": -0.01}], "less", "supported"),
     ([{"lo": 0.01, "hi": 0.05}], "less", "contradicted"),
     ([None, {"lo": 0.01, "hi": 0.05}], "greater", "pending"),
+    # the seeds must agree with what the intervals over frames say
+    ([{"lo": 0.01, "hi": 0.05, "per_seed": {0: 0.04, 1: 0.02}}], "greater", "supported"),
+    ([{"lo": 0.01, "hi": 0.05, "per_seed": {0: 0.06, 1: -0.01}}], "greater", "not supported (seeds disagree)"),
+    ([{"lo": -0.05, "hi": -0.01, "per_seed": {0: -0.03, 1: 0.01}}], "less", "not supported (seeds disagree)"),
+    ([{"lo": -0.05, "hi": -0.01, "per_seed": {0: -0.03, 1: -0.01}}], "greater", "contradicted"),
+    ([{"lo": -0.05, "hi": -0.01, "per_seed": {0: -0.05, 1: 0.01}}], "greater", "not supported (seeds disagree)"),
+    ([{"lo": 0.01, "hi": 0.05, "per_seed": {0: 0.03}}], "greater", "supported"),   # one common seed: no check
+    ([{"lo": -0.01, "hi": 0.05, "per_seed": {0: 0.03, 1: 0.02}}], "greater", "not supported (tie)"),
 ])
 def test_claim_verdicts(diffs, expect, verdict):
     from v2vlc_core.study.report import claim_verdict
     assert claim_verdict(diffs, expect) == verdict
+
+
+def test_per_seed_differences_pair_the_seeds_both_rows_have():
+    from v2vlc_core.study.report import per_seed_differences
+
+    def run(seed, **evals):
+        return {"seed": seed, "evals": {tag: {"ap_70": ap} for tag, ap in evals.items()}}
+
+    a = [run(0, test__ideal=0.60), run(1, test__ideal=0.50), run(2, test__ideal=0.40)]
+    b = [run(0, test__ideal=0.55), run(1, test__ideal=0.52), run(3, test__ideal=0.10)]
+    assert per_seed_differences(a, "test__ideal", b, "test__ideal", "ap_70") == pytest.approx({0: 0.05, 1: -0.02})
+    # a gain over the same row's other cell pairs each run with itself; a run lacking the cell is left out
+    gain = [run(0, test__ideal=0.6, test__ego_only=0.4), run(1, test__ideal=0.5)]
+    assert per_seed_differences(gain, "test__ideal", gain, "test__ego_only", "ap_70") == pytest.approx({0: 0.2})
 
 
 def test_a_record_times_every_epoch_with_its_validation(finished):

@@ -179,14 +179,25 @@ class StudyResults:
         return {"mean": float(np.mean(vals)), "values": vals} if vals else None
 
     def difference(self, a: str, a_cell: str, b: str, b_cell: str, split: str, metric: str) -> dict | None:
-        """Seed-mean AP of (a, a_cell) minus (b, b_cell) with its paired 95 % interval."""
+        """Seed-mean AP of (a, a_cell) minus (b, b_cell) with its paired 95 % interval, and
+        ``per_seed``: the difference of each training seed both rows have (:func:`per_seed_differences`)."""
         ra, rb = self.resampled(a, a_cell, split), self.resampled(b, b_cell, split)
         ca, cb = self.cell(a, a_cell, split, metric), self.cell(b, b_cell, split, metric)
         if ra is None or rb is None:
             return None
         d = ra[:, METRIC_INDEX[metric]] - rb[:, METRIC_INDEX[metric]]
         lo, hi = np.percentile(d, [2.5, 97.5])
-        return {"value": ca["mean"] - cb["mean"], "lo": float(lo), "hi": float(hi), "n_a": ca["n"], "n_b": cb["n"]}
+        return {"value": ca["mean"] - cb["mean"], "lo": float(lo), "hi": float(hi), "n_a": ca["n"], "n_b": cb["n"],
+                "per_seed": per_seed_differences(self.runs(a), f"{split}__{a_cell}", self.runs(b),
+                                                 f"{split}__{b_cell}", metric)}
+
+
+def per_seed_differences(runs_a: list[dict], tag_a: str, runs_b: list[dict], tag_b: str, metric: str) -> dict[int, float]:
+    """seed -> AP of run a minus run b of that seed, for the training seeds both rows have evaluated:
+    the seed-to-seed spread the bootstrap over frames does not hold."""
+    b_of = {r["seed"]: r["evals"][tag_b][metric] for r in runs_b if tag_b in r["evals"]}
+    return {r["seed"]: r["evals"][tag_a][metric] - b_of[r["seed"]]
+            for r in runs_a if tag_a in r["evals"] and r["seed"] in b_of}
 
 
 def _f(v) -> str:
@@ -308,14 +319,31 @@ def choices_lines(res: StudyResults) -> list[str]:
 def claim_verdict(diffs: list[dict | None], expect: str) -> str:
     """"supported" when every interval lies on the claimed side of 0 ("greater": lo > 0, "less":
     hi < 0), "contradicted" when one lies on the other side, "pending" when a difference is
-    missing, else "not supported (tie)"."""
+    missing, else "not supported (tie)". A verdict the intervals give is kept only when the
+    training seeds agree: where both rows have two or more seeds, every seed's own difference
+    (``per_seed``) must lie on the verdict's side of 0 in each cell that carries it, else "not
+    supported (seeds disagree)"."""
     if not diffs or any(d is None for d in diffs):
         return "pending"
     right = [(d["lo"] > 0) if expect == "greater" else (d["hi"] < 0) for d in diffs]
     wrong = [(d["hi"] < 0) if expect == "greater" else (d["lo"] > 0) for d in diffs]
+    sign = 1.0 if expect == "greater" else -1.0   # the claimed side of 0
+
+    def seeds_agree(cells, side):
+        return all(side * v > 0 for d in cells if len(d.get("per_seed") or {}) >= 2 for v in d["per_seed"].values())
+
     if all(right):
-        return "supported"
-    return "contradicted" if any(wrong) else "not supported (tie)"
+        return "supported" if seeds_agree(diffs, sign) else "not supported (seeds disagree)"
+    if any(wrong):
+        against = [d for d, w in zip(diffs, wrong) if w]
+        return "contradicted" if seeds_agree(against, -sign) else "not supported (seeds disagree)"
+    return "not supported (tie)"
+
+
+def _seeds_diff_text(d: dict | None) -> str:
+    """A claim cell's per-seed differences when it has two or more (`` (seeds +0.089 / +0.029)``)."""
+    per = (d or {}).get("per_seed") or {}
+    return f" (seeds {' / '.join(f'{per[s]:+.3f}' for s in sorted(per))})" if len(per) >= 2 else ""
 
 
 def claims_lines(res: StudyResults) -> list[str]:
@@ -323,10 +351,14 @@ def claims_lines(res: StudyResults) -> list[str]:
     lines = ["## Claims, checked against the intervals", "",
              "Generated: a claim is **supported** only when the paired 95 % interval of the difference lies "
              "on its side of 0 for every split and metric it names; **contradicted** when one lies on the "
-             "other side; otherwise **not supported (tie)**; **pending** while a row has no finished run.", ""]
+             "other side; otherwise **not supported (tie)**; **pending** while a row has no finished run. "
+             "The intervals are over scenes and frames, not training seeds: where both rows have two or "
+             "more seeds, each seed's own difference is shown and must lie on the verdict's side of 0 "
+             "too, else the claim is **not supported (seeds disagree)**.", ""]
     for c in res.spec.claims:
         diffs = {(s, m): res.difference(c.a, c.cell, c.b, c.b_cell, s, m) for s in c.splits for m in c.metrics}
-        nums = "; ".join(f"{SPLIT_NAME[s]} {METRIC_NAME[m]} {_diff_text(d)}" for (s, m), d in diffs.items())
+        nums = "; ".join(f"{SPLIT_NAME[s]} {METRIC_NAME[m]} {_diff_text(d)}{_seeds_diff_text(d)}"
+                         for (s, m), d in diffs.items())
         failed = res.untrained_rows(c.a, c.b)
         note = (f"; it compares with a run that did not train ({', '.join(f'`{k}`' for k in failed)})"
                 if failed else "")
