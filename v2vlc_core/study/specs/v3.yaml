@@ -61,7 +61,8 @@ runs:
   - {config: cpu_v2vam_wo_inter, scheme: lossy, seeds: all}
   - {config: cpu_v2vam, scheme: lossy, seeds: all, sweep: true}
   - {config: cpu_avefuse_lcrn, scheme: lossy, seeds: all, repair: true}
-  # the uncertainty's ablation carries a claim (issue 11: it must earn its place): three seeds too
+  # the uncertainty's ablation carries a claim (issue 11: it must earn its place): three seeds too.
+  # Seeds 0-1: the default is 0.005 below it at test AP@0.5 (both seeds) and ties elsewhere (README)
   - {config: cpu_v2vam_elcrn_nounc, scheme: lossy, seeds: all, init: cpu_v2vam__ideal, sweep: true, repair: true}
   # packet loss (issue 13): the Lossy-trained rows above fine-tuned on the link's packet channel
   # offline (their configs: per ~ U[0, 0.6] per CAV feature, a quarter intact), the paper's LCRN,
