@@ -53,11 +53,12 @@ def main(argv=None) -> int:
     ap.add_argument("--calibrate", choices=("none", "ideal", "lossy"), default="ideal")
     args = ap.parse_args(argv)
     model, cfg, _ = load_model(args.checkpoint)
-    reset = recalibrate(model, cfg, args.train, args.frames, args.calibrate) if args.calibrate != "none" else 0
+    calibrated = args.calibrate != "none"
+    reset = recalibrate(model, cfg, args.train, args.frames, args.calibrate) if calibrated else 0
     loader = make_loader(args.data, cfg, train=False, batch_size=1)
     frames = run_inference_jobs(model, loader, [("ideal", None), ("lossy", None)], seed=0, progress=False)
     out = {"checkpoint": args.checkpoint, "data": args.data, "calibrate": args.calibrate,
-           "calibration_frames": args.frames if reset else 0, "norms_reset": reset}
+           "calibration_frames": args.frames if calibrated else 0, "norms_reset": reset}
     for name, f in zip(("ideal", "lossy__U"), frames):
         s = summarise(f)
         out[name] = {k: round(s[k], 4) for k in ("ap_30", "ap_50", "ap_70")}

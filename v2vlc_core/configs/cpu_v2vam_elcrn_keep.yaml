@@ -8,6 +8,8 @@
 # Lossy: fine-tuning fusion and head on mostly damaged CAV features costs the clean path its
 # localisation. Kept fixed, the clean path is Scheme I's by construction. Seed 0 (study v3): ideal
 # AP@0.7 +0.030 test / +0.096 held-out over the default, but 0.02-0.04 below it under Lossy.
+# Most of the default's clean-path loss turned out to be its fusion batch norm's running
+# statistics alone (bench/probe_fusion_norm.py; README, "Probe: the dip is ...").
 base: cpu_v2vam_elcrn.yaml
 name: cpu_v2vam_elcrn_keep
 description: "Ours, Scheme I V2VAM's fusion and head kept (only the repair, the uncertainty scale and the null keys train)"
