@@ -142,6 +142,13 @@ class FusionConfig:
     # element-aware LCRN only: a CAV whose predicted intact share (mean over its feature) is below
     # this is not fused at all - the sample falls back to the ego alone (0: every CAV is fused)
     min_intact_share: float = 0.0
+    # V2VAM with the element-aware LCRN: F's batch norm keeps a second set of running statistics,
+    # calibrated after training on clean frames (train.clean_norm_frames), for the frames whose
+    # every CAV the repair finds intact - a predicted intact share of at least clean_norm_share
+    # (clean features score 0.97-0.996 on the twin test split, 2 % Lossy noise 0.95-0.98, 5 %
+    # 0.92-0.96). Why: models/fusion/state_norm.py
+    clean_norm: bool = False
+    clean_norm_share: float = 0.95
     # CoBEVT / V2X-ViT (the transformer baselines; defaults: the sizes the paper ran them with, at 256
     # channels: its CoBEVT and V2X-ViT configurations)
     window: int = 4  # CoBEVT: side of its local windows and of its sparse grid (cells)
@@ -159,6 +166,9 @@ class FusionConfig:
         _check(self.method != "v2vam" or self.intra or self.inter, where, "intra/inter",
                "V2VAM needs at least one of its two branches")
         _check(0.0 <= self.min_intact_share < 1.0, where, "min_intact_share", "must be in [0, 1)")
+        _check(0.0 < self.clean_norm_share <= 1.0, where, "clean_norm_share", "must be in (0, 1]")
+        _check(not self.clean_norm or (self.method == "v2vam" and self.out_norm), where, "clean_norm",
+               "needs fusion.method: v2vam with out_norm: true (the batch norm whose statistics it splits)")
         _check(self.window >= 1, where, "window", "must be >= 1")
         _check(len(self.windows) >= 1 and all(w >= 1 for w in self.windows)
                and all(a < b for a, b in zip(self.windows, self.windows[1:])), where, "windows",
@@ -316,9 +326,13 @@ class TrainConfig:
     schedule: str = "step"
     warmup_epochs: int = 0
     lr_min_ratio: float = 0.01
+    # with fusion.clean_norm: the training frames (the first ones, on the ideal channel) whose
+    # fused features give the clean statistics, computed after the last epoch
+    clean_norm_frames: int = 200
 
     def validate(self, where):
         _check(self.epochs >= 1 and self.batch_size >= 1, where, "epochs/batch_size", "must be >= 1")
+        _check(self.clean_norm_frames >= 1, where, "clean_norm_frames", "must be >= 1")
         _check(self.schedule in LR_SCHEDULES, where, "schedule", f"must be one of {list(LR_SCHEDULES)}, "
                f"got {self.schedule!r}")
         _check(self.warmup_epochs >= 0 and 0 <= self.lr_min_ratio <= 1, where, "warmup_epochs/lr_min_ratio",
@@ -371,10 +385,12 @@ class ExperimentConfig:
             value = getattr(self, f.name)
             if hasattr(value, "validate"):
                 value.validate(f"{where}: {f.name}")
-        if self.fusion.min_intact_share > 0:
-            _check(self.lcrn.enabled and self.lcrn.design == "element" and self.lcrn.uncertainty,
-                   f"{where}: fusion", "min_intact_share", "needs the element-aware LCRN (lcrn.design: "
-                   "element, lcrn.uncertainty: true), whose uncertainty is the intact share")
+        # both read the element-aware LCRN's uncertainty as the predicted intact share
+        for key, used in (("min_intact_share", self.fusion.min_intact_share > 0),
+                          ("clean_norm", self.fusion.clean_norm)):
+            _check(not used or (self.lcrn.enabled and self.lcrn.design == "element" and self.lcrn.uncertainty),
+                   f"{where}: fusion", key, "needs the element-aware LCRN (lcrn.design: element, "
+                   "lcrn.uncertainty: true), whose uncertainty is the intact share")
         if self.fusion.method == "v2vam" and self.fusion.uncertainty:
             _check(self.lcrn.enabled and self.lcrn.uncertainty, f"{where}: fusion", "uncertainty",
                    "uncertainty-aware V2VAM needs lcrn.enabled and lcrn.uncertainty (the uncertainty "

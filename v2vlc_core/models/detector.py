@@ -140,17 +140,40 @@ class CooperativeDetector(nn.Module):
         record_len = torch.as_tensor(record_len, dtype=torch.long, device=features.device).reshape(-1)
         aux: dict = {}
         uncertainty = None
+        state = {}
         if self.lcrn is not None:
             cav = torch.nonzero(non_ego_mask(record_len)).reshape(-1)
             aux = self.repair_parts(features[cav], None if erased is None else erased[cav])
             features = features.index_copy(0, cav, aux["repaired"])
             aux["uncertainty"] = aux["log_scale"]
             uncertainty = self.fusion_uncertainty(aux["log_scale"])
+            if self.cfg.fusion.clean_norm:   # judged on every CAV received, before any is left out
+                state["clean"] = self.clean_frames(record_len, aux["log_scale"])
             if self.cfg.fusion.min_intact_share > 0 and cav.numel() > 0:
                 features, record_len, uncertainty = self._drop_lost_cavs(features, record_len, cav,
                                                                          aux["log_scale"], uncertainty)
-        fused = self.fusion(features, record_len, uncertainty=uncertainty)
+        fused = self.fusion(features, record_len, uncertainty=uncertainty, **state)
         return fused, aux
+
+    @staticmethod
+    def intact_shares(log_scale: torch.Tensor) -> torch.Tensor:
+        """(N,) each repaired CAV feature's predicted intact share: the element-aware LCRN's
+        exp(-log_scale) averaged over its map (clean features score ~0.97-1)."""
+        return torch.exp(-log_scale).mean(dim=(1, 2, 3))
+
+    def clean_frames(self, record_len: torch.Tensor, log_scale: torch.Tensor | None) -> torch.Tensor:
+        """(B,) bool: the samples with at least one CAV, every one of them predicted intact (share
+        >= ``fusion.clean_norm_share``): those a ``fusion.clean_norm`` batch norm normalises with its
+        clean statistics. One rule for offline batches and the runtime."""
+        record_len = torch.as_tensor(record_len, dtype=torch.long, device=self.anchors.device).reshape(-1)
+        n = 0 if log_scale is None else log_scale.shape[0]
+        if n == 0:
+            return torch.zeros(record_len.numel(), dtype=torch.bool, device=record_len.device)
+        sample = sample_index(record_len)[non_ego_mask(record_len)]
+        doubtful = (self.intact_shares(log_scale) < self.cfg.fusion.clean_norm_share).long()
+        cavs = torch.bincount(sample, minlength=record_len.numel())
+        doubtful_cavs = torch.zeros_like(cavs).index_add(0, sample, doubtful)
+        return (cavs > 0) & (doubtful_cavs == 0)
 
     def usable_cavs(self, log_scale: torch.Tensor | None) -> torch.Tensor:
         """(N,) bool: which repaired CAV features are fused. With ``fusion.min_intact_share`` a CAV
@@ -159,7 +182,7 @@ class CooperativeDetector(nn.Module):
         n = 0 if log_scale is None else log_scale.shape[0]
         keep = torch.ones(n, dtype=torch.bool, device=self.anchors.device)
         if self.cfg.fusion.min_intact_share > 0 and n:
-            keep = torch.exp(-log_scale).mean(dim=(1, 2, 3)) >= self.cfg.fusion.min_intact_share
+            keep = self.intact_shares(log_scale) >= self.cfg.fusion.min_intact_share
         return keep
 
     def _drop_lost_cavs(self, features, record_len, cav, log_scale, uncertainty):

@@ -565,13 +565,17 @@ class EgoProcessor:
     def _combine(self, frame: FrameFusion, parts: list) -> tuple[torch.Tensor, list]:
         """V2VAM: the prepared A_inter terms of the usable CAVs summed, then F -> (fused, keep)."""
         keep = [True] * len(parts)
+        clean = None
         if parts and parts[0].log_scale is not None:   # CAVs the repair finds almost all lost: not fused
-            keep = self.model.usable_cavs(torch.cat([p.log_scale for p in parts], 0)).tolist()
+            log_scale = torch.cat([p.log_scale for p in parts], 0)
+            keep = self.model.usable_cavs(log_scale).tolist()
+            if self.model.cfg.fusion.clean_norm:
+                clean = self.model.clean_frames(torch.tensor([1 + len(parts)]), log_scale)
         a_inter = torch.zeros_like(frame.ego)
         for part, k in zip(parts, keep):   # stacking order: the same sum as V2VAM.forward's index_add
             if k:
                 a_inter = a_inter + part.term
-        return self.model.fusion.combine(frame.context, a_inter), keep
+        return self.model.fusion.combine(frame.context, a_inter, clean), keep
 
     def _fuse_stacked(self, frame: FrameFusion, parts: list) -> tuple[torch.Tensor, list]:
         """A baseline fusion: ``CooperativeDetector.fuse`` on the ego and the received CAV

@@ -298,9 +298,10 @@ def _expand_run(raw: dict, defaults: dict, seeds: list[int], where: str, pretrai
     if not isinstance(run_seeds, list) or not run_seeds or not all(isinstance(s, int) for s in run_seeds):
         raise ConfigError(f"{where}.seeds: 'all', 'first' or a list of ints, got {raw.get('seeds')!r}")
     epochs = raw.get("epochs", defaults["epochs"])
-    if not isinstance(epochs, int) or isinstance(epochs, bool) or epochs < 1:
-        raise ConfigError(f"{where}.epochs: must be an int >= 1, got {epochs!r}")
     init = raw.get("init", defaults["init"])
+    # 0 epochs: the init run's weights as they are, then only the post-training steps (v2vlc train)
+    if not isinstance(epochs, int) or isinstance(epochs, bool) or epochs < (0 if init != INIT_NONE else 1):
+        raise ConfigError(f"{where}.epochs: must be an int >= 1 (or 0 with an init run), got {epochs!r}")
     freeze = raw.get("freeze_encoder", defaults["freeze_encoder"] and init != INIT_NONE)
     if not isinstance(freeze, bool) or (freeze and init == INIT_NONE):
         raise ConfigError(f"{where}.freeze_encoder: a bool, and only with an init checkpoint, got {freeze!r}")

@@ -27,6 +27,7 @@ from ..data.dataset import CoopDataset
 from ..errors import ConfigError
 from ..eval.evaluate import make_loader, run_inference_jobs, summarise
 from ..models.detector import CooperativeDetector, seeded_detector
+from .clean_norm import calibrate_clean_norm
 from .frozen_features import FrozenFeatures
 
 SCHEMES = {"ideal": "Scheme I", "lossy": "Scheme II"}
@@ -82,7 +83,10 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
     is_main = rank == 0
     if is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
-    n_epochs = epochs or cfg.train.epochs
+    n_epochs = cfg.train.epochs if epochs is None else epochs
+    if n_epochs < 0 or (n_epochs == 0 and not cfg.train.init_from):
+        raise ConfigError(f"train: epochs must be >= 1, or 0 with train.init_from (the weights taken as they "
+                          f"are, then only the post-training steps), got {n_epochs}")
     run = _start_run(cfg, scheme, out_dir / "last.pt", device, rank, n_epochs, resume, is_main, log)
     train_model = run.model
     if distributed:
@@ -124,9 +128,11 @@ def train(cfg: ExperimentConfig, scheme: str, data_dir: str | Path, out_dir: str
             _save_epoch(run, cfg, scheme, out_dir, epoch, epoch_log, validated=val_loader is not None)
             log(" ".join(f"{k}={v}" for k, v in epoch_log.items()))
     if is_main:
+        if n_epochs == 0:
+            _save_init_weights(run, cfg, scheme, out_dir)
         # summed over the epochs, so that a resumed run counts the epochs of every invocation
         run.history["train_seconds"] = round(sum(e.get("wall_seconds", e["seconds"]) for e in run.history["epochs"]), 1)
-        _record_feature_ranges(run, cfg, data_dir, out_dir, max_frames, loader.dataset, device)
+        _finish_checkpoints(run, cfg, data_dir, out_dir, max_frames, loader.dataset, device, frozen)
     if distributed:
         dist.barrier()
         dist.destroy_process_group()
@@ -255,12 +261,25 @@ def _save_epoch(run: _Run, cfg: ExperimentConfig, scheme: str, out_dir: Path, ep
     (out_dir / "history.json").write_text(json.dumps(history, indent=2))
 
 
-def _record_feature_ranges(run: _Run, cfg: ExperimentConfig, data_dir, out_dir: Path, max_frames: int,
-                           dataset, device) -> None:
-    """Each checkpoint gets the range of ITS OWN weights' shared feature (best.pt is usually an
-    earlier epoch than last.pt), measured on the same unshuffled training batches for both (the
-    shuffled loader would hand each measurement other frames); the model ends with the last
-    epoch's weights. Rewrites history.json with both ranges."""
+def _save_init_weights(run: _Run, cfg: ExperimentConfig, scheme: str, out_dir: Path) -> None:
+    """A run of 0 epochs: its init weights are its best.pt and last.pt (before the post-training
+    steps); it has no validation AP of its own."""
+    run.history["best_ap_50"] = None
+    common = {"scheme": scheme, "history": run.history, "epoch": -1}
+    save_checkpoint(out_dir / "last.pt", run.model, cfg, optimizer=run.optim.state_dict(),
+                    scheduler=run.sched.state_dict(), channel_rng=run.channel_gen.get_state(),
+                    shuffle_rng=run.shuffle_gen.get_state(), **common)
+    save_checkpoint(out_dir / "best.pt", run.model, cfg, **common)
+
+
+def _finish_checkpoints(run: _Run, cfg: ExperimentConfig, data_dir, out_dir: Path, max_frames: int,
+                        dataset, device, frozen: FrozenFeatures | None) -> None:
+    """The post-training steps, for each checkpoint with ITS OWN weights (best.pt is usually an
+    earlier epoch than last.pt): with ``fusion.clean_norm`` the clean statistics of its fusion's
+    batch norm (the first ``train.clean_norm_frames`` training frames, clean), then the range of
+    its shared feature, measured on the same unshuffled training batches for both (the shuffled
+    loader would hand each measurement other frames). The model ends with the last epoch's
+    weights. Rewrites history.json with both ranges and the calibration's frame count."""
     model, history = run.model, run.history
     range_loader = make_loader(data_dir, cfg, train=True, batch_size=cfg.train.batch_size, max_frames=max_frames,
                                dataset=dataset)
@@ -269,10 +288,27 @@ def _record_feature_ranges(run: _Run, cfg: ExperimentConfig, data_dir, out_dir: 
         if p.is_file():
             state = read_checkpoint(p)
             model.load_state_dict(state["model"])
+            if cfg.fusion.clean_norm:
+                counted = calibrate_clean_norm(model, _clean_frames(model, cfg, data_dir, dataset, frozen, device))
+                state["model"] = model.state_dict()
+                history[f"clean_norm_frames_{p.stem}"] = counted
             state["feature_range"] = measure_feature_range(model, range_loader, device, max_batches=8)
             write_checkpoint(p, state)
             history[f"feature_range_{p.stem}"] = state["feature_range"]
     (out_dir / "history.json").write_text(json.dumps(history, indent=2))
+
+
+def _clean_frames(model, cfg: ExperimentConfig, data_dir, dataset, frozen: FrozenFeatures | None, device):
+    """The clean shared features of the first ``train.clean_norm_frames`` training frames, one
+    frame at a time: a frozen encoder's cached ones, else encoded now."""
+    n = cfg.train.clean_norm_frames
+    if frozen is not None:
+        yield from (f.to(device) for f in frozen.features[:n])
+        return
+    for batch in make_loader(data_dir, cfg, train=True, batch_size=1, max_frames=n, dataset=dataset):
+        with torch.no_grad():
+            features = model.encode_batch(_to_device(batch, device))
+        yield features
 
 
 def init_weights_from(model: torch.nn.Module, checkpoint: str | Path) -> tuple[int, int]:

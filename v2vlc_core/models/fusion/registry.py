@@ -68,4 +68,4 @@ def fusion_options(cfg: ExperimentConfig) -> dict:
         return {}
     return {"intra": f.intra, "inter": f.inter, "uncertainty": f.uncertainty, "passes": f.passes,
             "residual": f.residual, "inter_residual": f.inter_residual, "pool_kernel": f.pool_kernel,
-            "out_norm": f.out_norm, "null_key": f.null_key}
+            "out_norm": f.out_norm, "null_key": f.null_key, "clean_norm": f.clean_norm}

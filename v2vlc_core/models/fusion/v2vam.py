@@ -39,6 +39,7 @@ from torch import nn
 from ...errors import ConfigError
 from ..agents import cav_uncertainty, check_record_len, ego_indices, non_ego_mask, sample_index
 from .attention import RecurrentCrissCross
+from .state_norm import ChannelStateNorm
 
 _OFF_MODES = ("identity", "zero")
 
@@ -73,6 +74,8 @@ class V2VAM(nn.Module):
             CAV whose keys are all uncertain contributes ~nothing (``attention.CrissCrossAttention``);
             with the uncertainty gate on the pass-through, a fully lost CAV then leaves A_inter ~0,
             the ego-only output.
+        clean_norm: F's batch norm keeps a second set of running statistics for frames whose CAVs
+            all arrived intact (``state_norm.ChannelStateNorm``; needs ``out_norm``).
     """
 
     def __init__(
@@ -92,6 +95,7 @@ class V2VAM(nn.Module):
         out_norm: bool = True,
         inter_residual: bool = True,
         null_key: bool = False,
+        clean_norm: bool = False,
     ):
         super().__init__()
         for key, val in (("intra_off", intra_off), ("inter_off", inter_off)):
@@ -100,6 +104,8 @@ class V2VAM(nn.Module):
         for key, val in (("pool_kernel", pool_kernel), ("out_kernel", out_kernel)):
             if val < 1 or val % 2 == 0:
                 raise ConfigError(f"fusion.{key}: must be a positive odd integer, got {val}")
+        if clean_norm and not out_norm:
+            raise ConfigError("fusion.clean_norm: needs fusion.out_norm (the batch norm whose statistics it splits)")
         if uncertainty_init <= 0:
             raise ConfigError(f"fusion.uncertainty_init: must be > 0, got {uncertainty_init}")
         self.channels = channels
@@ -122,7 +128,10 @@ class V2VAM(nn.Module):
         # BatchNorm between F's conv and its ReLU, as every conv of the PointPillars backbone has:
         # A = A_intra + sum_i A_inter_i grows with the number of CAVs, and without it the head
         # sees a differently scaled feature for every CAV count (measured: far slower training).
-        self.out_norm = nn.BatchNorm2d(channels, eps=1e-3, momentum=0.01) if out_norm else nn.Identity()
+        if clean_norm:
+            self.out_norm = ChannelStateNorm(channels, eps=1e-3, momentum=0.01)
+        else:
+            self.out_norm = nn.BatchNorm2d(channels, eps=1e-3, momentum=0.01) if out_norm else nn.Identity()
 
     def uncertainty_weight(self) -> torch.Tensor | None:
         """The learned s > 0 multiplying log b in the inter-attention logit bias (None if off)."""
@@ -147,8 +156,9 @@ class V2VAM(nn.Module):
         s = self.uncertainty_weight() if u is not None else 1.0
         return self.inter_att(ego, cav, key_log_scale=u, uncertainty_weight=s)
 
-    def combine(self, a_intra: torch.Tensor, a_inter: torch.Tensor) -> torch.Tensor:
-        """F(A_intra + A_inter): max-pool + avg-pool, conv, BN, ReLU -> (B, C, H, W)."""
+    def combine(self, a_intra: torch.Tensor, a_inter: torch.Tensor, clean: torch.Tensor | None = None) -> torch.Tensor:
+        """F(A_intra + A_inter): max-pool + avg-pool, conv, BN, ReLU -> (B, C, H, W). ``clean`` (B,)
+        bool: the samples whose CAVs all arrived intact (used by a ``clean_norm`` batch norm only)."""
         fused = a_intra + a_inter
         k, p = self.pool_kernel, self.pool_kernel // 2
         pooled = torch.cat(
@@ -158,9 +168,11 @@ class V2VAM(nn.Module):
             ],
             dim=1,
         )
-        return F.relu(self.out_norm(self.out_conv(pooled)))
+        conv = self.out_conv(pooled)
+        normed = self.out_norm(conv, clean) if isinstance(self.out_norm, ChannelStateNorm) else self.out_norm(conv)
+        return F.relu(normed)
 
-    def forward(self, features, record_len, uncertainty=None):
+    def forward(self, features, record_len, uncertainty=None, clean=None):
         rl = check_record_len(features, record_len)
         ego = features[ego_indices(rl)]
         a_intra = self.ego_context(ego)
@@ -172,4 +184,4 @@ class V2VAM(nn.Module):
                  if self.use_inter and self.use_uncertainty else None)
             cav_sid = sample_index(rl)[cav]
             a_inter = a_inter.index_add(0, cav_sid, self.cav_term(ego[cav_sid], cav_feat, u))
-        return self.combine(a_intra, a_inter)
+        return self.combine(a_intra, a_inter, clean)

@@ -104,6 +104,9 @@ runs:
   # the default with Scheme I V2VAM's fusion and head kept fixed (why: configs/cpu_v2vam_elcrn_keep.yaml).
   # Seed 0: ties the per-frame curriculum on the ideal channel, 0.02-0.05 below it under Lossy
   - {config: cpu_v2vam_elcrn_keep, scheme: lossy, init: cpu_v2vam__ideal, sweep: true, repair: true}
+  # the default's own weights with clean-channel statistics in its fusion's batch norm for frames
+  # that arrive intact (why: configs/cpu_v2vam_elcrn_cleannorm.yaml); 0 epochs: only the calibration
+  - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy, epochs: 0, sweep: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes).
 claims:
