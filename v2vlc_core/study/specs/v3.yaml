@@ -106,7 +106,7 @@ runs:
   - {config: cpu_v2vam_elcrn_keep, scheme: lossy, init: cpu_v2vam__ideal, sweep: true, repair: true}
   # the default's own weights with clean-channel statistics in its fusion's batch norm for frames
   # that arrive intact (why: configs/cpu_v2vam_elcrn_cleannorm.yaml); 0 epochs: only the calibration
-  - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy, epochs: 0, sweep: true}
+  - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy, epochs: 0, sweep: true, packet: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes).
 claims:
@@ -185,6 +185,11 @@ claims:
   - {text: "with Scheme I V2VAM's fusion and head kept, ours gains from the other vehicles under Lossy", a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, b_cell: ego_only}
   - {text: "keeping Scheme I V2VAM's fusion and head beats the per-frame intact curriculum on the ideal channel", a: cpu_v2vam_elcrn_keep__lossy, b: cpu_v2vam_elcrn__lossy__frame_ideal, cell: ideal}
   - {text: "the per-frame intact curriculum beats keeping Scheme I V2VAM's fusion and head under Lossy", a: cpu_v2vam_elcrn__lossy__frame_ideal, b: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U}
+  # clean-channel statistics for intact frames, on the default's own weights (the difference is those statistics alone)
+  - {text: "clean-channel statistics for intact frames beat the default on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn__lossy, cell: ideal}
+  - {text: "clean-channel statistics for intact frames beat the default under Lossy", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
+  - {text: "clean-channel statistics beat keeping Scheme I V2VAM's fusion and head, under Lossy", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U}
+  - {text: "keeping Scheme I V2VAM's fusion and head beats clean-channel statistics on the ideal channel", a: cpu_v2vam_elcrn_keep__lossy, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
 targets:
   # issue 16
@@ -214,6 +219,17 @@ targets:
   - {text: "kept fusion and head: repair at p = 0.7, correlation >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn_keep__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
   - {text: "kept fusion and head: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, at_least: 0.10}
   - {text: "kept fusion and head: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
+  # the same targets for the default's weights with clean-channel statistics for intact frames
+  - {text: "clean statistics: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U, at_least: 0.10}
+  - {text: "clean statistics: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
+  - {text: "clean statistics: at every fixed p never below its own ego-only output, AP@0.5 (lower bound >= -0.01; issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_cleannorm__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test]}
+  - {text: "clean statistics: at every fixed p never below its own ego-only output, AP@0.7 (issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_cleannorm__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test], metric: ap_70}
+  - {text: "clean statistics: at p = 0.3 keeps >= 70 % of its ideal-channel gain, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__0.3, b_cell: ideal, at_least: 0.70, splits: [test]}
+  - {text: "clean statistics: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
+  - {text: "clean statistics: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
+  - {text: "clean statistics: ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70, metric: ap_70}
+  - {text: "clean statistics: at 20 % Bernoulli fragment loss keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
+  - {text: "clean statistics: up to 60 % fragment loss never below its own ego-only output (issue 13)", kind: gain_floor, a: cpu_v2vam_elcrn_cleannorm__lossy, cells: [packet_bernoulli__0.1, packet_bernoulli__0.2, packet_bernoulli__0.4, packet_bernoulli__0.6, packet_bursty__0.1, packet_bursty__0.2, packet_bursty__0.4, packet_bursty__0.6], at_least: -0.01}
   - {text: "repair at p = 0.3: correlation with the clean feature >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
   - {text: "repair at p = 0.3: relative L1 <= 0.5 of the zero predictor's (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: repaired_over_zero, p: 0.3, at_most: 0.5}
   - {text: "repair at p = 0.7: correlation with the clean feature >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
