@@ -107,6 +107,8 @@ runs:
   # the default's own weights with clean-channel statistics in its fusion's batch norm for frames
   # that arrive intact (why: configs/cpu_v2vam_elcrn_cleannorm.yaml); 0 epochs: only the calibration
   - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy, epochs: 0, sweep: true, packet: true}
+  # the same for ours without the uncertainty: can the default drop it?
+  - {config: cpu_v2vam_elcrn_nounc_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn_nounc__lossy, epochs: 0, sweep: true, packet: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes).
 claims:
@@ -190,6 +192,8 @@ claims:
   - {text: "clean-channel statistics for intact frames beat the default under Lossy", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn__lossy, cell: lossy__U}
   - {text: "clean-channel statistics beat keeping Scheme I V2VAM's fusion and head, under Lossy", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U}
   - {text: "keeping Scheme I V2VAM's fusion and head beats clean-channel statistics on the ideal channel", a: cpu_v2vam_elcrn_keep__lossy, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal}
+  - {text: "with clean-channel statistics, the uncertainty helps (vs ours w/o uncertainty with them), under Lossy", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn_nounc_cleannorm__lossy, cell: lossy__U}
+  - {text: "with clean-channel statistics, the uncertainty helps on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn_nounc_cleannorm__lossy, cell: ideal}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
 targets:
   # issue 16
