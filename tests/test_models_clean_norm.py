@@ -68,6 +68,10 @@ def test_clean_frames_needs_a_cav_and_every_cav_intact():
     record_len = torch.tensor([3, 1, 2, 2])   # samples: 2 intact CAVs / none / one half lost / one intact
     assert model.clean_frames(record_len, -torch.log(shares)).tolist() == [True, False, False, True]
     assert model.clean_frames(torch.tensor([1, 1]), None).tolist() == [False, False]
+    # a known erasure (the packet channel's missing bytes) makes its CAV doubtful, whatever the repair says
+    erased = torch.zeros(4, 2, 3, 3, dtype=torch.bool)
+    erased[3, 1, 0, 0] = True
+    assert model.clean_frames(record_len, -torch.log(shares), erased).tolist() == [True, False, False, False]
 
 
 def test_uncalibrated_model_is_the_default_and_calibration_changes_only_clean_frames():
@@ -100,10 +104,22 @@ def test_live_ego_uses_the_same_statistics_as_offline():
     c, h, w = cfg.feature_shape
     feats = _clean(3, c, h, w, seed=5)
     calibrate_clean_norm(model, [_clean(3, c, h, w, seed=s) for s in (20, 21, 22)])
+    valid = torch.ones(c, h, w, dtype=torch.bool)
+    valid[0, :2] = False   # bytes CAV 7 lost on the way (zeros, known to the receiver)
+    holed = feats.clone()
+    holed[2][~valid] = 0.0
+    erased = torch.zeros(3, c, h, w, dtype=torch.bool)
+    erased[2] = ~valid
     with torch.no_grad():
         offline = model.forward_features(feats, torch.tensor([3]), channel_step(cfg))
         live = fuse_frame(EgoProcessor(model, cfg), feats[:1], [("3", feats[1], None), ("7", feats[2], None)])
+        fused_holed, _ = model.fuse(holed, torch.tensor([3]), erased)
+        assert not model.clean_frames(torch.tensor([3]), model.repair(holed[1:])[1], erased[1:]).item()
+        live_holed = fuse_frame(EgoProcessor(model, cfg), feats[:1], [("3", feats[1], None), ("7", feats[2], valid)])
+        holed_out = model.head(fused_holed)
     torch.testing.assert_close(torch.as_tensor(live.scores), torch.as_tensor(model.decode(offline)[0][1]))
+    want = model.decode({"cls": holed_out[0], "reg": holed_out[1]})[0][1]
+    torch.testing.assert_close(torch.as_tensor(live_holed.scores), torch.as_tensor(want))
 
 
 def test_config_and_spec_refuse_what_cannot_work(tmp_path):

@@ -148,7 +148,8 @@ class CooperativeDetector(nn.Module):
             aux["uncertainty"] = aux["log_scale"]
             uncertainty = self.fusion_uncertainty(aux["log_scale"])
             if self.cfg.fusion.clean_norm:   # judged on every CAV received, before any is left out
-                state["clean"] = self.clean_frames(record_len, aux["log_scale"])
+                state["clean"] = self.clean_frames(record_len, aux["log_scale"],
+                                                   None if erased is None else erased[cav])
             if self.cfg.fusion.min_intact_share > 0 and cav.numel() > 0:
                 features, record_len, uncertainty = self._drop_lost_cavs(features, record_len, cav,
                                                                          aux["log_scale"], uncertainty)
@@ -161,16 +162,23 @@ class CooperativeDetector(nn.Module):
         exp(-log_scale) averaged over its map (clean features score ~0.97-1)."""
         return torch.exp(-log_scale).mean(dim=(1, 2, 3))
 
-    def clean_frames(self, record_len: torch.Tensor, log_scale: torch.Tensor | None) -> torch.Tensor:
+    def clean_frames(self, record_len: torch.Tensor, log_scale: torch.Tensor | None,
+                     erased: torch.Tensor | None = None) -> torch.Tensor:
         """(B,) bool: the samples with at least one CAV, every one of them predicted intact (share
-        >= ``fusion.clean_norm_share``): those a ``fusion.clean_norm`` batch norm normalises with its
-        clean statistics. One rule for offline batches and the runtime."""
+        >= ``fusion.clean_norm_share``) and, where the receiver knows erasures (``erased`` (N, C, H, W)
+        of the CAVs, the packet channel's missing bytes), none erased: those a ``fusion.clean_norm``
+        batch norm normalises with its clean statistics. The known erasures count whatever
+        ``lcrn.known_erasures`` says, because a blind repair can take zero-filled holes for intact
+        zeros (half a clean feature is exact zeros). One rule for offline batches and the runtime."""
         record_len = torch.as_tensor(record_len, dtype=torch.long, device=self.anchors.device).reshape(-1)
         n = 0 if log_scale is None else log_scale.shape[0]
         if n == 0:
             return torch.zeros(record_len.numel(), dtype=torch.bool, device=record_len.device)
         sample = sample_index(record_len)[non_ego_mask(record_len)]
-        doubtful = (self.intact_shares(log_scale) < self.cfg.fusion.clean_norm_share).long()
+        doubtful = self.intact_shares(log_scale) < self.cfg.fusion.clean_norm_share
+        if erased is not None:
+            doubtful = doubtful | erased.flatten(1).any(1)
+        doubtful = doubtful.long()
         cavs = torch.bincount(sample, minlength=record_len.numel())
         doubtful_cavs = torch.zeros_like(cavs).index_add(0, sample, doubtful)
         return (cavs > 0) & (doubtful_cavs == 0)

@@ -343,7 +343,7 @@ class Detections:
 @dataclass
 class _CavPart:
     received: torch.Tensor | None = None    # (C, H, W) as received, erasures 0 (fused at finish: baselines)
-    erased: torch.Tensor | None = None      # (C, H, W) bool: its known erasures (with ``received``)
+    erased: torch.Tensor | None = None      # (C, H, W) bool: its known erasures, or None
     repaired: torch.Tensor | None = None    # (1, C, H, W) after LCRN (the received feature without it)
     log_scale: torch.Tensor | None = None   # (1, 1, H, W) LCRN log-scale, or None
     term: torch.Tensor | None = None        # V2VAM's A_inter term of this CAV
@@ -487,11 +487,11 @@ class EgoProcessor:
         with frame.lock:
             if cid in frame.cavs:
                 raise RuntimeInputError(f"EgoProcessor: CAV {cid!r} given twice")
-            part = frame.cavs[cid] = _CavPart(seq=len(frame.cavs))
+            part = frame.cavs[cid] = _CavPart(seq=len(frame.cavs), erased=erased)
         if self.incremental:
             self._submit(frame, self._cav_step, frame, part, feat, erased)
         else:   # CooperativeDetector.fuse repairs and fuses the stacked agents at finish
-            part.received, part.erased = feat, erased
+            part.received = feat
 
     @torch.no_grad()
     def _ego_step(self, frame: FrameFusion) -> None:
@@ -570,21 +570,30 @@ class EgoProcessor:
             log_scale = torch.cat([p.log_scale for p in parts], 0)
             keep = self.model.usable_cavs(log_scale).tolist()
             if self.model.cfg.fusion.clean_norm:
-                clean = self.model.clean_frames(torch.tensor([1 + len(parts)]), log_scale)
+                clean = self.model.clean_frames(torch.tensor([1 + len(parts)]), log_scale, self._cav_erasures(parts))
         a_inter = torch.zeros_like(frame.ego)
         for part, k in zip(parts, keep):   # stacking order: the same sum as V2VAM.forward's index_add
             if k:
                 a_inter = a_inter + part.term
         return self.model.fusion.combine(frame.context, a_inter, clean), keep
 
+    @staticmethod
+    def _cav_erasures(parts: list) -> torch.Tensor | None:
+        """(N, C, H, W) the known erasures of the parts' CAVs (none where a part has none), or
+        None when no part has any."""
+        known = [p.erased for p in parts if p.erased is not None]
+        if not known:
+            return None
+        none = torch.zeros_like(known[0])
+        return torch.stack([none if p.erased is None else p.erased for p in parts])
+
     def _fuse_stacked(self, frame: FrameFusion, parts: list) -> tuple[torch.Tensor, list]:
         """A baseline fusion: ``CooperativeDetector.fuse`` on the ego and the received CAV
         features stacked (LCRN, the usable-CAV rule, fusion) -> (fused, keep)."""
         stacked = torch.cat([frame.ego] + [p.received.unsqueeze(0) for p in parts], dim=0)
-        erased = None
-        if any(p.erased is not None for p in parts):
-            none = torch.zeros(stacked.shape[1:], dtype=torch.bool, device=stacked.device)
-            erased = torch.stack([none] + [none if p.erased is None else p.erased for p in parts])
+        erased = self._cav_erasures(parts)
+        if erased is not None:   # the ego's row: nothing erased
+            erased = torch.cat([torch.zeros_like(erased[:1]), erased])
         fused, aux = self.model.fuse(stacked, torch.tensor([stacked.shape[0]], dtype=torch.long), erased)
         log_scale = aux.get("log_scale")
         keep = self.model.usable_cavs(log_scale).tolist() if log_scale is not None else [True] * len(parts)
