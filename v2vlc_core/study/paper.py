@@ -10,7 +10,9 @@ NAMES = {"cpu_none": "No Fusion", "cpu_fcooper": "F-Cooper", "cpu_v2vnet": "V2VN
          "cpu_v2vam_elcrn_keep": "ours, Scheme I fusion and head kept",
          "cpu_v2vam_lcrn_packet": "V2VAM+LCRN, packet fine-tune", "cpu_v2vam_elcrn_packet": "ours, packet fine-tune",
          "cpu_v2vam_elcrn_known": "ours, known erasures (packet fine-tune)",
-         "cpu_v2vam_elcrn_known_mixed": "ours, known erasures (Lossy + packet fine-tune)"}
+         "cpu_v2vam_elcrn_known_mixed": "ours, known erasures (Lossy + packet fine-tune)",
+         "cpu_v2vam_elcrn_cleannorm": "ours, clean-channel statistics",
+         "cpu_v2vam_elcrn_nounc_cleannorm": "ours w/o uncertainty, clean-channel statistics"}
 
 # Published AP@0.5 / AP@0.7: (CARLA towns, Culver City) per (table, method, channel).
 PAPER = {
