@@ -6,6 +6,9 @@
 One documented command for the shipped models (README "Shipped checkpoints"):
 - cpu_v2vam_elcrn__lossy.pt : the default, ours: V2VAM + element-aware LCRN, fine-tuned in Scheme II
   from cpu_v2vam__ideal.pt (so that one is trained first);
+- cpu_v2vam_elcrn_cleannorm__lossy.pt : the default's weights with clean-channel statistics in its
+  fusion's batch norm for frames that arrive intact (`v2vlc train cpu_v2vam_elcrn_cleannorm
+  --epochs 0 --init-from` the default: only the calibration);
 - cpu_v2vam_elcrn_ego__lossy.pt : its capacity-matched ego-only control (same architecture, init and
   schedule, never sees a CAV);
 - cpu_v2vam_lcrn__lossy.pt : the paper's V2VAM + LCRN trained in Scheme II;
@@ -42,7 +45,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHIP_DIR = REPO / "v2vlc_core" / "checkpoints"
 FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
 SHIPPED = [("cpu_v2vam_lcrn", "lossy"), ("cpu_none", "ideal"), ("cpu_v2vam", "ideal"),
-           ("cpu_v2vam_elcrn", "lossy"), ("cpu_v2vam_elcrn_ego", "lossy"),
+           ("cpu_v2vam_elcrn", "lossy"), ("cpu_v2vam_elcrn_cleannorm", "lossy"), ("cpu_v2vam_elcrn_ego", "lossy"),
            ("cpu_rt_v2vam_lcrn", "lossy"), ("cpu_rt_none", "ideal"), ("cpu_rt_v2vam", "ideal")]
 
 
