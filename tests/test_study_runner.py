@@ -269,7 +269,7 @@ def test_report_from_the_records(finished):
     assert len(cells) == 9
     assert cells[7].startswith(f"{evals['test__lossy__U']['ap_50'] - evals['test__lossy__1.0']['ap_50']:+.3f}")
     assert cells[8].startswith(f"{evals['test__lossy__U']['ap_50'] - none_lossy:+.3f}")
-    (ours,) = [line for line in text.splitlines() if line.startswith("| V2VAM+ELCRN (ours, default) (Scheme II) |")]
+    (ours,) = [line for line in text.splitlines() if line.startswith("| V2VAM+ELCRN (ours, trained statistics) (Scheme II) |")]
     assert ours.strip("|").split(" | ")[7] == "–"   # not evaluated at fixed p
 
 
@@ -506,7 +506,7 @@ def test_a_run_that_did_not_train_is_marked_in_its_tables_and_claims(finished, t
     encoder = "frozen" if rec["spec"]["freeze_encoder"] else "trained"
     assert weights > 0 and row.endswith(f"| {encoder} | {weights:,} | – |")
     assert "cpu_v2vam_elcrn__lossy__s0" not in section and "cpu_none" not in section.split("|---|")[1]
-    assert "| V2VAM (did not train) | ideal |" in text and "| V2VAM+ELCRN (ours, default) | ideal |" in text
+    assert "| V2VAM (did not train) | ideal |" in text and "| V2VAM+ELCRN (ours, trained statistics) | ideal |" in text
     (beats,) = [line for line in text.splitlines() if "ours beats Scheme I V2VAM" in line]
     assert "compares with a run that did not train (`cpu_v2vam__ideal`)" in beats
     (gains,) = [line for line in text.splitlines() if "ours gains from the CAVs" in line]

@@ -4,14 +4,14 @@ config in the study reports. The only numbers in the reports typed by hand."""
 NAMES = {"cpu_none": "No Fusion", "cpu_fcooper": "F-Cooper", "cpu_v2vnet": "V2VNet", "cpu_attfuse": "AttFuse (OPV2V)",
          "cpu_v2vam": "V2VAM", "cpu_avefuse": "AveFuse", "cpu_v2vam_wo_intra": "V2VAM w/o Intra",
          "cpu_v2vam_wo_inter": "V2VAM w/o Inter", "cpu_avefuse_lcrn": "AveFuse+LCRN", "cpu_v2vam_lcrn": "V2VAM+LCRN",
-         "cpu_cobevt": "CoBEVT", "cpu_v2xvit": "V2X-ViT", "cpu_v2vam_elcrn": "V2VAM+ELCRN (ours, default)",
+         "cpu_cobevt": "CoBEVT", "cpu_v2xvit": "V2X-ViT", "cpu_v2vam_elcrn": "V2VAM+ELCRN (ours, trained statistics)",
          "cpu_v2vam_elcrn_ego": "ours, trained ego-only (capacity-matched)",
          "cpu_v2vam_elcrn_nounc": "ours w/o uncertainty",
          "cpu_v2vam_elcrn_keep": "ours, Scheme I fusion and head kept",
          "cpu_v2vam_lcrn_packet": "V2VAM+LCRN, packet fine-tune", "cpu_v2vam_elcrn_packet": "ours, packet fine-tune",
          "cpu_v2vam_elcrn_known": "ours, known erasures (packet fine-tune)",
          "cpu_v2vam_elcrn_known_mixed": "ours, known erasures (Lossy + packet fine-tune)",
-         "cpu_v2vam_elcrn_cleannorm": "ours, clean-channel statistics",
+         "cpu_v2vam_elcrn_cleannorm": "V2VAM+ELCRN, clean-channel statistics (ours, default)",
          "cpu_v2vam_elcrn_nounc_cleannorm": "ours w/o uncertainty, clean-channel statistics"}
 
 # Published AP@0.5 / AP@0.7: (CARLA towns, Culver City) per (table, method, channel).

@@ -37,13 +37,14 @@ TABLES = {
           ("ideal", "lossy__U")),
     "II": ("Table II - Scheme II (trained lossy)", "lossy",
            ["cpu_none", "cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_cobevt", "cpu_v2xvit", "cpu_v2vam_lcrn",
-            "cpu_v2vam_elcrn"], ("ideal", "lossy__U")),
+            "cpu_v2vam_elcrn", "cpu_v2vam_elcrn_cleannorm"], ("ideal", "lossy__U")),
     "III": ("Table III - Scheme II, Lossy vs Ch-Lossy (the paper gives no numbers here)", "lossy",
             ["cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_cobevt", "cpu_v2xvit", "cpu_v2vam_lcrn", "cpu_v2vam_elcrn"],
             ("lossy__U", "ch_lossy__U")),
     "IV": ("Table IV - Ablation (Scheme II, tested Lossy)", "lossy",
            ["cpu_none", "cpu_avefuse", "cpu_v2vam_wo_intra", "cpu_v2vam_wo_inter", "cpu_v2vam", "cpu_avefuse_lcrn",
-            "cpu_v2vam_lcrn", "cpu_v2vam_elcrn", "cpu_v2vam_elcrn_nounc"], ("lossy__U",)),
+            "cpu_v2vam_lcrn", "cpu_v2vam_elcrn", "cpu_v2vam_elcrn_nounc", "cpu_v2vam_elcrn_cleannorm",
+            "cpu_v2vam_elcrn_nounc_cleannorm"], ("lossy__U",)),
 }
 # A run "did not train" when its best validation AP@0.5 stays below this share of its seed's
 # pretraining (No Fusion, the ego's feature alone; in v2 the encoder + head every fusion run starts
@@ -52,7 +53,16 @@ TABLES = {
 DID_NOT_TRAIN_SHARE = 0.5
 METRIC_NAME = {"ap_50": "AP@0.5", "ap_70": "AP@0.7"}
 CHANNEL_NAME = {"ideal": "ideal", "lossy__U": "lossy", "ch_lossy__U": "ch_lossy", "ego_only": "ego only"}
-DEFAULT_ROW = "cpu_v2vam_elcrn__lossy"
+# the shipped default first: the element-aware recipe's weights with clean-channel statistics for
+# intact frames (configs/cpu_v2vam_elcrn_cleannorm.yaml), else (a spec without that row) those
+# weights' own row, which the spec's texts call "the default" (the name they were trained under)
+DEFAULT_ROWS = ("cpu_v2vam_elcrn_cleannorm__lossy", "cpu_v2vam_elcrn__lossy")
+
+
+def default_row(spec) -> str:
+    """The row the report treats as the default: the first of :data:`DEFAULT_ROWS` in ``spec``."""
+    keys = {r.key for r in spec.runs}
+    return next((k for k in DEFAULT_ROWS if k in keys), DEFAULT_ROWS[-1])
 
 
 def row_key(config: str, scheme: str) -> str:
@@ -277,19 +287,19 @@ def cooperation_lines(res: StudyResults) -> list[str]:
         config, scheme = key.split("__")[:2]
         lines.append(f"| {NAMES.get(config, config)} ({'Scheme I' if scheme == 'ideal' else 'Scheme II'}) | "
                      f"{_seeds_text(res, key)} | " + " | ".join(_diff_text(d) for d in diffs) + " |")
-    ego_row = "cpu_v2vam_elcrn_ego__lossy"
-    diffs = [res.difference(DEFAULT_ROW, "ideal", ego_row, "ideal", "test", "ap_50")]
-    diffs += [res.difference(DEFAULT_ROW, "lossy__U", ego_row, "lossy__U", s, m) for s in TEST_SPLITS for m in METRICS]
+    ego_row, default = "cpu_v2vam_elcrn_ego__lossy", default_row(res.spec)
+    diffs = [res.difference(default, "ideal", ego_row, "ideal", "test", "ap_50")]
+    diffs += [res.difference(default, "lossy__U", ego_row, "lossy__U", s, m) for s in TEST_SPLITS for m in METRICS]
     if any(d is not None for d in diffs):
         lines.append("| default minus the capacity-matched model trained without CAVs | – | "
                      + " | ".join(_diff_text(d) for d in diffs) + " | – | – |")
-    ps = sorted({e["p"] for r in res.runs(DEFAULT_ROW) for e in r["evals"].values()
+    ps = sorted({e["p"] for r in res.runs(default) for e in r["evals"].values()
                  if e["p"] is not None and e["split"] == "test" and e["channel"] == "lossy"})
     if ps:
         lines += ["", "Gain of the default per fixed p (twin test; p = 0: the ideal channel):", "",
                   "| p | " + " | ".join(f"{p:g}" for p in ps) + " |", "|---|" + "---|" * len(ps)]
         for m in METRICS:
-            cells = [_diff_text(res.difference(DEFAULT_ROW, f"lossy__{p}", DEFAULT_ROW, "ego_only", "test", m)) for p in ps]
+            cells = [_diff_text(res.difference(default, f"lossy__{p}", default, "ego_only", "test", m)) for p in ps]
             lines.append(f"| gain {METRIC_NAME[m]} | " + " | ".join(c.replace(" [", "<br>[") for c in cells) + " |")
     return lines + [""]
 
@@ -499,6 +509,7 @@ def plot_sweep(res: StudyResults, out_png: Path) -> bool:
     """AP@0.5 / AP@0.7 versus a fixed Lossy p on the twin test split, seed means with interval bands,
     No Fusion and the default's ego-only output as lines; the legend outside the axes."""
     keys = dict.fromkeys(r.key for r in res.spec.runs if r.sweep and not r.tag)
+    default = default_row(res.spec)
     series = {}
     for key in keys:
         ps = sorted({e["p"] for r in res.runs(key) for e in r["evals"].values()
@@ -516,12 +527,12 @@ def plot_sweep(res: StudyResults, out_png: Path) -> bool:
             cells = [res.cell(key, f"lossy__{p}", "test", metric) for p in ps]
             top = max([top] + [c["hi"] for c in cells])
             ax.plot(ps, [c["mean"] for c in cells], marker="o", ms=3, color=method_colour(config),
-                    ls=":" if scheme == "ideal" else "-", lw=2.4 if key == DEFAULT_ROW else 1.4,
+                    ls=":" if scheme == "ideal" else "-", lw=2.4 if key == default else 1.4,
                     label=f"{NAMES.get(config, config)} ({'Scheme I' if scheme == 'ideal' else 'Scheme II'})")
             ax.fill_between(ps, [c["lo"] for c in cells], [c["hi"] for c in cells], color=method_colour(config),
                             alpha=0.12, lw=0)
         for key, cell, style, label in (("cpu_none__ideal", "ideal", "--", "No Fusion"),
-                                        (DEFAULT_ROW, "ego_only", "-.", "default, ego only (same model)")):
+                                        (default, "ego_only", "-.", "default, ego only (same model)")):
             c = res.cell(key, cell, "test", metric)
             if c is not None:
                 ax.axhline(c["mean"], color="black" if key.startswith("cpu_none") else method_colour(key), ls=style,

@@ -110,7 +110,10 @@ runs:
   # the same for ours without the uncertainty: can the default drop it?
   - {config: cpu_v2vam_elcrn_nounc_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn_nounc__lossy, epochs: 0, sweep: true, packet: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
-# (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes).
+# (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes). "The default" in
+# these texts is cpu_v2vam_elcrn__lossy, the row its weights were trained under; the shipped
+# default is those weights with clean-channel statistics, cpu_v2vam_elcrn_cleannorm__lossy
+# ("clean-channel statistics", targets "clean statistics: ...").
 claims:
   # Table I: Scheme I methods help on the ideal channel and collapse under Lossy (the paper's finding)
   - {text: "Scheme I F-Cooper beats No Fusion on the ideal channel", a: cpu_fcooper__ideal, b: cpu_none__ideal, cell: ideal}
