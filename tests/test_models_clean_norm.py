@@ -31,7 +31,8 @@ def _clean(n, c, h, w, seed):
 
 
 def _all_intact(model):
-    """The tiny model's repair calls every element intact (predicted intact share 1)."""
+    """The tiny model's repair calls every element intact (predicted intact share 1), and its
+    fusion's batch norm gets trained statistics other than the initial 0 / 1."""
     with torch.no_grad():
         model.lcrn.stages[-1].kept_head[2].weight.zero_()
         model.lcrn.stages[-1].kept_head[2].bias.fill_(30.0)
@@ -138,6 +139,14 @@ def test_config_and_spec_refuse_what_cannot_work(tmp_path):
     raw["runs"][0]["init"] = "none"
     with pytest.raises(ConfigError, match="epochs"):
         spec_from_dict(raw)
+
+
+def test_the_report_takes_the_clean_statistics_row_as_the_default_where_the_spec_has_it():
+    from v2vlc_core.study.report import default_row
+    from v2vlc_core.study.spec import load_spec
+
+    assert default_row(load_spec("v3")) == "cpu_v2vam_elcrn_cleannorm__lossy"
+    assert default_row(load_spec("quick")) == "cpu_v2vam_elcrn__lossy"   # a spec without it: the weights' row
 
 
 def test_train_zero_epochs_keeps_the_init_weights_and_calibrates(tmp_path):
