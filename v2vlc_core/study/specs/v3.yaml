@@ -109,6 +109,11 @@ runs:
   - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy, epochs: 0, sweep: true, packet: true}
   # the same for ours without the uncertainty: can the default drop it?
   - {config: cpu_v2vam_elcrn_nounc_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn_nounc__lossy, epochs: 0, sweep: true, packet: true}
+  # the per-frame intact curriculum's weights with clean-channel statistics: the two changes that
+  # lift the held-out ideal-channel AP@0.7. Probe before the row (the calibration, then `v2vlc eval`
+  # on test_heldout, ideal and --ego-only): AP@0.7 0.578 / 0.546 (seeds 0 / 1) against the
+  # default's 0.551 / 0.520, its own ego-only 0.474 / 0.463 (README, "The held-out ideal channel")
+  - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, tag: frame_ideal, seeds: all, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, set: {channel.train_ideal_unit: frame}, sweep: true, packet: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes). "The default" in
 # these texts is cpu_v2vam_elcrn__lossy, the row its weights were trained under; the shipped
@@ -197,6 +202,8 @@ claims:
   - {text: "keeping Scheme I V2VAM's fusion and head beats clean-channel statistics on the ideal channel", a: cpu_v2vam_elcrn_keep__lossy, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal}
   - {text: "with clean-channel statistics, the uncertainty helps (vs ours w/o uncertainty with them), under Lossy", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn_nounc_cleannorm__lossy, cell: lossy__U}
   - {text: "with clean-channel statistics, the uncertainty helps on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn_nounc_cleannorm__lossy, cell: ideal}
+  - {text: "with clean-channel statistics, the per-frame intact curriculum beats the per-CAV one on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal}
+  - {text: "with clean-channel statistics, the per-frame intact curriculum beats the per-CAV one under Lossy", a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
 targets:
   # issue 16
@@ -228,12 +235,15 @@ targets:
   - {text: "kept fusion and head: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
   # the same targets for the default's weights with clean-channel statistics for intact frames
   - {text: "clean statistics: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U, at_least: 0.10}
+  - {text: "clean statistics, per-frame curriculum: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, cell: lossy__U, at_least: 0.10}
   - {text: "clean statistics: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
   - {text: "clean statistics: at every fixed p never below its own ego-only output, AP@0.5 (lower bound >= -0.01; issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_cleannorm__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test]}
   - {text: "clean statistics: at every fixed p never below its own ego-only output, AP@0.7 (issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_cleannorm__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test], metric: ap_70}
   - {text: "clean statistics: at p = 0.3 keeps >= 70 % of its ideal-channel gain, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__0.3, b_cell: ideal, at_least: 0.70, splits: [test]}
   - {text: "clean statistics: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
+  - {text: "clean statistics, per-frame curriculum: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
   - {text: "clean statistics: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
+  - {text: "clean statistics, per-frame curriculum: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
   - {text: "clean statistics: ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70, metric: ap_70}
   - {text: "clean statistics: at 20 % Bernoulli fragment loss keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
   - {text: "clean statistics: up to 60 % fragment loss never below its own ego-only output (issue 13)", kind: gain_floor, a: cpu_v2vam_elcrn_cleannorm__lossy, cells: [packet_bernoulli__0.1, packet_bernoulli__0.2, packet_bernoulli__0.4, packet_bernoulli__0.6, packet_bursty__0.1, packet_bursty__0.2, packet_bursty__0.4, packet_bursty__0.6], at_least: -0.01}
