@@ -112,7 +112,9 @@ runs:
   # the per-frame intact curriculum's weights with clean-channel statistics: the two changes that
   # lift the held-out ideal-channel AP@0.7. Probe before the row (the calibration, then `v2vlc eval`
   # on test_heldout, ideal and --ego-only): AP@0.7 0.578 / 0.546 (seeds 0 / 1) against the
-  # default's 0.551 / 0.520, its own ego-only 0.474 / 0.463 (README, "The held-out ideal channel")
+  # default's 0.551 / 0.520, its own ego-only 0.474 / 0.463 (README, "The held-out ideal channel").
+  # Seeds 0 and 1: held-out ideal AP@0.7 +0.026 [+0.011, +0.041] over the clean-statistics row,
+  # ties or small gains elsewhere: the candidate for the next default (it needs a config of its own)
   - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, tag: frame_ideal, seeds: all, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, set: {channel.train_ideal_unit: frame}, sweep: true, packet: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes). "The default" in
