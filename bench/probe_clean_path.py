@@ -20,7 +20,6 @@ import argparse
 import json
 
 import numpy as np
-import torch
 
 from v2vlc_core.checkpoint import load_model
 from v2vlc_core.eval.evaluate import make_loader, run_inference_jobs, summarise
@@ -74,7 +73,6 @@ def main() -> None:
     unknown = sorted(set(modes) - set(MODES))
     if unknown:
         raise SystemExit(f"--modes: unknown {', '.join(unknown)} (known: {', '.join(MODES)})")
-    torch.set_grad_enabled(False)
     result = probe(args.checkpoint, args.data, modes)
     print("intact share percentiles of the clean CAV features:", result.get("intact_share_percentiles"))
     if args.json:
