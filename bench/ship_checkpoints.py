@@ -9,6 +9,9 @@ One documented command for the shipped models (README "Shipped checkpoints"):
 - cpu_v2vam_elcrn_cleannorm__lossy.pt : the default's weights with clean-channel statistics in its
   fusion's batch norm for frames that arrive intact (`v2vlc train cpu_v2vam_elcrn_cleannorm
   --epochs 0 --init-from` the default: only the calibration);
+- cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal.pt : the same calibration on the weights of the
+  default trained with its intact curriculum drawn per frame (study v3's row of that name; shipped
+  only from the study, whose spec holds that variant's settings);
 - cpu_v2vam_elcrn_ego__lossy.pt : its capacity-matched ego-only control (same architecture, init and
   schedule, never sees a CAV);
 - cpu_v2vam_lcrn__lossy.pt : the paper's V2VAM + LCRN trained in Scheme II;
@@ -44,9 +47,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 SHIP_DIR = REPO / "v2vlc_core" / "checkpoints"
 FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
-SHIPPED = [("cpu_v2vam_lcrn", "lossy"), ("cpu_none", "ideal"), ("cpu_v2vam", "ideal"),
-           ("cpu_v2vam_elcrn", "lossy"), ("cpu_v2vam_elcrn_cleannorm", "lossy"), ("cpu_v2vam_elcrn_ego", "lossy"),
-           ("cpu_rt_v2vam_lcrn", "lossy"), ("cpu_rt_none", "ideal"), ("cpu_rt_v2vam", "ideal")]
+# config__scheme[__tag], the study's run keys; a tagged key is a study row's variant (its `set:`
+# overrides and init live in the study spec), so it is shipped only with --from-study
+SHIPPED = ["cpu_v2vam_lcrn__lossy", "cpu_none__ideal", "cpu_v2vam__ideal", "cpu_v2vam_elcrn__lossy",
+           "cpu_v2vam_elcrn_cleannorm__lossy", "cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal",
+           "cpu_v2vam_elcrn_ego__lossy", "cpu_rt_v2vam_lcrn__lossy", "cpu_rt_none__ideal", "cpu_rt_v2vam__ideal"]
 
 
 def study_checkpoint(study: str, name: str, seed: int) -> tuple[Path, str, str]:
@@ -74,7 +79,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default="data/twin")
     ap.add_argument("--runs", default="runs/ship")
     ap.add_argument("--epochs", type=int, default=None, help="override the configs' train.epochs")
-    ap.add_argument("--only", nargs="*", default=None, help="config__scheme names to (re)ship")
+    ap.add_argument("--only", nargs="*", default=None, help="config__scheme[__tag] names to (re)ship")
     ap.add_argument("--skip-train", action="store_true", help="ship what the run folders hold now")
     ap.add_argument("--from-study", default=None, metavar="STUDY",
                     help="adopt each checkpoint from this study's finished run instead of training it")
@@ -84,13 +89,21 @@ def main(argv=None) -> int:
     from v2vlc_core.checkpoint import read_checkpoint, write_checkpoint
     from v2vlc_core.eval.evaluate import evaluate_checkpoint
 
+    unknown = sorted(set(args.only or ()) - set(SHIPPED))
+    if unknown:
+        sys.exit(f"ship: not a shipped checkpoint: {', '.join(unknown)} (shipped: {', '.join(SHIPPED)})")
     data, runs, ship_dir = Path(args.data), Path(args.runs), Path(args.ship_dir).resolve()
     ship_dir.mkdir(parents=True, exist_ok=True)
     rec_path = ship_dir / "recorded_ap.json"
     recorded = json.loads(rec_path.read_text()) if rec_path.is_file() else {}
-    for config, scheme in SHIPPED:
-        name = f"{config}__{scheme}"
+    for name in SHIPPED:
+        config, scheme, *tag = name.split("__")
         if args.only and name not in args.only:
+            continue
+        if tag and not args.from_study:
+            if args.only:
+                sys.exit(f"ship: {name} is a study row's variant; ship it with --from-study")
+            print(f"[ship] skip {name}: a study row's variant, shipped with --from-study", flush=True)
             continue
         run = runs / name
         cmd = [sys.executable, "-m", "v2vlc_core.cli.main", "train", config, "--scheme", scheme, "--data",

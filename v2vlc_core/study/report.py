@@ -37,14 +37,14 @@ TABLES = {
           ("ideal", "lossy__U")),
     "II": ("Table II - Scheme II (trained lossy)", "lossy",
            ["cpu_none", "cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_cobevt", "cpu_v2xvit", "cpu_v2vam_lcrn",
-            "cpu_v2vam_elcrn", "cpu_v2vam_elcrn_cleannorm"], ("ideal", "lossy__U")),
+            "cpu_v2vam_elcrn", "cpu_v2vam_elcrn_cleannorm", "cpu_v2vam_elcrn_frame_cleannorm"], ("ideal", "lossy__U")),
     "III": ("Table III - Scheme II, Lossy vs Ch-Lossy (the paper gives no numbers here)", "lossy",
             ["cpu_fcooper", "cpu_v2vnet", "cpu_attfuse", "cpu_cobevt", "cpu_v2xvit", "cpu_v2vam_lcrn", "cpu_v2vam_elcrn"],
             ("lossy__U", "ch_lossy__U")),
     "IV": ("Table IV - Ablation (Scheme II, tested Lossy)", "lossy",
            ["cpu_none", "cpu_avefuse", "cpu_v2vam_wo_intra", "cpu_v2vam_wo_inter", "cpu_v2vam", "cpu_avefuse_lcrn",
             "cpu_v2vam_lcrn", "cpu_v2vam_elcrn", "cpu_v2vam_elcrn_nounc", "cpu_v2vam_elcrn_cleannorm",
-            "cpu_v2vam_elcrn_nounc_cleannorm"], ("lossy__U",)),
+            "cpu_v2vam_elcrn_nounc_cleannorm", "cpu_v2vam_elcrn_frame_cleannorm"], ("lossy__U",)),
 }
 # A run "did not train" when its best validation AP@0.5 stays below this share of its seed's
 # pretraining (No Fusion, the ego's feature alone; in v2 the encoder + head every fusion run starts

@@ -33,8 +33,9 @@ METHOD_COLOURS = {
     # the packet fine-tunes: a darker or shifted hue of the row each starts from
     "cpu_v2vam_lcrn_packet": "indigo", "cpu_v2vam_elcrn_packet": "maroon", "cpu_v2vam_elcrn_known": "orangered",
     "cpu_v2vam_elcrn_known_mixed": "deeppink",
-    # the clean-channel statistics (the default and its ablation): hues no other row uses
+    # the clean-channel statistics (the defaults and their ablation): hues no other row uses
     "cpu_v2vam_elcrn_cleannorm": "limegreen", "cpu_v2vam_elcrn_nounc_cleannorm": "darkseagreen",
+    "cpu_v2vam_elcrn_frame_cleannorm": "darkgreen",
 }
 _SPARE = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d")
 

@@ -114,8 +114,12 @@ runs:
   # on test_heldout, ideal and --ego-only): AP@0.7 0.578 / 0.546 (seeds 0 / 1) against the
   # default's 0.551 / 0.520, its own ego-only 0.474 / 0.463 (README, "The held-out ideal channel").
   # Seeds 0 and 1: held-out ideal AP@0.7 +0.026 [+0.011, +0.041] over the clean-statistics row,
-  # ties or small gains elsewhere: the candidate for the next default (it needs a config of its own)
-  - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, tag: frame_ideal, seeds: all, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, set: {channel.train_ideal_unit: frame}, sweep: true, packet: true}
+  # ties or small gains elsewhere: the candidate for the next default. It now has a config of its
+  # own, the row below; this one stays until that row has reproduced its two seeds
+  - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, tag: frame_ideal, seeds: [0, 1], init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, set: {channel.train_ideal_unit: frame}, sweep: true, packet: true}
+  # the same model under its own config (configs/cpu_v2vam_elcrn_frame_cleannorm.yaml), with the
+  # repair's statistics too: the shipped default once its three seeds are in
+  - {config: cpu_v2vam_elcrn_frame_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, sweep: true, packet: true, repair: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes). "The default" in
 # these texts is cpu_v2vam_elcrn__lossy, the row its weights were trained under; the shipped
@@ -206,6 +210,11 @@ claims:
   - {text: "with clean-channel statistics, the uncertainty helps on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn_nounc_cleannorm__lossy, cell: ideal}
   - {text: "with clean-channel statistics, the per-frame intact curriculum beats the per-CAV one on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal}
   - {text: "with clean-channel statistics, the per-frame intact curriculum beats the per-CAV one under Lossy", a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U}
+  - {text: "the per-frame default beats the clean-statistics default on the ideal channel", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal}
+  - {text: "the per-frame default beats the clean-statistics default under Lossy", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U}
+  - {text: "the per-frame default gains from the other vehicles under Lossy (vs the same model ego-only)", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: lossy__U, b_cell: ego_only}
+  - {text: "the per-frame default beats the capacity-matched model trained without CAVs under Lossy", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam_elcrn_ego__lossy, cell: lossy__U}
+  - {text: "the per-frame default beats the paper's V2VAM+LCRN under Lossy", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam_lcrn__lossy, cell: lossy__U}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
 targets:
   # issue 16
@@ -249,6 +258,20 @@ targets:
   - {text: "clean statistics: ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70, metric: ap_70}
   - {text: "clean statistics: at 20 % Bernoulli fragment loss keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
   - {text: "clean statistics: up to 60 % fragment loss never below its own ego-only output (issue 13)", kind: gain_floor, a: cpu_v2vam_elcrn_cleannorm__lossy, cells: [packet_bernoulli__0.1, packet_bernoulli__0.2, packet_bernoulli__0.4, packet_bernoulli__0.6, packet_bursty__0.1, packet_bursty__0.2, packet_bursty__0.4, packet_bursty__0.6], at_least: -0.01}
+  # the same targets for the per-frame default (configs/cpu_v2vam_elcrn_frame_cleannorm.yaml)
+  - {text: "per-frame default: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: lossy__U, at_least: 0.10}
+  - {text: "per-frame default: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
+  - {text: "per-frame default: at every fixed p never below its own ego-only output, AP@0.5 (lower bound >= -0.01; issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test]}
+  - {text: "per-frame default: at every fixed p never below its own ego-only output, AP@0.7 (issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test], metric: ap_70}
+  - {text: "per-frame default: at p = 0.3 keeps >= 70 % of its ideal-channel gain, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: lossy__0.3, b_cell: ideal, at_least: 0.70, splits: [test]}
+  - {text: "per-frame default: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
+  - {text: "per-frame default: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
+  - {text: "per-frame default: ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70, metric: ap_70}
+  - {text: "per-frame default: repair at p = 0.3, correlation >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
+  - {text: "per-frame default: repair at p = 0.3, relative L1 <= 0.5 of the zero predictor's (issue 11)", kind: repair, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, stat: repaired_over_zero, p: 0.3, at_most: 0.5}
+  - {text: "per-frame default: repair at p = 0.7, correlation >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
+  - {text: "per-frame default: at 20 % Bernoulli fragment loss keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
+  - {text: "per-frame default: up to 60 % fragment loss never below its own ego-only output (issue 13)", kind: gain_floor, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cells: [packet_bernoulli__0.1, packet_bernoulli__0.2, packet_bernoulli__0.4, packet_bernoulli__0.6, packet_bursty__0.1, packet_bursty__0.2, packet_bursty__0.4, packet_bursty__0.6], at_least: -0.01}
   - {text: "repair at p = 0.3: correlation with the clean feature >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
   - {text: "repair at p = 0.3: relative L1 <= 0.5 of the zero predictor's (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: repaired_over_zero, p: 0.3, at_most: 0.5}
   - {text: "repair at p = 0.7: correlation with the clean feature >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
