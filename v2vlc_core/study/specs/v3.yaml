@@ -215,6 +215,11 @@ claims:
   - {text: "the per-frame default gains from the other vehicles under Lossy (vs the same model ego-only)", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: lossy__U, b_cell: ego_only}
   - {text: "the per-frame default beats the capacity-matched model trained without CAVs under Lossy", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam_elcrn_ego__lossy, cell: lossy__U}
   - {text: "the per-frame default beats the paper's V2VAM+LCRN under Lossy", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam_lcrn__lossy, cell: lossy__U}
+  # issue 11's ideal-channel ratio counts gains over each model's own ego-only output, and ours has
+  # the stronger ego path (held-out AP@0.7 ego-only 0.474 / 0.463 against Scheme I V2VAM's 0.424 /
+  # 0.388, seeds 0 / 1): the absolute comparison on the ideal channel, the one a user meets
+  - {text: "with clean-channel statistics, the per-frame curriculum beats Scheme I V2VAM on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, b: cpu_v2vam__ideal, cell: ideal}
+  - {text: "the per-frame default beats Scheme I V2VAM on the ideal channel", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam__ideal, cell: ideal}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
 targets:
   # issue 16
@@ -266,6 +271,7 @@ targets:
   - {text: "per-frame default: at p = 0.3 keeps >= 70 % of its ideal-channel gain, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: lossy__0.3, b_cell: ideal, at_least: 0.70, splits: [test]}
   - {text: "per-frame default: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
   - {text: "per-frame default: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
+  - {text: "per-frame default: ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70}
   - {text: "per-frame default: ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70, metric: ap_70}
   - {text: "per-frame default: repair at p = 0.3, correlation >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
   - {text: "per-frame default: repair at p = 0.3, relative L1 <= 0.5 of the zero predictor's (issue 11)", kind: repair, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, stat: repaired_over_zero, p: 0.3, at_most: 0.5}
