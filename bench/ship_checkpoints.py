@@ -9,9 +9,9 @@ One documented command for the shipped models (README "Shipped checkpoints"):
 - cpu_v2vam_elcrn_cleannorm__lossy.pt : the default's weights with clean-channel statistics in its
   fusion's batch norm for frames that arrive intact (`v2vlc train cpu_v2vam_elcrn_cleannorm
   --epochs 0 --init-from` the default: only the calibration);
-- cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal.pt : the same calibration on the weights of the
-  default trained with its intact curriculum drawn per frame (study v3's row of that name; shipped
-  only from the study, whose spec holds that variant's settings);
+- cpu_v2vam_elcrn_frame_cleannorm__lossy.pt : the same calibration on the weights of ours trained
+  with its intact curriculum drawn per frame (channel.train_ideal_unit: frame; study v3 trains those
+  weights as cpu_v2vam_elcrn__lossy__frame_ideal, then calibrates them with 0 epochs);
 - cpu_v2vam_elcrn_ego__lossy.pt : its capacity-matched ego-only control (same architecture, init and
   schedule, never sees a CAV);
 - cpu_v2vam_lcrn__lossy.pt : the paper's V2VAM + LCRN trained in Scheme II;
@@ -47,10 +47,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 SHIP_DIR = REPO / "v2vlc_core" / "checkpoints"
 FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
-# config__scheme[__tag], the study's run keys; a tagged key is a study row's variant (its `set:`
-# overrides and init live in the study spec), so it is shipped only with --from-study
+# config__scheme, as the study names its rows
 SHIPPED = ["cpu_v2vam_lcrn__lossy", "cpu_none__ideal", "cpu_v2vam__ideal", "cpu_v2vam_elcrn__lossy",
-           "cpu_v2vam_elcrn_cleannorm__lossy", "cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal",
+           "cpu_v2vam_elcrn_cleannorm__lossy", "cpu_v2vam_elcrn_frame_cleannorm__lossy",
            "cpu_v2vam_elcrn_ego__lossy", "cpu_rt_v2vam_lcrn__lossy", "cpu_rt_none__ideal", "cpu_rt_v2vam__ideal"]
 
 
@@ -79,7 +78,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default="data/twin")
     ap.add_argument("--runs", default="runs/ship")
     ap.add_argument("--epochs", type=int, default=None, help="override the configs' train.epochs")
-    ap.add_argument("--only", nargs="*", default=None, help="config__scheme[__tag] names to (re)ship")
+    ap.add_argument("--only", nargs="*", default=None, help="config__scheme names to (re)ship")
     ap.add_argument("--skip-train", action="store_true", help="ship what the run folders hold now")
     ap.add_argument("--from-study", default=None, metavar="STUDY",
                     help="adopt each checkpoint from this study's finished run instead of training it")
@@ -97,13 +96,8 @@ def main(argv=None) -> int:
     rec_path = ship_dir / "recorded_ap.json"
     recorded = json.loads(rec_path.read_text()) if rec_path.is_file() else {}
     for name in SHIPPED:
-        config, scheme, *tag = name.split("__")
+        config, scheme = name.split("__")
         if args.only and name not in args.only:
-            continue
-        if tag and not args.from_study:
-            if args.only:
-                sys.exit(f"ship: {name} is a study row's variant; ship it with --from-study")
-            print(f"[ship] skip {name}: a study row's variant, shipped with --from-study", flush=True)
             continue
         run = runs / name
         cmd = [sys.executable, "-m", "v2vlc_core.cli.main", "train", config, "--scheme", scheme, "--data",

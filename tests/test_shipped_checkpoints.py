@@ -52,3 +52,14 @@ def test_one_pass_over_several_channels_equals_separate_evaluations():
             np.testing.assert_array_equal(a["pred_scores"], b["pred_scores"])
     # and the channels really differ (the test would be empty otherwise)
     assert not all(np.array_equal(a["pred_scores"], b["pred_scores"]) for a, b in zip(together[0], together[1]))
+
+
+def test_shipping_an_unknown_name_is_refused_before_any_work(tmp_path):
+    import importlib.util
+
+    module = importlib.util.spec_from_file_location("ship_checkpoints", REPO / "bench" / "ship_checkpoints.py")
+    ship = importlib.util.module_from_spec(module)
+    module.loader.exec_module(ship)
+    with pytest.raises(SystemExit, match="not a shipped checkpoint: cpu_v2vam_elcrn__lossy__frame_ideal"):
+        ship.main(["--only", "cpu_v2vam_elcrn__lossy__frame_ideal", "--ship-dir", str(tmp_path)])
+    assert not any(tmp_path.iterdir())
