@@ -558,8 +558,10 @@ def packet_keys(res: StudyResults) -> list[str]:
 
 
 def _row_name(key: str) -> str:
-    config = key.split("__")[0]
-    return NAMES.get(config, config)
+    """A row's display name; a tagged row (config__scheme__tag) shows its tag, so that it is not
+    taken for its config's untagged row."""
+    config, _scheme, *tag = key.split("__")
+    return NAMES.get(config, config) + (f" [{tag[0]}]" if tag else "")
 
 
 def _packet_cells(res: StudyResults, kind: str) -> list[tuple[float, str]]:
