@@ -321,6 +321,39 @@ def test_per_seed_differences_pair_the_seeds_both_rows_have():
     assert per_seed_differences(gain, "test__ideal", gain, "test__ego_only", "ap_70") == pytest.approx({0: 0.2})
 
 
+def test_a_difference_of_two_rows_is_paired_on_their_shared_seeds(finished, tmp_path):
+    """A row's extra seed does not enter its difference from a row without that seed (nor a ratio
+    of their gains); two rows without a shared seed have no difference yet."""
+    import shutil
+
+    from v2vlc_core.study.records import matched_path
+    from v2vlc_core.study.report import StudyResults
+
+    tmp, spec, _, _ = finished
+    raw = {**_raw(tmp), "records": str(tmp_path / "records"), "out": str(tmp_path / "runs")}
+    shutil.copytree(spec.records, raw["records"])
+    copy = spec_from_dict(raw)
+    # seed 1 of V2VAM: seed 0's matched frames, its recorded AP 0.2 higher
+    rec = json.loads(record_path(copy.records, "cpu_v2vam__ideal__s0").read_text())
+    rec.update(run_id="cpu_v2vam__ideal__s1", seed=1)
+    for e in rec["evals"].values():
+        e["ap_50"] += 0.2
+    record_path(copy.records, "cpu_v2vam__ideal__s1").write_text(json.dumps(rec))
+    shutil.copyfile(matched_path(copy.records, "cpu_v2vam__ideal__s0"), matched_path(copy.records, "cpu_v2vam__ideal__s1"))
+    res = StudyResults(copy)
+    assert res.seeds("cpu_v2vam__ideal", "ideal", "test") == {0, 1}
+    paired = res.difference("cpu_v2vam__ideal", "ideal", "cpu_v2vam_elcrn__lossy", "ideal", "test", "ap_50")
+    seed0 = res.difference("cpu_v2vam__ideal", "ideal", "cpu_v2vam_elcrn__lossy", "ideal", "test", "ap_50", {0})
+    assert paired["value"] == pytest.approx(seed0["value"]) and paired["n_a"] == paired["n_b"] == 1
+    assert list(paired["per_seed"]) == [0]
+    # the same row's two cells pair both seeds
+    assert res.difference("cpu_v2vam__ideal", "ideal", "cpu_v2vam__ideal", "ego_only", "test", "ap_50")["n_a"] == 2
+    # a row whose only seed is one the other lacks: no difference
+    record_path(copy.records, "cpu_v2vam__ideal__s0").unlink()
+    res = StudyResults(copy)
+    assert res.difference("cpu_v2vam__ideal", "ideal", "cpu_v2vam_elcrn__lossy", "ideal", "test", "ap_50") is None
+
+
 def test_a_record_times_every_epoch_with_its_validation(finished):
     tmp, spec, written, logs = finished
     for rec in read_records(spec.records).values():

@@ -81,9 +81,14 @@ class StudyResults:
         self._curves: dict[tuple, np.ndarray] = {}
         self._untrained: dict[str, tuple[float, float]] | None = None
 
-    def runs(self, key: str) -> list[dict]:
-        """The finished runs of a row, by seed."""
-        return sorted((r for r in self.records.values() if r["key"] == key), key=lambda r: r["seed"])
+    def runs(self, key: str, seeds=None) -> list[dict]:
+        """The finished runs of a row, by seed (only those of ``seeds`` when given)."""
+        return sorted((r for r in self.records.values() if r["key"] == key and (seeds is None or r["seed"] in seeds)),
+                      key=lambda r: r["seed"])
+
+    def seeds(self, key: str, cell: str, split: str) -> set[int]:
+        """The training seeds of a row that have evaluated ``cell`` on ``split``."""
+        return {r["seed"] for r in self.runs(key) if f"{split}__{cell}" in r["evals"]}
 
     def _matched_of(self, rec: dict) -> MatchedRecord:
         rid = rec["run_id"]
@@ -131,13 +136,14 @@ class StudyResults:
             pass   # a read-only run folder only costs the recomputation
         return curve
 
-    def resampled(self, key: str, cell: str, split: str) -> np.ndarray | None:
-        """(bootstrap, 3) seed-mean AP per resample of a row's cell (None when no run has it)."""
-        memo = (key, cell, split)
+    def resampled(self, key: str, cell: str, split: str, seeds=None) -> np.ndarray | None:
+        """(bootstrap, 3) seed-mean AP per resample of a row's cell, over ``seeds`` when given
+        (None when no run has it)."""
+        memo = (key, cell, split, None if seeds is None else tuple(sorted(seeds)))
         if memo in self._curves:
             return self._curves[memo]
         tag = f"{split}__{cell}"
-        runs = [r for r in self.runs(key) if tag in r["evals"]]
+        runs = [r for r in self.runs(key, seeds) if tag in r["evals"]]
         if not runs:
             return None
         keys = self._matched_of(runs[0]).keys(split)
@@ -171,13 +177,14 @@ class StudyResults:
         failed = {self.records[i]["key"] for i in self.untrained()}
         return [k for k in dict.fromkeys(keys) if k in failed]
 
-    def cell(self, key: str, cell: str, split: str, metric: str) -> dict | None:
-        """{mean, sd, n, lo, hi} of a row's cell over its seeds (None when not done yet)."""
+    def cell(self, key: str, cell: str, split: str, metric: str, seeds=None) -> dict | None:
+        """{mean, sd, n, lo, hi} of a row's cell over its seeds, or over ``seeds`` (None when not
+        done yet)."""
         tag = f"{split}__{cell}"
-        vals = [r["evals"][tag][metric] for r in self.runs(key) if tag in r["evals"]]
+        vals = [r["evals"][tag][metric] for r in self.runs(key, seeds) if tag in r["evals"]]
         if not vals:
             return None
-        res = self.resampled(key, cell, split)[:, METRIC_INDEX[metric]]
+        res = self.resampled(key, cell, split, seeds)[:, METRIC_INDEX[metric]]
         lo, hi = np.percentile(res, [2.5, 97.5])
         return {"mean": float(np.mean(vals)), "sd": float(np.std(vals, ddof=1)) if len(vals) > 1 else None,
                 "n": len(vals), "lo": float(lo), "hi": float(hi)}
@@ -188,17 +195,25 @@ class StudyResults:
                 if isinstance(s.get("p"), (int, float)) and abs(s["p"] - p) < 1e-9 and s.get(stat) is not None]
         return {"mean": float(np.mean(vals)), "values": vals} if vals else None
 
-    def difference(self, a: str, a_cell: str, b: str, b_cell: str, split: str, metric: str) -> dict | None:
+    def difference(self, a: str, a_cell: str, b: str, b_cell: str, split: str, metric: str,
+                   seeds=None) -> dict | None:
         """Seed-mean AP of (a, a_cell) minus (b, b_cell) with its paired 95 % interval, and
-        ``per_seed``: the difference of each training seed both rows have (:func:`per_seed_differences`)."""
-        ra, rb = self.resampled(a, a_cell, split), self.resampled(b, b_cell, split)
-        ca, cb = self.cell(a, a_cell, split, metric), self.cell(b, b_cell, split, metric)
+        ``per_seed``: the difference of each training seed both rows have (:func:`per_seed_differences`).
+        Paired on the seeds too: both means are over the training seeds both have evaluated (or
+        ``seeds``), so a row's extra seeds cannot pass for a difference of the rows; None when they
+        share none."""
+        if seeds is None:
+            seeds = self.seeds(a, a_cell, split) & self.seeds(b, b_cell, split)
+        if not seeds:
+            return None
+        ra, rb = self.resampled(a, a_cell, split, seeds), self.resampled(b, b_cell, split, seeds)
+        ca, cb = self.cell(a, a_cell, split, metric, seeds), self.cell(b, b_cell, split, metric, seeds)
         if ra is None or rb is None:
             return None
         d = ra[:, METRIC_INDEX[metric]] - rb[:, METRIC_INDEX[metric]]
         lo, hi = np.percentile(d, [2.5, 97.5])
         return {"value": ca["mean"] - cb["mean"], "lo": float(lo), "hi": float(hi), "n_a": ca["n"], "n_b": cb["n"],
-                "per_seed": per_seed_differences(self.runs(a), f"{split}__{a_cell}", self.runs(b),
+                "per_seed": per_seed_differences(self.runs(a, seeds), f"{split}__{a_cell}", self.runs(b, seeds),
                                                  f"{split}__{b_cell}", metric)}
 
 
@@ -448,10 +463,10 @@ def repair_lines(res: StudyResults) -> list[str]:
 
 def target_check(res: StudyResults, t, split: str) -> tuple[str, str]:
     """(verdict "met" / "not met" / "pending", the numbers) of one target on one split."""
-    def gain(key, cell):
+    def gain(key, cell, seeds=None):
         if t.base:   # against another row's ideal channel (No Fusion: the paper's reference)
-            return res.difference(key, cell, t.base, "ideal", split, t.metric)
-        return res.difference(key, cell, key, "ego_only", split, t.metric)
+            return res.difference(key, cell, t.base, "ideal", split, t.metric, seeds)
+        return res.difference(key, cell, key, "ego_only", split, t.metric, seeds)
 
     if t.kind == "value":
         c = res.cell(t.a, t.cell, split, t.metric)
@@ -475,7 +490,12 @@ def target_check(res: StudyResults, t, split: str) -> tuple[str, str]:
             return "pending", "–"
         ok = r["mean"] >= t.at_least and (t.at_most is None or r["mean"] <= t.at_most)
         return ("met" if ok else "not met"), f"{r['mean']:.3f} ({len(r['values'])} seed{'s' * (len(r['values']) > 1)})"
-    num, den = gain(t.a, t.cell), gain(t.b, t.b_cell)
+    # a ratio of two rows' gains, each over the training seeds both rows have (as a difference is)
+    def gain_seeds(key, cell):
+        other = t.base or key
+        return res.seeds(key, cell, split) & res.seeds(other, "ideal" if t.base else "ego_only", split)
+    shared = gain_seeds(t.a, t.cell) & gain_seeds(t.b, t.b_cell)
+    num, den = (gain(t.a, t.cell, shared), gain(t.b, t.b_cell, shared)) if shared else (None, None)
     if num is None or den is None:
         return "pending", "–"
     if den["value"] <= 0:
