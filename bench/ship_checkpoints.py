@@ -4,14 +4,15 @@
     .venv/bin/python bench/ship_checkpoints.py --data data/twin2 --from-study v3 --only NAME ...
 
 One documented command for the shipped models (README "Shipped checkpoints"):
-- cpu_v2vam_elcrn__lossy.pt : the default, ours: V2VAM + element-aware LCRN, fine-tuned in Scheme II
-  from cpu_v2vam__ideal.pt (so that one is trained first);
-- cpu_v2vam_elcrn_cleannorm__lossy.pt : the default's weights with clean-channel statistics in its
-  fusion's batch norm for frames that arrive intact (`v2vlc train cpu_v2vam_elcrn_cleannorm
-  --epochs 0 --init-from` the default: only the calibration);
-- cpu_v2vam_elcrn_frame_cleannorm__lossy.pt : the same calibration on the weights of ours trained
-  with its intact curriculum drawn per frame (channel.train_ideal_unit: frame; study v3 trains those
-  weights as cpu_v2vam_elcrn__lossy__frame_ideal, then calibrates them with 0 epochs);
+- cpu_v2vam_elcrn__lossy.pt : ours, V2VAM + element-aware LCRN, fine-tuned in Scheme II from
+  cpu_v2vam__ideal.pt (so that one is trained first); the study's texts call its row "the default";
+- cpu_v2vam_elcrn_cleannorm__lossy.pt : its weights with clean-channel statistics in the fusion's
+  batch norm for frames that arrive intact (`v2vlc train cpu_v2vam_elcrn_cleannorm --epochs 0
+  --init-from` it: only the calibration);
+- cpu_v2vam_elcrn_frame_cleannorm__lossy.pt : **the default**: the same calibration on the weights
+  of ours trained with its intact curriculum drawn per frame (channel.train_ideal_unit: frame;
+  study v3 trains those weights as cpu_v2vam_elcrn__lossy__frame_ideal, then calibrates them with
+  0 epochs);
 - cpu_v2vam_elcrn_ego__lossy.pt : its capacity-matched ego-only control (same architecture, init and
   schedule, never sees a CAV);
 - cpu_v2vam_lcrn__lossy.pt : the paper's V2VAM + LCRN trained in Scheme II;

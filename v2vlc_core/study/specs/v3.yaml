@@ -118,13 +118,15 @@ runs:
   # own, the row below; this one stays until that row has reproduced its two seeds
   - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, tag: frame_ideal, seeds: [0, 1], init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, set: {channel.train_ideal_unit: frame}, sweep: true, packet: true}
   # the same model under its own config (configs/cpu_v2vam_elcrn_frame_cleannorm.yaml), with the
-  # repair's statistics too: the shipped default once its three seeds are in
+  # repair's statistics too: the shipped default (v2vlc_core/checkpoints/, seed 0)
   - {config: cpu_v2vam_elcrn_frame_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, sweep: true, packet: true, repair: true}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes). "The default" in
-# these texts is cpu_v2vam_elcrn__lossy, the row its weights were trained under; the shipped
-# default is those weights with clean-channel statistics, cpu_v2vam_elcrn_cleannorm__lossy
-# ("clean-channel statistics", targets "clean statistics: ...").
+# these texts is cpu_v2vam_elcrn__lossy, the recipe's first row; "clean-channel statistics" (targets
+# "clean statistics: ...") is its weights calibrated, cpu_v2vam_elcrn_cleannorm__lossy, the shipped
+# default until the per-frame curriculum's weights with those statistics replaced it
+# (cpu_v2vam_elcrn_frame_cleannorm__lossy, "the per-frame default"). Two rows are compared on the
+# training seeds both have.
 claims:
   # Table I: Scheme I methods help on the ideal channel and collapse under Lossy (the paper's finding)
   - {text: "Scheme I F-Cooper beats No Fusion on the ideal channel", a: cpu_fcooper__ideal, b: cpu_none__ideal, cell: ideal}
