@@ -141,11 +141,11 @@ def test_config_and_spec_refuse_what_cannot_work(tmp_path):
         spec_from_dict(raw)
 
 
-def test_the_report_takes_the_clean_statistics_row_as_the_default_where_the_spec_has_it():
+def test_the_report_takes_the_shipped_defaults_row_where_the_spec_has_it():
     from v2vlc_core.study.report import default_row
     from v2vlc_core.study.spec import load_spec
 
-    assert default_row(load_spec("v3")) == "cpu_v2vam_elcrn_cleannorm__lossy"
+    assert default_row(load_spec("v3")) == "cpu_v2vam_elcrn_frame_cleannorm__lossy"
     assert default_row(load_spec("quick")) == "cpu_v2vam_elcrn__lossy"   # a spec without it: the weights' row
 
 
