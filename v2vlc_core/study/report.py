@@ -464,10 +464,12 @@ def repair_lines(res: StudyResults) -> list[str]:
 
 def target_check(res: StudyResults, t, split: str) -> tuple[str, str]:
     """(verdict "met" / "not met" / "pending", the numbers) of one target on one split."""
+    def reference(key):
+        # against another row's ideal channel (No Fusion: the paper's reference), else its own ego-only output
+        return (t.base, "ideal") if t.base else (key, "ego_only")
+
     def gain(key, cell, seeds=None):
-        if t.base:   # against another row's ideal channel (No Fusion: the paper's reference)
-            return res.difference(key, cell, t.base, "ideal", split, t.metric, seeds)
-        return res.difference(key, cell, key, "ego_only", split, t.metric, seeds)
+        return res.difference(key, cell, *reference(key), split, t.metric, seeds)
 
     if t.kind == "value":
         c = res.cell(t.a, t.cell, split, t.metric)
@@ -493,8 +495,7 @@ def target_check(res: StudyResults, t, split: str) -> tuple[str, str]:
         return ("met" if ok else "not met"), f"{r['mean']:.3f} ({len(r['values'])} seed{'s' * (len(r['values']) > 1)})"
     # a ratio of two rows' gains, each over the training seeds both rows have (as a difference is)
     def gain_seeds(key, cell):
-        other = t.base or key
-        return res.seeds(key, cell, split) & res.seeds(other, "ideal" if t.base else "ego_only", split)
+        return res.seeds(key, cell, split) & res.seeds(*reference(key), split)
     shared = gain_seeds(t.a, t.cell) & gain_seeds(t.b, t.b_cell)
     num, den = (gain(t.a, t.cell, shared), gain(t.b, t.b_cell, shared)) if shared else (None, None)
     if num is None or den is None:
