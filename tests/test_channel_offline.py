@@ -246,6 +246,42 @@ def test_packet_training_step_intact_per_frame():
     assert n_cav <= 6 and 10 <= n_frame <= 30   # 0.3^3 of 60 frames per CAV, 0.3 of them per frame
 
 
+def test_mixed_training_step_intact_per_frame_covers_both_channels():
+    """On the mixed channel with ``ideal_unit="frame"`` one draw per frame covers its rows of both
+    channels: a frame drawn intact has every CAV exact (p 0, nothing lost or erased), about
+    ideal_share of the frames; "cav" draws what it drew before this rule (the same as the default)."""
+    from v2vlc_core.config import config_from_dict
+
+    raw = tiny_config().to_dict()
+    raw["channel"].update(train_mode="mixed", train_per_max=0.5, mtu=300, train_packet_share=0.5)
+    cfg = config_from_dict(raw, where="test")
+    feats = torch.rand((240, 16, 16, 16), generator=torch.Generator().manual_seed(1)) + 0.5
+    rl = torch.tensor([4] * 60)
+
+    def run(**kw):
+        return channel_step(cfg, "mixed", generator=torch.Generator().manual_seed(7), ideal_share=0.3, **kw)(feats, rl)
+
+    def intact_frames(out):
+        lost = out["lost_mask"].view(60, 4, -1)[:, 1:].any(2)
+        return (~lost).all(1)
+
+    by_default, by_cav, by_frame = run(), run(ideal_unit="cav"), run(ideal_unit="frame")
+    for key in ("received", "p_used", "lost_mask", "erased"):
+        assert torch.equal(by_default[key], by_cav[key]), key
+    whole = intact_frames(by_frame)
+    # 0.3 of 60 frames; two draws, one per channel, left about 0.14 of them (7 with this seed)
+    assert int(intact_frames(by_cav).sum()) <= 6 and 12 <= int(whole.sum()) <= 26
+    rows = whole.repeat_interleave(4)
+    assert torch.equal(by_frame["received"][rows], feats[rows])
+    assert not by_frame["p_used"][rows].any() and not by_frame["erased"][rows].any()
+    # the frames not drawn intact still take both channels
+    cav_rows = torch.ones(60, 4, dtype=torch.bool)
+    cav_rows[:, 0] = False
+    damaged = (~rows) & cav_rows.view(-1)
+    erased_rows = by_frame["erased"].view(240, -1).any(1)
+    assert erased_rows[damaged].any() and (~erased_rows[damaged] & by_frame["lost_mask"].view(240, -1).any(1)[damaged]).any()
+
+
 def test_the_reference_codes_lossy_repeats_its_draw_at_every_step():
     """``lossy_repeat`` (the authors' code re-seeds its channel on every call): consecutive training
     steps of one generator get the same p (one for all CAVs), the same mask and the same noise,

@@ -27,6 +27,11 @@ def _cav_rows(features: torch.Tensor, record_len: torch.Tensor):
             yield i, features[i].detach().cpu().numpy()
 
 
+def _rows_where(rows: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a``'s rows where the bool vector ``rows`` (one per stacked agent) holds, else ``b``'s."""
+    return torch.where(rows.view(-1, *([1] * (a.dim() - 1))), a, b)
+
+
 def codec_round_trip(features: torch.Tensor, record_len: torch.Tensor, codec: str) -> torch.Tensor:
     """The CAV rows of ``features`` encoded with ``codec`` (``channel.codec``, as the CAV node
     sends them) and decoded (as the ego reads them); the ego rows untouched. ``raw`` is exact."""
@@ -129,36 +134,53 @@ def channel_step(cfg: ExperimentConfig, mode: str = "ideal", p: float | None = N
 
     def step(clean: torch.Tensor, record_len: torch.Tensor) -> dict:
         if mode == MIXED:
-            by_packet = torch.rand(clean.shape[0], generator=generator) < cfg.channel.train_packet_share
-            lossy, packet_out = lossy_step(clean, record_len), packet_step(clean, record_len)
-            rows = by_packet.view(-1, *([1] * (clean.dim() - 1))).to(clean.device)
-            # the receiver knows the packet rows' erasures; of a Lossy row it knows nothing
-            return {"received": torch.where(rows, packet_out["received"], lossy["received"]),
-                    "p_used": torch.where(by_packet.to(clean.device), packet_out["p_used"], lossy["p_used"]),
-                    "lost_mask": torch.where(rows, packet_out["lost_mask"], lossy["lost_mask"]),
-                    "erased": packet_out["erased"] & rows}
+            return mixed_step(clean, record_len)
         if mode == PACKET:
             return packet_step(clean, record_len)
         return lossy_step(clean, record_len, mode)
 
-    def packet_step(clean: torch.Tensor, record_len: torch.Tensor) -> dict:
+    def mixed_step(clean: torch.Tensor, record_len: torch.Tensor) -> dict:
+        by_packet = torch.rand(clean.shape[0], generator=generator) < cfg.channel.train_packet_share
+        # drawn per frame, the intact draw must cover the frame's rows of both channels at once: two
+        # draws, one per channel, would leave a frame whole only when both fall on it
+        per_frame = ideal_share > 0 and ideal_unit == "frame"
+        each = 0.0 if per_frame else ideal_share
+        lossy = lossy_step(clean, record_len, intact_share=each)
+        packet_out = packet_step(clean, record_len, intact_share=each)
+        by_packet = by_packet.to(clean.device)
+        out = {"received": _rows_where(by_packet, packet_out["received"], lossy["received"]),
+               "p_used": torch.where(by_packet, packet_out["p_used"], lossy["p_used"]),
+               "lost_mask": _rows_where(by_packet, packet_out["lost_mask"], lossy["lost_mask"]),
+               # the receiver knows the packet rows' erasures; of a Lossy row it knows nothing
+               "erased": _rows_where(by_packet, packet_out["erased"], torch.zeros_like(packet_out["erased"]))}
+        if per_frame:
+            intact = draw_intact(record_len, torch.arange(clean.shape[0]), ideal_share, ideal_unit, generator)
+            intact = intact.to(clean.device)
+            out = {"received": _rows_where(intact, codec_round_trip(clean, record_len, codec), out["received"]),
+                   "p_used": out["p_used"].masked_fill(intact, 0.0),
+                   "lost_mask": _rows_where(intact, torch.zeros_like(out["lost_mask"]), out["lost_mask"]),
+                   "erased": _rows_where(intact, torch.zeros_like(out["erased"]), out["erased"])}
+        return out
+
+    def packet_step(clean: torch.Tensor, record_len: torch.Tensor, intact_share: float = ideal_share) -> dict:
         seed = int(torch.randint(0, 2**62, (1,), generator=generator))
         pers, spec = None, packet
         if packet is None:   # training: per ~ U[0, train_per_max] per CAV, a share of them intact
             spec = ChannelSpec(mode=PACKET, mtu=cfg.channel.mtu)
             pers = torch.rand(clean.shape[0], generator=generator) * cfg.channel.train_per_max
-            if ideal_share > 0:
+            if intact_share > 0:
                 rows = torch.arange(clean.shape[0])
-                pers = pers.masked_fill(draw_intact(record_len, rows, ideal_share, ideal_unit, generator), 0.0)
+                pers = pers.masked_fill(draw_intact(record_len, rows, intact_share, ideal_unit, generator), 0.0)
         received, share, lost = packet_loss(clean, record_len, spec, np.random.default_rng(seed), codec,
                                             None if pers is None else pers.tolist(), layout)
         # the receiver knows which bytes never arrived (missing_ranges): its erasures
         return {"received": received, "p_used": share, "lost_mask": lost, "erased": lost}
 
-    def lossy_step(clean: torch.Tensor, record_len: torch.Tensor, feature_mode: str = LOSSY) -> dict:
+    def lossy_step(clean: torch.Tensor, record_len: torch.Tensor, feature_mode: str = LOSSY,
+                   intact_share: float = ideal_share) -> dict:
         sent = codec_round_trip(clean, record_len, codec)
         received, p_used, lost = corrupt_shared(sent, record_len, feature_mode, p=p, value_range=value_range,
-                                                generator=generator, ideal_share=ideal_share, ideal_unit=ideal_unit)
+                                                generator=generator, ideal_share=intact_share, ideal_unit=ideal_unit)
         return {"received": received, "p_used": p_used, "lost_mask": lost}
 
     return step

@@ -32,7 +32,7 @@ METHOD_COLOURS = {
     "cpu_v2vam_elcrn": "tab:red", "cpu_v2vam_elcrn_ego": "0.45", "cpu_v2vam_elcrn_nounc": "salmon",
     # the packet fine-tunes: a darker or shifted hue of the row each starts from
     "cpu_v2vam_lcrn_packet": "indigo", "cpu_v2vam_elcrn_packet": "maroon", "cpu_v2vam_elcrn_known": "orangered",
-    "cpu_v2vam_elcrn_known_mixed": "deeppink",
+    "cpu_v2vam_elcrn_known_mixed": "deeppink", "cpu_v2vam_elcrn_frame_known_mixed": "mediumvioletred",
     # the clean-channel statistics (the defaults and their ablation): hues no other row uses
     "cpu_v2vam_elcrn_cleannorm": "limegreen", "cpu_v2vam_elcrn_nounc_cleannorm": "darkseagreen",
     "cpu_v2vam_elcrn_frame_cleannorm": "darkgreen",

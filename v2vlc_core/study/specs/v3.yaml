@@ -120,6 +120,10 @@ runs:
   # the same model under its own config (configs/cpu_v2vam_elcrn_frame_cleannorm.yaml), with the
   # repair's statistics too: the shipped default (v2vlc_core/checkpoints/, seed 0)
   - {config: cpu_v2vam_elcrn_frame_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, sweep: true, packet: true, repair: true}
+  # the erasure-aware candidate for the default (configs/cpu_v2vam_elcrn_frame_known_mixed.yaml): the
+  # per-frame curriculum's weights fine-tuned on Lossy and the packet channel mixed, as
+  # cpu_v2vam_elcrn_known_mixed was from the earlier default's
+  - {config: cpu_v2vam_elcrn_frame_known_mixed, scheme: lossy, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 4, sweep: true, packet: true, repair: true, set: {train.warmup_epochs: 0}}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes). "The default" in
 # these texts is cpu_v2vam_elcrn__lossy, the recipe's first row; "clean-channel statistics" (targets
@@ -222,6 +226,12 @@ claims:
   # 0.388, seeds 0 / 1): the absolute comparison on the ideal channel, the one a user meets
   - {text: "with clean-channel statistics, the per-frame curriculum beats Scheme I V2VAM on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, b: cpu_v2vam__ideal, cell: ideal}
   - {text: "the per-frame default beats Scheme I V2VAM on the ideal channel", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam__ideal, cell: ideal}
+  # the erasure-aware candidate against the per-frame default it was fine-tuned from
+  - {text: "the erasure-aware per-frame fine-tune beats the per-frame default at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: packet_bernoulli__0.2}
+  - {text: "the erasure-aware per-frame fine-tune beats the per-frame default at 40 % bursty fragment loss", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: packet_bursty__0.4}
+  - {text: "the erasure-aware per-frame fine-tune beats the per-frame default under Lossy", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: lossy__U}
+  - {text: "the erasure-aware per-frame fine-tune beats the per-frame default on the ideal channel", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: ideal}
+  - {text: "the erasure-aware per-frame fine-tune beats the earlier erasure-aware fine-tune at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_known_mixed__lossy, cell: packet_bernoulli__0.2}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
 targets:
   # issue 16
@@ -280,6 +290,21 @@ targets:
   - {text: "per-frame default: repair at p = 0.7, correlation >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
   - {text: "per-frame default: at 20 % Bernoulli fragment loss keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
   - {text: "per-frame default: up to 60 % fragment loss never below its own ego-only output (issue 13)", kind: gain_floor, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cells: [packet_bernoulli__0.1, packet_bernoulli__0.2, packet_bernoulli__0.4, packet_bernoulli__0.6, packet_bursty__0.1, packet_bursty__0.2, packet_bursty__0.4, packet_bursty__0.6], at_least: -0.01}
+  # the same targets for the erasure-aware candidate (configs/cpu_v2vam_elcrn_frame_known_mixed.yaml)
+  - {text: "erasure-aware per-frame: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: lossy__U, at_least: 0.10}
+  - {text: "erasure-aware per-frame: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
+  - {text: "erasure-aware per-frame: at every fixed p never below its own ego-only output, AP@0.5 (lower bound >= -0.01; issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test]}
+  - {text: "erasure-aware per-frame: at every fixed p never below its own ego-only output, AP@0.7 (issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test], metric: ap_70}
+  - {text: "erasure-aware per-frame: at p = 0.3 keeps >= 70 % of its ideal-channel gain, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: lossy__0.3, b_cell: ideal, at_least: 0.70, splits: [test]}
+  - {text: "erasure-aware per-frame: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
+  - {text: "erasure-aware per-frame: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
+  - {text: "erasure-aware per-frame: ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70}
+  - {text: "erasure-aware per-frame: ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70, metric: ap_70}
+  - {text: "erasure-aware per-frame: repair at p = 0.3, correlation >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
+  - {text: "erasure-aware per-frame: repair at p = 0.3, relative L1 <= 0.5 of the zero predictor's (issue 11)", kind: repair, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, stat: repaired_over_zero, p: 0.3, at_most: 0.5}
+  - {text: "erasure-aware per-frame: repair at p = 0.7, correlation >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
+  - {text: "erasure-aware per-frame: at 20 % Bernoulli fragment loss keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
+  - {text: "erasure-aware per-frame: up to 60 % fragment loss never below its own ego-only output (issue 13)", kind: gain_floor, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cells: [packet_bernoulli__0.1, packet_bernoulli__0.2, packet_bernoulli__0.4, packet_bernoulli__0.6, packet_bursty__0.1, packet_bursty__0.2, packet_bursty__0.4, packet_bursty__0.6], at_least: -0.01}
   - {text: "repair at p = 0.3: correlation with the clean feature >= 0.8 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.3, at_least: 0.8}
   - {text: "repair at p = 0.3: relative L1 <= 0.5 of the zero predictor's (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: repaired_over_zero, p: 0.3, at_most: 0.5}
   - {text: "repair at p = 0.7: correlation with the clean feature >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
