@@ -7,9 +7,9 @@
 # - fusion.clean_norm (why: cpu_v2vam_elcrn_cleannorm.yaml): V2VAM's batch norm keeps the trained
 #   statistics for damaged frames and clean ones, calibrated after training, for intact frames.
 # Study v3 trains the first as cpu_v2vam_elcrn__lossy__frame_ideal and takes its weights here
-# with 0 epochs, so this row differs from that one by the statistics alone. Seeds 0 and 1, as
-# the tagged row cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal: held-out ideal AP@0.7 +0.026
-# [+0.011, +0.041] over cpu_v2vam_elcrn_cleannorm, every other cell a tie or a gain.
+# with 0 epochs, so this row differs from that one by the statistics alone. Seeds 0 and 1:
+# held-out ideal AP@0.7 +0.026 [+0.011, +0.041] over cpu_v2vam_elcrn_cleannorm, every other cell
+# a tie or a gain (README, "The held-out ideal channel").
 base: cpu_v2vam_elcrn_cleannorm.yaml
 name: cpu_v2vam_elcrn_frame_cleannorm
 description: "Ours, the default: per-frame intact curriculum, clean-channel statistics for intact frames"

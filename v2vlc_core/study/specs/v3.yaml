@@ -109,16 +109,12 @@ runs:
   - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy, epochs: 0, sweep: true, packet: true}
   # the same for ours without the uncertainty: can the default drop it?
   - {config: cpu_v2vam_elcrn_nounc_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn_nounc__lossy, epochs: 0, sweep: true, packet: true}
-  # the per-frame intact curriculum's weights with clean-channel statistics: the two changes that
-  # lift the held-out ideal-channel AP@0.7. Probe before the row (the calibration, then `v2vlc eval`
-  # on test_heldout, ideal and --ego-only): AP@0.7 0.578 / 0.546 (seeds 0 / 1) against the
-  # default's 0.551 / 0.520, its own ego-only 0.474 / 0.463 (README, "The held-out ideal channel").
-  # Seeds 0 and 1: held-out ideal AP@0.7 +0.026 [+0.011, +0.041] over the clean-statistics row,
-  # ties or small gains elsewhere: the candidate for the next default. It now has a config of its
-  # own, the row below; this one stays until that row has reproduced its two seeds
-  - {config: cpu_v2vam_elcrn_cleannorm, scheme: lossy, tag: frame_ideal, seeds: [0, 1], init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, set: {channel.train_ideal_unit: frame}, sweep: true, packet: true}
-  # the same model under its own config (configs/cpu_v2vam_elcrn_frame_cleannorm.yaml), with the
-  # repair's statistics too: the shipped default (v2vlc_core/checkpoints/, seed 0)
+  # the per-frame intact curriculum's weights with clean-channel statistics, under their own config
+  # (configs/cpu_v2vam_elcrn_frame_cleannorm.yaml), with the repair's statistics: the two changes that
+  # lift the held-out ideal-channel AP@0.7, and the shipped default (v2vlc_core/checkpoints/, seed 0).
+  # A tagged row (cpu_v2vam_elcrn_cleannorm with channel.train_ideal_unit: frame set, seeds 0 and 1)
+  # measured it first; this row reproduced both seeds bit for bit (every evaluation and the matched
+  # frames), so that row was dropped
   - {config: cpu_v2vam_elcrn_frame_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, sweep: true, packet: true, repair: true}
   # the erasure-aware candidate for the default (configs/cpu_v2vam_elcrn_frame_known_mixed.yaml): the
   # per-frame curriculum's weights fine-tuned on Lossy and the packet channel mixed, as
@@ -214,8 +210,6 @@ claims:
   - {text: "keeping Scheme I V2VAM's fusion and head beats clean-channel statistics on the ideal channel", a: cpu_v2vam_elcrn_keep__lossy, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal}
   - {text: "with clean-channel statistics, the uncertainty helps (vs ours w/o uncertainty with them), under Lossy", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn_nounc_cleannorm__lossy, cell: lossy__U}
   - {text: "with clean-channel statistics, the uncertainty helps on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy, b: cpu_v2vam_elcrn_nounc_cleannorm__lossy, cell: ideal}
-  - {text: "with clean-channel statistics, the per-frame intact curriculum beats the per-CAV one on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal}
-  - {text: "with clean-channel statistics, the per-frame intact curriculum beats the per-CAV one under Lossy", a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U}
   - {text: "the per-frame default beats the clean-statistics default on the ideal channel", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal}
   - {text: "the per-frame default beats the clean-statistics default under Lossy", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U}
   - {text: "the per-frame default gains from the other vehicles under Lossy (vs the same model ego-only)", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: lossy__U, b_cell: ego_only}
@@ -224,7 +218,6 @@ claims:
   # issue 11's ideal-channel ratio counts gains over each model's own ego-only output, and ours has
   # the stronger ego path (held-out AP@0.7 ego-only 0.474 / 0.463 against Scheme I V2VAM's 0.424 /
   # 0.388, seeds 0 / 1): the absolute comparison on the ideal channel, the one a user meets
-  - {text: "with clean-channel statistics, the per-frame curriculum beats Scheme I V2VAM on the ideal channel", a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, b: cpu_v2vam__ideal, cell: ideal}
   - {text: "the per-frame default beats Scheme I V2VAM on the ideal channel", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam__ideal, cell: ideal}
   # the erasure-aware candidate against the per-frame default it was fine-tuned from
   - {text: "the erasure-aware per-frame fine-tune beats the per-frame default at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: packet_bernoulli__0.2}
@@ -263,15 +256,12 @@ targets:
   - {text: "kept fusion and head: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_keep__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
   # the same targets for the default's weights with clean-channel statistics for intact frames
   - {text: "clean statistics: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U, at_least: 0.10}
-  - {text: "clean statistics, per-frame curriculum: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, cell: lossy__U, at_least: 0.10}
   - {text: "clean statistics: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
   - {text: "clean statistics: at every fixed p never below its own ego-only output, AP@0.5 (lower bound >= -0.01; issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_cleannorm__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test]}
   - {text: "clean statistics: at every fixed p never below its own ego-only output, AP@0.7 (issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_cleannorm__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test], metric: ap_70}
   - {text: "clean statistics: at p = 0.3 keeps >= 70 % of its ideal-channel gain, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: lossy__0.3, b_cell: ideal, at_least: 0.70, splits: [test]}
   - {text: "clean statistics: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
-  - {text: "clean statistics, per-frame curriculum: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.5 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70}
   - {text: "clean statistics: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
-  - {text: "clean statistics, per-frame curriculum: ideal-channel gain >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy__frame_ideal, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, at_least: 0.70, metric: ap_70}
   - {text: "clean statistics: ideal-channel gain over No Fusion >= 70 % of Scheme I V2VAM's, AP@0.7 (issue 11, the paper's formula)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: ideal, b: cpu_v2vam__ideal, b_cell: ideal, base: cpu_none__ideal, at_least: 0.70, metric: ap_70}
   - {text: "clean statistics: at 20 % Bernoulli fragment loss keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn_cleannorm__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
   - {text: "clean statistics: up to 60 % fragment loss never below its own ego-only output (issue 13)", kind: gain_floor, a: cpu_v2vam_elcrn_cleannorm__lossy, cells: [packet_bernoulli__0.1, packet_bernoulli__0.2, packet_bernoulli__0.4, packet_bernoulli__0.6, packet_bursty__0.1, packet_bursty__0.2, packet_bursty__0.4, packet_bursty__0.6], at_least: -0.01}
