@@ -159,3 +159,12 @@ def test_packet_section_tables_and_the_kept_share():
     assert "| ego only | 0.400 / 0.200 |" in lines
     (kept,) = [ln for ln in lines if ln.startswith("test: ")]
     assert "a keeps 75% of its ideal-channel gain" in kept and "below its own ego-only output at 60% (bernoulli), 60% (bursty)" in kept
+
+
+def test_a_target_ratio_next_to_its_threshold_is_not_rounded_onto_its_other_side():
+    from v2vlc_core.study.report import ratio_text
+
+    assert ratio_text(0.897, 0.90) == "89.7%"   # not "90%" next to "not met"
+    assert ratio_text(0.894, 0.90) == "89%" and ratio_text(0.65, 0.70) == "65%"
+    assert ratio_text(0.91, 0.90) == "91%" and ratio_text(0.90, 0.90) == "90%"
+    assert ratio_text(0.6996, 0.70) == "70.0%"

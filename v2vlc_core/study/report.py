@@ -503,7 +503,16 @@ def target_check(res: StudyResults, t, split: str) -> tuple[str, str]:
     if den["value"] <= 0:
         return "not met", f"the reference gain {den['value']:+.3f} is not positive"
     ratio = num["value"] / den["value"]
-    return ("met" if ratio >= t.at_least else "not met"), f"{ratio:.0%} ({num['value']:+.3f} / {den['value']:+.3f})"
+    return ("met" if ratio >= t.at_least else "not met"), f"{ratio_text(ratio, t.at_least)} ({num['value']:+.3f} / {den['value']:+.3f})"
+
+
+def ratio_text(ratio: float, threshold: float) -> str:
+    """``ratio`` as a whole percentage, or with one decimal where the whole one would sit on the
+    other side of ``threshold`` than the ratio does (89.4 % is not 90 %: "not met: 90%" misreads)."""
+    whole = round(ratio * 100)
+    if (whole >= round(threshold * 100, 6)) != (ratio >= threshold):
+        return f"{ratio:.1%}"
+    return f"{ratio:.0%}"
 
 
 def targets_lines(res: StudyResults) -> list[str]:

@@ -119,7 +119,7 @@ runs:
   # the erasure-aware candidate for the default (configs/cpu_v2vam_elcrn_frame_known_mixed.yaml): the
   # per-frame curriculum's weights fine-tuned on Lossy and the packet channel mixed, as
   # cpu_v2vam_elcrn_known_mixed was from the earlier default's
-  - {config: cpu_v2vam_elcrn_frame_known_mixed, scheme: lossy, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 4, sweep: true, packet: true, repair: true, set: {train.warmup_epochs: 0}}
+  - {config: cpu_v2vam_elcrn_frame_known_mixed, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 4, sweep: true, packet: true, repair: true, set: {train.warmup_epochs: 0}}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
 # (rows: config__scheme[__tag]; No Fusion is cpu_none__ideal for both schemes). "The default" in
 # these texts is cpu_v2vam_elcrn__lossy, the recipe's first row; "clean-channel statistics" (targets
