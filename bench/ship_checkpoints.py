@@ -9,10 +9,11 @@ One documented command for the shipped models (README "Shipped checkpoints"):
 - cpu_v2vam_elcrn_cleannorm__lossy.pt : its weights with clean-channel statistics in the fusion's
   batch norm for frames that arrive intact (`v2vlc train cpu_v2vam_elcrn_cleannorm --epochs 0
   --init-from` it: only the calibration);
-- cpu_v2vam_elcrn_frame_cleannorm__lossy.pt : **the default**: the same calibration on the weights
-  of ours trained with its intact curriculum drawn per frame (channel.train_ideal_unit: frame;
-  study v3 trains those weights as cpu_v2vam_elcrn__lossy__frame_ideal, then calibrates them with
-  0 epochs);
+- cpu_v2vam_elcrn_frame_cleannorm__lossy.pt : the same calibration on the weights of ours trained
+  with its intact curriculum drawn per frame (channel.train_ideal_unit: frame; study v3 trains
+  those weights as cpu_v2vam_elcrn__lossy__frame_ideal, then calibrates them with 0 epochs);
+- cpu_v2vam_elcrn_frame_known_mixed__lossy.pt : **the default**: those per-frame weights fine-tuned
+  with known erasures on Lossy and the packet channel mixed, then calibrated the same way;
 - cpu_v2vam_elcrn_ego__lossy.pt : its capacity-matched ego-only control (same architecture, init and
   schedule, never sees a CAV);
 - cpu_v2vam_lcrn__lossy.pt : the paper's V2VAM + LCRN trained in Scheme II;
@@ -51,7 +52,7 @@ FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
 # config__scheme, as the study names its rows
 SHIPPED = ["cpu_v2vam_lcrn__lossy", "cpu_none__ideal", "cpu_v2vam__ideal", "cpu_v2vam_elcrn__lossy",
            "cpu_v2vam_elcrn_cleannorm__lossy", "cpu_v2vam_elcrn_frame_cleannorm__lossy",
-           "cpu_v2vam_elcrn_ego__lossy", "cpu_rt_v2vam_lcrn__lossy", "cpu_rt_none__ideal", "cpu_rt_v2vam__ideal"]
+           "cpu_v2vam_elcrn_frame_known_mixed__lossy", "cpu_v2vam_elcrn_ego__lossy", "cpu_rt_v2vam_lcrn__lossy", "cpu_rt_none__ideal", "cpu_rt_v2vam__ideal"]
 
 
 def study_checkpoint(study: str, name: str, seed: int) -> tuple[Path, str, str]:

@@ -145,7 +145,7 @@ def test_the_report_takes_the_shipped_defaults_row_where_the_spec_has_it():
     from v2vlc_core.study.report import default_row
     from v2vlc_core.study.spec import load_spec
 
-    assert default_row(load_spec("v3")) == "cpu_v2vam_elcrn_frame_cleannorm__lossy"
+    assert default_row(load_spec("v3")) == "cpu_v2vam_elcrn_frame_known_mixed__lossy"
     assert default_row(load_spec("quick")) == "cpu_v2vam_elcrn__lossy"   # a spec without it: the weights' row
 
 

@@ -16,7 +16,7 @@ FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
 
 def test_the_default_and_the_demo_baselines_are_shipped():
     assert {"cpu_v2vam_elcrn__lossy", "cpu_v2vam_elcrn_cleannorm__lossy", "cpu_v2vam_elcrn_frame_cleannorm__lossy",
-            "cpu_v2vam_elcrn_ego__lossy",
+            "cpu_v2vam_elcrn_frame_known_mixed__lossy", "cpu_v2vam_elcrn_ego__lossy",
             "cpu_v2vam_lcrn__lossy", "cpu_none__ideal", "cpu_v2vam__ideal", "cpu_rt_v2vam_lcrn__lossy"} <= set(RECORDED)
 
 

@@ -13,8 +13,8 @@ NAMES = {"cpu_none": "No Fusion", "cpu_fcooper": "F-Cooper", "cpu_v2vnet": "V2VN
          "cpu_v2vam_elcrn_known_mixed": "ours, known erasures (Lossy + packet fine-tune)",
          "cpu_v2vam_elcrn_cleannorm": "V2VAM+ELCRN, clean-channel statistics (ours, per-CAV curriculum)",
          "cpu_v2vam_elcrn_nounc_cleannorm": "ours w/o uncertainty, clean-channel statistics",
-         "cpu_v2vam_elcrn_frame_cleannorm": "V2VAM+ELCRN, per-frame curriculum, clean-channel statistics (ours, default)",
-         "cpu_v2vam_elcrn_frame_known_mixed": "ours, per-frame, known erasures (Lossy + packet fine-tune)"}
+         "cpu_v2vam_elcrn_frame_cleannorm": "V2VAM+ELCRN, per-frame curriculum, clean-channel statistics (ours, Lossy only)",
+         "cpu_v2vam_elcrn_frame_known_mixed": "V2VAM+ELCRN, per-frame, known erasures, Lossy + packet (ours, default)"}
 
 # Published AP@0.5 / AP@0.7: (CARLA towns, Culver City) per (table, method, channel).
 PAPER = {

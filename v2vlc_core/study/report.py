@@ -53,11 +53,13 @@ TABLES = {
 DID_NOT_TRAIN_SHARE = 0.5
 METRIC_NAME = {"ap_50": "AP@0.5", "ap_70": "AP@0.7"}
 CHANNEL_NAME = {"ideal": "ideal", "lossy__U": "lossy", "ch_lossy__U": "ch_lossy", "ego_only": "ego only"}
-# the shipped default first: the element-aware recipe trained with its intact curriculum drawn per
-# frame, with clean-channel statistics for intact frames (configs/cpu_v2vam_elcrn_frame_cleannorm.yaml);
-# else (a spec without that row) the defaults before it, the per-CAV curriculum's weights with those
-# statistics, then those weights' own row, which the spec's texts call "the default"
-DEFAULT_ROWS = ("cpu_v2vam_elcrn_frame_cleannorm__lossy", "cpu_v2vam_elcrn_cleannorm__lossy", "cpu_v2vam_elcrn__lossy")
+# the shipped default first: the element-aware recipe with its intact curriculum drawn per frame and
+# clean-channel statistics, fine-tuned erasure-aware on Lossy and the packet channel mixed
+# (configs/cpu_v2vam_elcrn_frame_known_mixed.yaml); else (a spec without that row) the defaults before
+# it: the per-frame weights with those statistics, the per-CAV curriculum's weights with them, then
+# those weights' own row, which the spec's texts call "the default"
+DEFAULT_ROWS = ("cpu_v2vam_elcrn_frame_known_mixed__lossy", "cpu_v2vam_elcrn_frame_cleannorm__lossy",
+                "cpu_v2vam_elcrn_cleannorm__lossy", "cpu_v2vam_elcrn__lossy")
 
 
 def default_row(spec) -> str:

@@ -125,8 +125,9 @@ runs:
 # these texts is cpu_v2vam_elcrn__lossy, the recipe's first row; "clean-channel statistics" (targets
 # "clean statistics: ...") is its weights calibrated, cpu_v2vam_elcrn_cleannorm__lossy, the shipped
 # default until the per-frame curriculum's weights with those statistics replaced it
-# (cpu_v2vam_elcrn_frame_cleannorm__lossy, "the per-frame default"). Two rows are compared on the
-# training seeds both have.
+# (cpu_v2vam_elcrn_frame_cleannorm__lossy, "the per-frame default"), itself replaced by its
+# erasure-aware fine-tune (cpu_v2vam_elcrn_frame_known_mixed__lossy, "the erasure-aware default",
+# targets "erasure-aware per-frame: ..."). Two rows are compared on the training seeds both have.
 claims:
   # Table I: Scheme I methods help on the ideal channel and collapse under Lossy (the paper's finding)
   - {text: "Scheme I F-Cooper beats No Fusion on the ideal channel", a: cpu_fcooper__ideal, b: cpu_none__ideal, cell: ideal}
@@ -225,6 +226,13 @@ claims:
   - {text: "the erasure-aware per-frame fine-tune beats the per-frame default under Lossy", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: lossy__U}
   - {text: "the erasure-aware per-frame fine-tune beats the per-frame default on the ideal channel", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: ideal}
   - {text: "the erasure-aware per-frame fine-tune beats the earlier erasure-aware fine-tune at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_known_mixed__lossy, cell: packet_bernoulli__0.2}
+  # ... and, as the shipped default since, against the controls the per-frame default met
+  - {text: "the erasure-aware default gains from the other vehicles under Lossy (vs the same model ego-only)", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: lossy__U, b_cell: ego_only}
+  - {text: "the erasure-aware default gains from the other vehicles at 20 % Bernoulli fragment loss (vs the same model ego-only)", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: packet_bernoulli__0.2, b_cell: ego_only}
+  - {text: "the erasure-aware default beats the capacity-matched model trained without CAVs under Lossy", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_ego__lossy, cell: lossy__U}
+  - {text: "the erasure-aware default beats the paper's V2VAM+LCRN under Lossy", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_lcrn__lossy, cell: lossy__U}
+  - {text: "the erasure-aware default beats the paper's V2VAM+LCRN fine-tuned on packet loss at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_lcrn_packet__lossy, cell: packet_bernoulli__0.2}
+  - {text: "the erasure-aware default beats Scheme I V2VAM on the ideal channel", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam__ideal, cell: ideal}
 # The issues' numeric targets, each checked per split by `v2vlc study report` (spec.TargetSpec).
 targets:
   # issue 16
