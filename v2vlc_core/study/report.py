@@ -510,7 +510,7 @@ def target_check(res: StudyResults, t, split: str) -> tuple[str, str]:
 
 def ratio_text(ratio: float, threshold: float) -> str:
     """``ratio`` as a whole percentage, or with one decimal where the whole one would sit on the
-    other side of ``threshold`` than the ratio does (89.4 % is not 90 %: "not met: 90%" misreads)."""
+    other side of ``threshold`` than the ratio does (89.7 % is not 90 %: "not met: 90%" misreads)."""
     whole = round(ratio * 100)
     if (whole >= round(threshold * 100, 6)) != (ratio >= threshold):
         return f"{ratio:.1%}"
