@@ -52,7 +52,8 @@ FIXTURE = REPO / "tests" / "fixtures" / "twin_small" / "test"
 # config__scheme, as the study names its rows
 SHIPPED = ["cpu_v2vam_lcrn__lossy", "cpu_none__ideal", "cpu_v2vam__ideal", "cpu_v2vam_elcrn__lossy",
            "cpu_v2vam_elcrn_cleannorm__lossy", "cpu_v2vam_elcrn_frame_cleannorm__lossy",
-           "cpu_v2vam_elcrn_frame_known_mixed__lossy", "cpu_v2vam_elcrn_ego__lossy", "cpu_rt_v2vam_lcrn__lossy", "cpu_rt_none__ideal", "cpu_rt_v2vam__ideal"]
+           "cpu_v2vam_elcrn_frame_known_mixed__lossy", "cpu_v2vam_elcrn_ego__lossy",
+           "cpu_rt_v2vam_lcrn__lossy", "cpu_rt_none__ideal", "cpu_rt_v2vam__ideal"]
 
 
 def study_checkpoint(study: str, name: str, seed: int) -> tuple[Path, str, str]:

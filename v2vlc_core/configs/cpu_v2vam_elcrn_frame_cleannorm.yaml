@@ -1,4 +1,5 @@
-# The default: ours with its intact curriculum drawn per frame and clean-channel statistics for
+# The default until 2026-12-25, when its erasure-aware fine-tune (cpu_v2vam_elcrn_frame_known_mixed)
+# replaced it: ours with its intact curriculum drawn per frame and clean-channel statistics for
 # intact frames. Two changes to cpu_v2vam_elcrn, each measured in study v3 (README, "The held-out
 # ideal channel"):
 # - channel.train_ideal_unit: frame - the quarter of training frames that arrive intact is drawn
@@ -12,5 +13,5 @@
 # a tie or a gain (README, "The held-out ideal channel").
 base: cpu_v2vam_elcrn_cleannorm.yaml
 name: cpu_v2vam_elcrn_frame_cleannorm
-description: "Ours, the default: per-frame intact curriculum, clean-channel statistics for intact frames"
+description: "Ours, per-frame intact curriculum, clean-channel statistics for intact frames (the default before its erasure-aware fine-tune)"
 channel: {train_ideal_unit: frame}

@@ -116,8 +116,8 @@ runs:
   # measured it first; this row reproduced both seeds bit for bit (every evaluation and the matched
   # frames), so that row was dropped
   - {config: cpu_v2vam_elcrn_frame_cleannorm, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 0, sweep: true, packet: true, repair: true}
-  # the erasure-aware candidate for the default (configs/cpu_v2vam_elcrn_frame_known_mixed.yaml): the
-  # per-frame curriculum's weights fine-tuned on Lossy and the packet channel mixed, as
+  # the erasure-aware default (configs/cpu_v2vam_elcrn_frame_known_mixed.yaml, shipped since 2026-12-25):
+  # the per-frame curriculum's weights fine-tuned on Lossy and the packet channel mixed, as
   # cpu_v2vam_elcrn_known_mixed was from the earlier default's
   - {config: cpu_v2vam_elcrn_frame_known_mixed, scheme: lossy, seeds: all, init: cpu_v2vam_elcrn__lossy__frame_ideal, epochs: 4, sweep: true, packet: true, repair: true, set: {train.warmup_epochs: 0}}
 # What the discussion may say, each checked by `v2vlc study report` against the paired intervals
@@ -220,7 +220,7 @@ claims:
   # the stronger ego path (held-out AP@0.7 ego-only 0.474 / 0.463 against Scheme I V2VAM's 0.424 /
   # 0.388, seeds 0 / 1): the absolute comparison on the ideal channel, the one a user meets
   - {text: "the per-frame default beats Scheme I V2VAM on the ideal channel", a: cpu_v2vam_elcrn_frame_cleannorm__lossy, b: cpu_v2vam__ideal, cell: ideal}
-  # the erasure-aware candidate against the per-frame default it was fine-tuned from
+  # the erasure-aware default against the per-frame default it was fine-tuned from
   - {text: "the erasure-aware per-frame fine-tune beats the per-frame default at 20 % Bernoulli fragment loss", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: packet_bernoulli__0.2}
   - {text: "the erasure-aware per-frame fine-tune beats the per-frame default at 40 % bursty fragment loss", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: packet_bursty__0.4}
   - {text: "the erasure-aware per-frame fine-tune beats the per-frame default under Lossy", a: cpu_v2vam_elcrn_frame_known_mixed__lossy, b: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: lossy__U}
@@ -288,7 +288,7 @@ targets:
   - {text: "per-frame default: repair at p = 0.7, correlation >= 0.5 (issue 11)", kind: repair, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, stat: corr_repaired, p: 0.7, at_least: 0.5}
   - {text: "per-frame default: at 20 % Bernoulli fragment loss keeps >= 90 % of its ideal-channel gain (issue 13)", kind: gain_ratio, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cell: packet_bernoulli__0.2, b_cell: ideal, at_least: 0.90}
   - {text: "per-frame default: up to 60 % fragment loss never below its own ego-only output (issue 13)", kind: gain_floor, a: cpu_v2vam_elcrn_frame_cleannorm__lossy, cells: [packet_bernoulli__0.1, packet_bernoulli__0.2, packet_bernoulli__0.4, packet_bernoulli__0.6, packet_bursty__0.1, packet_bursty__0.2, packet_bursty__0.4, packet_bursty__0.6], at_least: -0.01}
-  # the same targets for the erasure-aware candidate (configs/cpu_v2vam_elcrn_frame_known_mixed.yaml)
+  # the same targets for the erasure-aware default (configs/cpu_v2vam_elcrn_frame_known_mixed.yaml)
   - {text: "erasure-aware per-frame: gain under Lossy >= 0.10 AP@0.5 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: lossy__U, at_least: 0.10}
   - {text: "erasure-aware per-frame: gain under Lossy >= 0.05 AP@0.7 (issue 11)", kind: gain, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cell: lossy__U, at_least: 0.05, metric: ap_70}
   - {text: "erasure-aware per-frame: at every fixed p never below its own ego-only output, AP@0.5 (lower bound >= -0.01; issue 11)", kind: gain_floor, a: cpu_v2vam_elcrn_frame_known_mixed__lossy, cells: [lossy__0.0, lossy__0.1, lossy__0.2, lossy__0.3, lossy__0.4, lossy__0.5, lossy__0.6, lossy__0.7, lossy__0.8, lossy__0.9, lossy__1.0], at_least: -0.01, splits: [test]}
